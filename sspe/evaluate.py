@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from sspe import metrics
 from sspe.checkpoint import load_checkpoint
@@ -128,7 +129,9 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     Returns:
         dict with ``methods``: ``{"head": (R, t, valid), "voting": (R, t, valid)}`` (``head`` only
         with a pose head; R (3, 3), t (3,) mm float64 in the original camera frame, NaN when not
-        valid) and ``times``: seconds of ``prep``, ``network``, ``head``, ``voting``.
+        valid) and ``times``: seconds of ``prep``, ``network``, ``head``, ``voting``; with a pose
+        head and a non-empty mask also ``features``, the head's (n, h, D) local features (float32
+        numpy) of this prediction (Figure 2 of the paper; :mod:`sspe.experiments.study_b`).
     """
     times = {"prep": 0.0, "network": 0.0, "head": 0.0, "voting": 0.0}
     h, w = image.shape[:2]
@@ -173,13 +176,17 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         valid = bool(head["valid"][0])
         R, t = head["R"][0].double().cpu().numpy(), head["translation"][0].double().cpu().numpy()
         methods["head"] = (R, t, valid) if valid else nan_pose
+        features = head["features"][0].float().cpu().numpy()
         _sync(device)
         times["head"] = time.perf_counter() - tic
     tic = time.perf_counter()
     R, t, valid = voting_pnp(mask, out["vectors"].float(), kpts_3d, view["K"], generator=vote_generator)
     methods["voting"] = (R[0], t[0], bool(valid[0])) if valid[0] else nan_pose
     times["voting"] = time.perf_counter() - tic
-    return {"methods": methods, "times": times}
+    result = {"methods": methods, "times": times}
+    if model.head is not None:
+        result["features"] = features
+    return result
 
 
 def _errors(points, K, R, t, R_gt, t_gt, symmetric: bool, valid: bool) -> dict:
@@ -216,8 +223,11 @@ def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool,
 
 def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_source: str = "models_info",
              max_images: int | None = None, device: str = "auto", dataset_name: str | None = None,
-             seed: int | None = None, command: list[str] | None = None) -> dict:
-    """Evaluate a checkpoint on a split; returns the results payload (see the module docstring)."""
+             seed: int | None = None, command: list[str] | None = None, progress: bool = False,
+             position: int = 0) -> dict:
+    """Evaluate a checkpoint on a split; returns the results payload (see the module docstring).
+
+    ``progress`` shows a tqdm bar over the images (on terminal line ``position``)."""
     start = time.time()
     dev = resolve_device(device)
     model, cfg, ckpt = load_model(checkpoint, dev)
@@ -235,7 +245,9 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
     names = {"head": cfg.variant, "voting": "PVNet"}
     records = {k: [] for k in (["head"] if model.head is not None else []) + ["voting"]}
     head_gen, vote_gen = torch.Generator(device=dev), torch.Generator()
-    for count, i in enumerate(indices):
+    bar = tqdm(indices, disable=not progress, desc=f"{cfg.variant} {ckpt['object']} {split}", unit="img",
+               position=position, leave=False, dynamic_ncols=True)
+    for count, i in enumerate(bar):
         s = ds[i]
         head_gen.manual_seed(seed * 1_000_003 + count)
         vote_gen.manual_seed(seed * 1_000_003 + count)

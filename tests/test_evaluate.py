@@ -93,6 +93,11 @@ def test_recorded_errors_match_the_metrics(synth_root, checkpoint, monkeypatch):
         if valid:
             assert record["add_error_mm"] == pytest.approx(metrics.add(points, R, t, s["R"], s["t"]))
             assert record["rot_err_deg"] == pytest.approx(metrics.rotation_error_deg(R, s["R"]))
+    if "features" in pred:  # the head's local features of this prediction (Study B's Figure 2 input)
+        n, h = cfg.model.n_keypoints, cfg.model.m_vectors // 2  # SSPE-ours: pairs
+        assert pred["features"].shape[:2] == (n, h) and pred["features"].dtype == np.float32
+    else:
+        assert not pred["methods"]["head"][2]  # only an empty predicted mask gives none
 
 
 def test_empty_predicted_mask_is_a_counted_failure(synth_root, checkpoint, monkeypatch, tmp_path):

@@ -4,8 +4,8 @@
   on simulated correspondences (the paper's contribution in isolation), beside RANSAC voting + PnP
   on the same fields; feeds :func:`sspe.results.table1`, :func:`~sspe.results.table2` and
   :func:`~sspe.results.claims`.
-* Study B: end to end (PVNet + head, ``sspe.train`` / ``sspe.evaluate``); it registers in
-  :data:`STUDIES` once the trainer lands.
+* Study B (:mod:`~sspe.experiments.study_b`): end to end (PVNet + head, ``sspe.train`` /
+  ``sspe.evaluate``) at the ``cpu`` preset, each model beside voting + PnP on its own vectors.
 * Study C (:mod:`~sspe.experiments.study_c`): Figure 2 quantified - how well SSPE-r's local and
   SSPE-ours' pairwise features cluster by keypoint.
 * Study D (:mod:`~sspe.experiments.study_d`): the paper's choices against its authors' code's.
@@ -13,18 +13,22 @@
 Shared pieces: :mod:`~sspe.experiments.scales` (sizes), :mod:`~sspe.experiments.instances` (data),
 :mod:`~sspe.experiments.head_training`, :mod:`~sspe.experiments.evaluation`,
 :mod:`~sspe.experiments.common` (paths and caches), :mod:`~sspe.experiments.runner` (workers).
-The command line is ``python -m sspe.experiments {a,c,d,all} --data ROOT --out book/results``.
+The command line is ``python -m sspe.experiments {a,b,c,d,all} --data ROOT --out book/results``.
 """
 
 from __future__ import annotations
 
-from sspe.experiments import study_a, study_c, study_d
+from sspe.experiments import study_a, study_b, study_c, study_d
 
 __all__ = ["STUDIES"]
 
 
 def _run_a(ctx, workers=1, objects=None, seeds=None, variants=None):
     return study_a.run(ctx, workers, variants=variants, objects=objects, seeds=seeds)
+
+
+def _run_b(ctx, workers=1, objects=None, seeds=None, variants=None):
+    return study_b.run(ctx, workers, objects=objects, variants=variants, seeds=seeds)
 
 
 def _run_c(ctx, workers=1, objects=None, seeds=None, variants=None):
@@ -36,9 +40,10 @@ def _run_d(ctx, workers=1, objects=None, seeds=None, variants=None):
 
 
 #: Study letter -> (what it shows, runner ``(ctx, workers, objects, seeds, variants) -> files``), in
-#: the order ``all`` runs them. Study B (end to end) goes between A and C when it lands.
+#: the order ``all`` runs them.
 STUDIES = {
     "a": ("pose estimators on simulated correspondences (Table 2, Table 1's columns)", _run_a),
+    "b": ("end to end at the CPU preset, beside voting + PnP on the same vectors", _run_b),
     "c": ("feature clustering by keypoint (Figure 2)", _run_c),
     "d": ("paper vs authors' code options (SSPE-ours)", _run_d),
 }

@@ -1,9 +1,9 @@
-"""``python -m sspe.experiments {a,c,d,all} --data ROOT --out book/results/ [--quick] [--workers N]``.
+"""``python -m sspe.experiments {a,b,c,d,all} --data ROOT --out book/results/ [--quick] [--workers N]``.
 
 Runs the experiments of the "Experiments" issue on a BOP dataset (the synthetic benchmark by
 default) and writes :mod:`sspe.results` files under ``--out``; caches that are not results
 (instance crops, trained heads, voting results) go under ``--work``. Every study resumes: rerun the
-same command after an interruption. ``all`` runs A, then C and D, which reuse A's trained heads.
+same command after an interruption. ``all`` runs A, B, C and D in that order (C and D reuse A's trained heads).
 """
 
 from __future__ import annotations

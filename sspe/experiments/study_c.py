@@ -38,7 +38,7 @@ from sspe.experiments.evaluation import evaluate_heads
 from sspe.experiments.runner import run_jobs
 
 __all__ = ["STUDY", "VARIANTS", "FeatureSource", "head_source", "balanced_subsample", "clustering_metrics",
-           "clustering_study", "run_seed", "jobs", "run", "load_features"]
+           "clustering_study", "END_TO_END", "feature_path", "result_path", "run_seed", "jobs", "run", "load_features"]
 
 STUDY = "study_c"
 #: The two models of Figure 2: SSPE-r's local features and SSPE-ours' pairwise features.
@@ -96,32 +96,40 @@ def load_features(path: str | os.PathLike) -> dict:
         return {k: (str(data[k]) if data[k].dtype.kind == "U" else data[k]) for k in data.files}
 
 
-def feature_path(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
-    return ctx.study_dir(STUDY) / f"features_{obj}_{variant}_seed{seed}.npz"
+#: Sub-folder of ``study_c/<scale>/`` for the features of Study B's end-to-end models.
+END_TO_END = "end_to_end"
 
 
-def result_path(ctx: StudyContext, obj: str, seed: int) -> Path:
-    return ctx.study_dir(STUDY) / f"feature_clustering_{obj}_seed{seed}.json"
+def feature_path(ctx: StudyContext, obj: str, variant: str, seed: int, subdir: str | None = None) -> Path:
+    base = ctx.study_dir(STUDY) if subdir is None else ctx.study_dir(STUDY) / subdir
+    return base / f"features_{obj}_{variant}_seed{seed}.npz"
 
 
-def clustering_study(ctx: StudyContext, data, split: str, seed: int, sources: dict[str, FeatureSource],
-                     dataset: str, configs: dict, source_label: str) -> list[str]:
+def result_path(ctx: StudyContext, obj: str, seed: int, subdir: str | None = None) -> Path:
+    base = ctx.study_dir(STUDY) if subdir is None else ctx.study_dir(STUDY) / subdir
+    return base / f"feature_clustering_{obj}_seed{seed}.json"
+
+
+def clustering_study(ctx: StudyContext, obj: str, obj_id: int, ids: np.ndarray, split: str, seed: int,
+                     sources: dict[str, FeatureSource], dataset: str, configs: dict, source_label: str,
+                     subdir: str | None = None) -> list[str]:
     """Dump each source's features and write the feature-clustering results file of one seed.
 
     Args:
         ctx: the study context (output folder, scale: ``feature_per_keypoint``, ``knn_k``).
-        data: the object's data (its model). split: the test split the features come from.
+        obj, obj_id: the object. ids: (I, 3) (scene, image, gt) ids of the test instances the
+            sources' image indices refer to. split: the test split the features come from.
         seed: the seed of the models (and of the feature subsample).
         sources: {variant: FeatureSource}.
         dataset: the results' dataset label (``synthetic-cpu-simulated`` for Study A's heads).
         configs: {variant: config dict} of the models.
         source_label: says where the features come from (recorded in the payload).
+        subdir: write under ``study_c/<scale>/<subdir>/`` (:data:`END_TO_END` for Study B's models).
     """
     start = time.perf_counter()
-    obj = data.model.name
-    out_dir = ctx.study_dir(STUDY)
+    out_dir = result_path(ctx, obj, seed, subdir).parent
     out_dir.mkdir(parents=True, exist_ok=True)
-    inst = data.tests[split]
+    ids = np.asarray(ids)
     metrics, files, counts = {}, {}, {}
     for variant, source in sources.items():
         features, labels, images = source()
@@ -130,14 +138,14 @@ def clustering_study(ctx: StudyContext, data, split: str, seed: int, sources: di
         f16 = features[keep].astype(np.float16)
         metrics[variant] = clustering_metrics(f16, labels[keep], ctx.scale.knn_k)
         used = np.unique(images)
-        path = feature_path(ctx, obj, variant, seed)
+        path = feature_path(ctx, obj, variant, seed, subdir)
         _save_npz(path, features=f16, labels=labels[keep].astype(np.int8),
-                  images=np.searchsorted(used, images[keep]).astype(np.int16), ids=inst.ids[used],
+                  images=np.searchsorted(used, images[keep]).astype(np.int16), ids=ids[used],
                   variant=np.array(variant), object=np.array(obj), split=np.array(split))
         files[variant], counts[variant] = path.name, int(len(keep))
     payload = {
         "schema": SCHEMA, "kind": "study", "study": "feature_clustering", "object": obj,
-        "obj_id": data.model.obj_id, "dataset": dataset, "split": split, "seed": int(seed),
+        "obj_id": int(obj_id), "dataset": dataset, "split": split, "seed": int(seed),
         "config": {"preset": ctx.scale.preset, "scale": ctx.scale.name, "models": configs},
         "payload": {"silhouette": {v: m["silhouette"] for v, m in metrics.items()},
                     "knn_purity": {v: m["knn_purity"] for v, m in metrics.items()}, "k": ctx.scale.knn_k,
@@ -146,7 +154,7 @@ def clustering_study(ctx: StudyContext, data, split: str, seed: int, sources: di
         "experiment": {"study": STUDY, "scale": ctx.scale.name},
         "provenance": {**ctx.run_provenance(), "wall_time_s": round(time.perf_counter() - start, 3)},
     }
-    path = result_path(ctx, obj, seed)
+    path = result_path(ctx, obj, seed, subdir)
     write_results(path, payload)
     return [str(out_dir / f) for f in files.values()] + [str(path)]
 
@@ -166,7 +174,8 @@ def run_seed(ctx: StudyContext, seed: int, position: int = 0) -> list[str]:
     sources = {v: head_source(head, data, split, seed, ctx.scale.simulator, indices)
                for v, (head, _, _) in zip(VARIANTS, trained)}
     configs = {v: c.to_dict() for v, c in configs.items()}
-    return clustering_study(ctx, data, split, seed, sources, ctx.dataset, configs,
+    return clustering_study(ctx, obj, data.model.obj_id, data.tests[split].ids, split, seed, sources,
+                            ctx.dataset, configs,
                             "Study A pose heads on simulated test fields")
 
 

@@ -51,8 +51,31 @@ def test_quick_run_writes_valid_results(quick):
     assert len({json.dumps(r["methods"]["PVNet"]["per_image"]) for r in lmo}) == 1
     d = load_results_dir(out / "study_d")
     assert sorted(r["variant"] for r in d) == sorted(f"SSPE-ours [{o}]" for o in OPTIONS for _ in range(2))
-    (c,) = load_results_dir(out / "study_c")
+    c, e2e = load_results_dir(out / "study_c")  # sorted: end_to_end/ first
+    c, e2e = (c, e2e) if c["dataset"].endswith("-simulated") else (e2e, c)
     assert c["study"] == "feature_clustering" and set(c["payload"]["silhouette"]) == {"SSPE-r", "SSPE-ours"}
+    assert e2e["dataset"] == "synthetic-tiny" and "end-to-end" in e2e["payload"]["source"]
+    assert set(e2e["payload"]["silhouette"]) == {"SSPE-r", "SSPE-ours"}
+
+
+def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(quick):
+    _, out, work, _ = quick
+    b = sorted((out / "study_b" / "quick" / "holepuncher").glob("*.json"))
+    assert [p.name for p in b] == sorted(f"{v}_{s}_seed0.json" for v in ("SSPE-r", "SSPE-ours")
+                                         for s in ("test_lm", "test_lmo"))
+    for path in b:
+        r = load_results(path)
+        assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny" and r["config"]["preset"] == "tiny"
+        assert set(r["methods"]) == {r["variant"], "PVNet"}
+        assert r["experiment"]["study"] == "study_b" and r["experiment"]["training"]["status"] == "finished"
+        assert r["experiment"]["training"]["final_step"] == r["config"]["train"]["max_steps"] == 4
+        assert r["evaluation"]["finished"] and r["evaluation"]["max_images"] == 2
+        assert "--quick" in r["provenance"]["command"]
+        head, vote = (r["methods"][k]["per_image"] for k in (r["variant"], "PVNet"))
+        assert [(x["scene_id"], x["im_id"]) for x in head] == [(x["scene_id"], x["im_id"]) for x in vote]
+        assert len(head) == 2
+    runs = sorted(p.parent.name for p in (work / "study_b" / "quick").rglob("run.json"))
+    assert len(runs) == 2 and runs[0].startswith("SSPE-ours_seed0_") and runs[1].startswith("SSPE-r_seed0_")
 
 
 def test_every_file_of_a_run_records_the_provenance_taken_at_its_start(quick, tmp_path, monkeypatch):
@@ -94,6 +117,11 @@ def test_rerun_resumes(quick):
     assert changed == set(victims)
     load_results(victims[1])
     assert snapshot(work / "heads") == heads  # the heads came from the cache
+    trained = snapshot(work / "study_b")
+    victim = out / "study_b" / "quick" / "holepuncher" / "SSPE-r_test_lmo_seed0.json"
+    victim.unlink()
+    assert main(argv) == 0 and victim.is_file()
+    assert snapshot(work / "study_b") == trained  # re-evaluated, not retrained
 
 
 def test_tables_and_claims_build_from_quick_results(quick):
@@ -123,10 +151,11 @@ def test_tables_and_claims_build_from_quick_results(quick):
     assert {r[0] for r in error_claims(out / "study_a").rows} >= {"pairs beat single vectors"}
 
 
-def test_feature_files_reproduce_the_metrics(quick):
+@pytest.mark.parametrize("sub", ["", "end_to_end"])
+def test_feature_files_reproduce_the_metrics(quick, sub):
     _, out, _, _ = quick
-    folder = out / "study_c" / "quick"
-    (result,) = load_results_dir(folder)
+    folder = out / "study_c" / "quick" / sub
+    (result,) = [r for r in load_results_dir(folder) if r["dataset"].endswith("-simulated") == (sub == "")]
     payload = result["payload"]
     for variant, name in payload["features_files"].items():
         f = load_features(folder / name)
@@ -158,4 +187,4 @@ def test_cli_bad_inputs(tmp_path):
     with pytest.raises(SystemExit, match="contradicts"):
         main(["a", "--data", str(tmp_path), "--quick", "--scale", "cpu"])
     with pytest.raises(SystemExit):
-        main(["b", "--data", str(tmp_path)])  # not a study (yet)
+        main(["e", "--data", str(tmp_path)])  # not a study

@@ -1,0 +1,248 @@
+"""Study B: end to end (PVNet + pose head, every loss term) at the scale of a 2-core CPU.
+
+For each object of ``scale.b_objects`` (holepuncher, the paper's t-SNE object, and eggbox, a
+symmetric one), each variant of ``scale.b_variants`` (SSPE-r, SSPE-lc, SSPE-ours) and each seed of
+``scale.b_seeds``, one model is trained by the project's trainer (``python -m sspe.train`` in a
+subprocess, at the :mod:`sspe.config` preset ``scale.preset``) on the synthetic training split and
+evaluated by :func:`sspe.evaluate.evaluate` on ``test_lm`` and ``test_lmo``: the learned head and,
+on the same network's predicted mask and vectors, the two-stage baseline (RANSAC voting + PnP,
+method ``"PVNet"``).
+
+This is a scaled-down run. The ``cpu`` preset trains on 128 x 128 object windows (the paper: the
+whole 640 x 480 image), a half-width ResNet-18, batch 8 for 1500 steps (the paper: batch 32 for 300
+epochs of real + synthetic LINEMOD), so the networks' fields are far from PVNet's; every number is
+labelled with the preset and the data (dataset ``synthetic-<preset>``, distinct from Study A's
+``synthetic-<preset>-simulated``).
+
+Output: ``<out>/study_b/<scale>/<object>/<variant>_<split>_seed<seed>.json`` (:mod:`sspe.results`
+evaluation files, with ``experiment`` = the study, the scale and the training run's ``run.json``
+summary), and, for ``scale.feature_object``, Study C's clustering of these models' features under
+``<out>/study_c/<scale>/end_to_end/`` (:func:`sspe.experiments.study_c.clustering_study`, on the
+first ``scale.feature_images`` visible instances of ``scale.feature_split``, the images Study A's
+features come from). Training runs live under ``<work>/study_b/<scale>/<object>/``, named by a hash
+of their config; an interrupted run resumes from its checkpoint (``sspe.train --resume``) and a
+finished one is not retrained.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sspe.data.bop import BopDataset
+from sspe.evaluate import evaluate, load_model, predict
+from sspe.experiments.common import StudyContext, digest, result_is_valid
+from sspe.experiments.runner import run_jobs
+from sspe.experiments import study_c
+from sspe.results import write_results
+
+__all__ = ["STUDY", "run_dir", "result_path", "train_model", "run_model", "feature_source", "features",
+           "jobs", "run"]
+
+STUDY = "study_b"
+
+
+def _config(ctx: StudyContext, variant: str, seed: int):
+    from sspe.config import make_config
+
+    return make_config(variant, ctx.scale.preset, **{"train.seed": int(seed)})
+
+
+def run_dir(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
+    """The training run's folder: named by the variant, the seed and a hash of its config and data."""
+    key = digest(_config(ctx, variant, seed).to_dict(), str(Path(ctx.data).resolve()), obj)
+    return ctx.work / STUDY / ctx.scale.name / obj / f"{variant}_seed{seed}_{key}"
+
+
+def result_path(ctx: StudyContext, variant: str, obj: str, split: str, seed: int) -> Path:
+    return ctx.study_dir(STUDY) / obj / f"{variant}_{split}_seed{seed}.json"
+
+
+def _dataset(ctx: StudyContext) -> str:
+    from sspe.evaluate import _dataset_name
+
+    return _dataset_name(Path(ctx.data), None)
+
+
+def _finished(folder: Path) -> bool:
+    try:
+        info = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return info.get("status") == "finished" and (folder / "last.pt").is_file()
+
+
+def _count_lines(path: Path) -> int:
+    try:
+        with open(path, "rb") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return 0
+
+
+def train_model(ctx: StudyContext, obj: str, variant: str, seed: int, position: int = 0) -> Path:
+    """Train (or resume, or reuse) one model with ``python -m sspe.train``; returns its run folder.
+
+    The trainer's output goes to ``<run>/train.log``; a progress bar follows ``<run>/log.jsonl``.
+
+    Raises:
+        RuntimeError: the trainer failed (the message ends with the log's last lines).
+    """
+    folder = run_dir(ctx, obj, variant, seed)
+    if _finished(folder):
+        return folder
+    folder.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "sspe.train", "--preset", ctx.scale.preset, "--variant", variant,
+           "--object", obj, "--data", str(ctx.data), "--out", str(folder), "--resume", "--seed", str(seed),
+           "--threads", str(ctx.scale.b_threads)]
+    total = _config(ctx, variant, seed).train.max_steps
+    bar = None
+    if ctx.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, desc=f"{variant} {obj} seed {seed}", unit="step", position=position,
+                   leave=False, dynamic_ncols=True)
+    env = {**os.environ, "OMP_NUM_THREADS": str(ctx.scale.b_threads)}
+    log = folder / "train.log"
+    with open(log, "ab") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
+        try:
+            while proc.poll() is None:
+                time.sleep(2.0)
+                if bar is not None:
+                    bar.n = min(_count_lines(folder / "log.jsonl"), total or 0)
+                    bar.refresh()
+        except BaseException:
+            proc.terminate()  # the trainer saves a checkpoint on SIGTERM; the rerun resumes
+            proc.wait()
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+    if proc.returncode != 0 or not _finished(folder):
+        tail = log.read_text(encoding="utf-8", errors="replace")[-2000:]
+        raise RuntimeError(f"training {variant} {obj} seed {seed} failed (exit {proc.returncode}); "
+                           f"command: {' '.join(cmd)}; log {log}:\n{tail}")
+    return folder
+
+
+def _train_summary(folder: Path) -> dict:
+    info = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+    keep = ("command", "status", "preset", "split", "n_train_instances", "total_steps", "final_step", "threads",
+            "device", "world_size")
+    out = {k: info.get(k) for k in keep}
+    out["wall_time_s"] = info.get("provenance", {}).get("wall_time_s")
+    out["git"] = info.get("provenance", {}).get("git")
+    out["run_dir"] = str(folder)
+    return out
+
+
+def run_model(ctx: StudyContext, obj: str, variant: str, seed: int, position: int = 0) -> list[str]:
+    """Train (or reuse) one model and write its missing evaluation files; returns the files written."""
+    dataset = _dataset(ctx)
+    todo = [s for s in ctx.test_splits if not result_is_valid(
+        result_path(ctx, variant, obj, s, seed),
+        {"kind": "evaluation", "variant": variant, "object": obj, "split": s, "seed": seed, "dataset": dataset,
+         "experiment.study": STUDY, "experiment.scale": ctx.scale.name})]
+    if not todo:
+        return []
+    folder = train_model(ctx, obj, variant, seed, position)
+    written = []
+    for split in todo:
+        start = time.perf_counter()
+        payload = evaluate(folder / "last.pt", ctx.data, split, max_images=ctx.scale.b_max_test_images,
+                           device="auto", seed=seed, command=ctx.command, progress=ctx.progress,
+                           position=position)
+        payload["experiment"] = {"study": STUDY, "scale": ctx.scale.name, "preset": ctx.scale.preset,
+                                 "training": _train_summary(folder)}
+        payload["provenance"] = {**ctx.run_provenance(), "wall_time_s": round(time.perf_counter() - start, 3)}
+        path = result_path(ctx, variant, obj, split, seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_results(path, payload)
+        written.append(str(path))
+    return written
+
+
+def feature_source(checkpoint: Path, data: Path, split: str, indices, seed: int):
+    """A :data:`sspe.experiments.study_c.FeatureSource` of an end-to-end model: its head's local
+    features on the instances ``indices`` of ``split`` (predicted masks and vectors, as at test time)."""
+
+    def source():
+        device = torch.device("cpu")
+        model, cfg, ckpt = load_model(checkpoint, device)
+        ds = BopDataset(data, split, obj_id=int(ckpt["obj_id"]))
+        kpts = ckpt["kpts_3d"].double().numpy()
+        blocks, labels, images = [], [], []
+        gen, vote = torch.Generator(), torch.Generator()
+        for count, i in enumerate(indices):
+            s = ds[int(i)]
+            gen.manual_seed(seed * 1_000_003 + count)
+            vote.manual_seed(seed * 1_000_003 + count)
+            with torch.no_grad():
+                pred = predict(model, cfg, s["image"], s["K"], kpts, device, gen, vote)
+            f = pred.get("features")
+            if f is None:  # empty predicted mask: no features from this image
+                continue
+            n, h, _ = f.shape
+            blocks.append(f.reshape(n * h, -1))
+            labels.append(np.repeat(np.arange(n), h))
+            images.append(np.full(n * h, int(i)))
+        if not blocks:
+            raise RuntimeError(f"{checkpoint}: the predicted mask is empty on every feature image of {split}")
+        return np.concatenate(blocks), np.concatenate(labels), np.concatenate(images)
+
+    return source
+
+
+def features(ctx: StudyContext, seed: int) -> list[str]:
+    """Study C on this study's end-to-end models of ``scale.feature_object`` (when trained)."""
+    obj, split = ctx.scale.feature_object, ctx.scale.feature_split
+    if obj not in ctx.scale.b_objects or not set(study_c.VARIANTS) <= set(ctx.scale.b_variants):
+        return []
+    dataset = _dataset(ctx)
+    sub = study_c.END_TO_END
+    expect = {"kind": "study", "study": "feature_clustering", "seed": seed, "dataset": dataset,
+              "experiment.scale": ctx.scale.name}
+    if result_is_valid(study_c.result_path(ctx, obj, seed, sub), expect) and all(
+            study_c.feature_path(ctx, obj, v, seed, sub).is_file() for v in study_c.VARIANTS):
+        return []
+    folders = {v: run_dir(ctx, obj, v, seed) for v in study_c.VARIANTS}
+    if not all(_finished(f) for f in folders.values()):
+        return []
+    data = ctx.object_data(obj, splits=(split,))  # the instances in dataset order, as Study A reads them
+    inst = data.tests[split]
+    indices = inst.nonempty()[:ctx.scale.feature_images]
+    sources = {v: feature_source(f / "last.pt", ctx.data, split, indices, seed) for v, f in folders.items()}
+    configs = {v: _config(ctx, v, seed).to_dict() for v in study_c.VARIANTS}
+    files = study_c.clustering_study(ctx, obj, data.model.obj_id, inst.ids, split, seed, sources, dataset, configs,
+                                     "Study B end-to-end models on test images (predicted masks and vectors)",
+                                     subdir=sub)
+    return files
+
+
+def jobs(ctx: StudyContext, objects=None, variants=None, seeds=None) -> list:
+    """One job per (object, variant, seed), seeds outermost."""
+    return [(run_model, (ctx, obj, v, int(seed)))
+            for seed in (ctx.scale.b_seeds if seeds is None else seeds)
+            for obj in (ctx.scale.b_objects if objects is None else objects)
+            for v in (ctx.scale.b_variants if variants is None else variants)]
+
+
+def run(ctx: StudyContext, workers: int = 1, objects=None, variants=None, seeds=None) -> list[str]:
+    """Run Study B (resumable) and return the files written."""
+    start = time.perf_counter()
+    files = run_jobs(jobs(ctx, objects, variants, seeds), workers, ctx.progress,
+                     desc="Study B (object x variant x seed)")
+    for seed in (ctx.scale.b_seeds if seeds is None else seeds):
+        files += features(ctx, int(seed))
+    if ctx.progress:
+        print(f"Study B: {len(files)} files written in {time.perf_counter() - start:.1f} s "
+              f"under {ctx.study_dir(STUDY)}")
+    return files
