@@ -1,0 +1,278 @@
+"""Figures and tables of the results chapter (Section 3.3: Tables 1 and 2, read from result files).
+
+The tables in the paper's layout are :func:`sspe.results.table1`, :func:`~sspe.results.table2` and
+:func:`~sspe.results.claims`; this module adds what a reader wants to see beside them:
+
+* :func:`load_study` reads one study's files (with the command that writes them when absent);
+* :func:`provenance_table`: which command, commit, date and machine wrote each study's files;
+* :func:`variant_recalls` / :func:`plot_variant_recalls`: object-averaged ADD(-S) recall per variant,
+  one dot per seed, the paper's averages beside them;
+* :func:`error_curves` / :func:`plot_error_cdf`: the whole distribution of the ADD(-S) error in
+  units of the diameter (the recall is this curve read at 0.1);
+* :func:`recall_vs_visibility` / :func:`plot_recall_vs_visibility`: recall against the visible
+  fraction of the object (why the occluded set is harder);
+* :func:`end_to_end_table`: Study B's models, head against voting + PnP on the same vectors.
+
+Every function takes result payloads (:func:`sspe.results.load_results_dir`) of evaluation files;
+the learned head of a file is its method named like its variant, voting + PnP is ``"PVNet"``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+
+from sspe.results import Table, load_results_dir
+
+__all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
+           "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
+           "end_to_end_table"]
+
+#: The command that writes each study's files (from the repository root).
+STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
+                  "study_d": "make results-d"}
+VOTING = "PVNet"
+
+
+def load_study(root: str | os.PathLike, study: str, scale: str = "cpu") -> list[dict]:
+    """The evaluation files of ``<root>/<study>/<scale>/``.
+
+    Raises:
+        FileNotFoundError: the folder is absent or holds no evaluation file (the message names the
+            command that writes it).
+    """
+    folder = Path(root) / study / scale
+    hint = STUDY_COMMANDS.get(study, "python -m sspe.experiments")
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no results folder {folder}; write it with `{hint}`")
+    results = load_results_dir(folder, kind="evaluation")
+    if not results:
+        raise FileNotFoundError(f"{folder} holds no evaluation result; write them with `{hint}`")
+    return results
+
+
+def _check_results(results, name: str = "results") -> list[dict]:
+    if isinstance(results, (str, os.PathLike, Mapping)) or not isinstance(results, Sequence):
+        raise ValueError(f"expected {name} a list of result payloads, got {type(results).__name__}")
+    out = [r for r in results if isinstance(r, Mapping) and r.get("kind") == "evaluation"]
+    if not out:
+        raise ValueError(f"expected {name} to hold evaluation results, got none of {len(results)}")
+    return out
+
+
+def provenance_table(studies: Mapping[str, Sequence[Mapping]]) -> Table:
+    """One row per study: files, dataset, preset, seeds, commits, dates, command and machine.
+
+    Args:
+        studies: {study label: result payloads (any kind)}.
+    """
+    if not isinstance(studies, Mapping) or not studies:
+        raise ValueError("expected studies a non-empty {label: results} mapping")
+    rows = []
+    for label, results in studies.items():
+        if not results:
+            raise ValueError(f"study {label!r}: no results")
+        prov = [r["provenance"] for r in results]
+        commits = sorted({p.get("git", {}).get("commit", "?")[:8] + ("+dirty" if p.get("git", {}).get("dirty")
+                                                                    else "") for p in prov})
+        dates = sorted(p.get("date", "?")[:16].replace("T", " ") for p in prov)
+        commands = sorted({p.get("command", "?") for p in prov})
+        cpus = sorted({str(p.get("hardware", {}).get("cpu_count", "?")) for p in prov})
+        rows.append([label, len(results), ", ".join(sorted({r.get("dataset", "?") for r in results})),
+                     ", ".join(sorted({str(r["config"].get("preset", "?")) for r in results})),
+                     ", ".join(str(s) for s in sorted({r["seed"] for r in results if "seed" in r})),
+                     ", ".join(commits), f"{dates[0]} – {dates[-1]}" if dates else "?",
+                     " | ".join(commands), f"{'/'.join(cpus)} CPUs"])
+    return Table("Where the numbers come from", ["study", "files", "dataset", "preset", "seeds", "commit(s)",
+                                                 "written (UTC)", "command", "machine"], rows,
+                 ["'+dirty': the working tree had uncommitted changes when the run started."])
+
+
+def _methods(r: Mapping, head: bool, voting: bool) -> list[tuple[str, str]]:
+    out = []
+    if head and r["variant"] in r["methods"]:
+        out.append((r["variant"], r["variant"]))
+    if voting and VOTING in r["methods"]:
+        out.append((f"{VOTING} (on {r['variant']})" if r["variant"] != VOTING else VOTING, VOTING))
+    return out
+
+
+def variant_recalls(results, split: str, variants: Sequence[str], objects: Sequence[str] | None = None) -> dict:
+    """Object-averaged ADD(-S) recall per seed: {variant: {seed: recall %}} plus ``"PVNet"`` (voting
+    on the first variant's fields), over ``objects`` (default: every object of the files)."""
+    res = [r for r in _check_results(results) if r["split"] == split]
+    if not res:
+        raise ValueError(f"no results on split {split!r}")
+    per: dict = defaultdict(lambda: defaultdict(dict))  # name -> seed -> object -> recall
+    for r in res:
+        if objects is not None and r["object"] not in objects:
+            continue
+        if r["variant"] in variants:
+            per[r["variant"]][r["seed"]][r["object"]] = r["methods"][r["variant"]]["summary"]["add_recall"]
+        if r["variant"] == variants[0] and VOTING in r["methods"]:
+            per[VOTING][r["seed"]][r["object"]] = r["methods"][VOTING]["summary"]["add_recall"]
+    wanted = set(objects) if objects is not None else {o for s in per.values() for d in s.values() for o in d}
+    return {name: {seed: float(np.mean([d[o] for o in sorted(wanted)])) for seed, d in sorted(per[name].items())
+                   if set(d) >= wanted}
+            for name in [*variants, VOTING] if name in per}
+
+
+def plot_variant_recalls(recalls: Mapping[str, Mapping[int, float]], paper: Mapping[str, float] | None = None,
+                         ax: Axes | None = None, title: str | None = None) -> Axes:
+    """Bars: mean over seeds; dots: seeds; hollow diamonds: the paper's averages (``paper``)."""
+    if not recalls:
+        raise ValueError("expected recalls for at least one variant")
+    ax = ax or plt.subplots(figsize=(7, 3.6))[1]
+    names = list(recalls)
+    for i, name in enumerate(names):
+        values = np.array(list(recalls[name].values()), dtype=float)
+        colour = "0.55" if name == VOTING else f"C{i}"
+        ax.bar(i, values.mean() if len(values) else 0.0, color=colour, alpha=0.35, width=0.7)
+        ax.scatter(np.full(len(values), i) + np.linspace(-0.12, 0.12, len(values)), values, color=colour,
+                   zorder=3, s=18, label="our seeds" if i == 0 else None)
+        if paper and name in paper:
+            ax.scatter([i], [paper[name]], marker="D", facecolors="none", edgecolors="k", s=46, zorder=4,
+                       label="paper (real data)" if not any(n in paper for n in names[:i]) else None)
+    ax.set_xticks(range(len(names)), names, rotation=15)
+    ax.set_ylabel("ADD(-S) recall at 0.1 d (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return ax
+
+
+def error_curves(results, split: str, variants: Sequence[str], voting: bool = True) -> dict[str, np.ndarray]:
+    """Pooled ADD(-S) errors in units of the diameter (inf for failures), sorted: {method: (N,)}.
+
+    ``voting`` adds ``"PVNet"`` from the files of the first variant.
+    """
+    res = [r for r in _check_results(results) if r["split"] == split]
+    out: dict = defaultdict(list)
+    for r in res:
+        if r["variant"] not in variants:
+            continue
+        for name, key in _methods(r, True, voting and r["variant"] == variants[0]):
+            m = r["methods"][key]
+            d = m["summary"].get("diameter_mm")
+            if not d:
+                raise ValueError(f"{r['object']} {r['variant']}: the summary has no diameter_mm")
+            out[VOTING if key == VOTING else name] += [np.inf if x["add_error_mm"] is None or not x["valid"]
+                                                       else x["add_error_mm"] / d for x in m["per_image"]]
+    if not out:
+        raise ValueError(f"no results of {list(variants)} on split {split!r}")
+    return {k: np.sort(np.asarray(v, dtype=float)) for k, v in out.items()}
+
+
+def plot_error_cdf(curves: Mapping[str, np.ndarray], threshold: float = 0.1, ax: Axes | None = None,
+                   title: str | None = None) -> Axes:
+    """Fraction of test instances with an ADD(-S) error below x (x in diameters, log scale)."""
+    if not curves:
+        raise ValueError("expected at least one error curve")
+    ax = ax or plt.subplots(figsize=(7, 3.6))[1]
+    for i, (name, errs) in enumerate(curves.items()):
+        errs = np.sort(np.asarray(errs, dtype=float))
+        if errs.ndim != 1 or not len(errs):
+            raise ValueError(f"curve {name!r}: expected a non-empty 1-D array")
+        frac = np.arange(1, len(errs) + 1) / len(errs) * 100
+        finite = np.isfinite(errs)
+        ax.step(np.clip(errs[finite], 1e-3, None), frac[finite], where="post", label=name,
+                color="0.3" if name == VOTING else f"C{i}", lw=2 if name == VOTING else 1.4,
+                ls="--" if name == VOTING else "-")
+    ax.axvline(threshold, color="k", lw=0.8, ls=":")
+    ax.text(threshold, 2, f" {threshold:g} d", fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlim(5e-3, 5)
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("ADD(-S) error / object diameter")
+    ax.set_ylabel("instances below (%)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper left")
+    if title:
+        ax.set_title(title, fontsize=10)
+    return ax
+
+
+def recall_vs_visibility(results, split: str, variants: Sequence[str], bins: Sequence[float] = (0, .25, .5, .75, 1.0),
+                         voting: bool = True) -> dict:
+    """ADD(-S) recall per bin of ``visib_fract``: ``{"edges": (B+1,), "count": (B,), method: (B,) %}``."""
+    edges = np.asarray(bins, dtype=float)
+    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0):
+        raise ValueError(f"expected bins increasing edges (at least 2), got {list(bins)}")
+    hits: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
+    counts: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
+    for r in [r for r in _check_results(results) if r["split"] == split and r["variant"] in variants]:
+        for name, key in _methods(r, True, voting and r["variant"] == variants[0]):
+            m = r["methods"][key]
+            thr = m["summary"].get("add_threshold", 0.1) * m["summary"]["diameter_mm"]
+            for x in m["per_image"]:
+                v = x["visib_fract"]
+                if v is None:
+                    continue
+                b = min(int(np.searchsorted(edges, v, side="right")) - 1, len(edges) - 2)
+                if b < 0:
+                    continue
+                k = VOTING if key == VOTING else name
+                counts[k][b] += 1
+                hits[k][b] += bool(x["valid"] and x["add_error_mm"] is not None and x["add_error_mm"] < thr)
+    if not counts:
+        raise ValueError(f"no results of {list(variants)} on split {split!r} with visib_fract")
+    first = next(iter(counts))
+    out = {"edges": edges, "count": counts[first]}
+    for k in counts:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[k] = np.where(counts[k] > 0, 100 * hits[k] / np.maximum(counts[k], 1), np.nan)
+    return out
+
+
+def plot_recall_vs_visibility(binned: Mapping, ax: Axes | None = None, title: str | None = None) -> Axes:
+    """Recall per visibility bin, one line per method; the bin counts on a second axis."""
+    if "edges" not in binned or "count" not in binned:
+        raise ValueError("expected the output of recall_vs_visibility")
+    ax = ax or plt.subplots(figsize=(7, 3.6))[1]
+    edges = np.asarray(binned["edges"])
+    centres = (edges[:-1] + edges[1:]) / 2
+    width = np.diff(edges)
+    twin = ax.twinx()
+    twin.bar(centres, binned["count"], width=width * 0.9, color="0.85", zorder=0)
+    twin.set_ylabel("instances per bin", color="0.5")
+    ax.set_zorder(twin.get_zorder() + 1)
+    ax.patch.set_visible(False)
+    names = [k for k in binned if k not in ("edges", "count")]
+    for i, name in enumerate(names):
+        ax.plot(centres, binned[name], marker="o", label=name, color="0.3" if name == VOTING else f"C{i}",
+                ls="--" if name == VOTING else "-")
+    ax.set_xlabel("visible fraction of the object (visib_fract)")
+    ax.set_ylabel("ADD(-S) recall (%)")
+    ax.set_ylim(0, 100)
+    ax.set_xlim(edges[0], edges[-1])
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    if title:
+        ax.set_title(title, fontsize=10)
+    return ax
+
+
+def end_to_end_table(results) -> Table:
+    """Study B: per (object, variant, split) the head's and voting's recall and errors, and the cost."""
+    rows = []
+    for r in sorted(_check_results(results), key=lambda r: (r["object"], r["variant"], r["split"], r["seed"])):
+        head, vote = r["methods"][r["variant"]]["summary"], r["methods"][VOTING]["summary"]
+        train = r.get("experiment", {}).get("training", {})
+        wall = train.get("wall_time_s")
+        rows.append([r["object"], r["variant"], r["split"], r["seed"], head["add_recall"], vote["add_recall"],
+                     head["mean_rot_err_deg"], vote["mean_rot_err_deg"], head["n_invalid"], head["n_images"],
+                     None if wall is None else wall / 60])
+    return Table("End to end (Study B): the learned head against voting + PnP on the same network's vectors",
+                 ["object", "variant", "split", "seed", "head ADD(-S) %", "voting ADD(-S) %",
+                  "head rot. err. (deg)", "voting rot. err. (deg)", "empty masks", "instances",
+                  "training (min)"], rows,
+                 ["Both methods read the same predicted mask and vectors of one network; an image whose "
+                  "predicted mask is empty is a failure of both.", "Mean rotation errors over valid images."])

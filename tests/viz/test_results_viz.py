@@ -1,0 +1,137 @@
+"""Tests of sspe.viz.results: the results chapter's figures and tables, on hand-made result files
+whose recalls, curves and bins are known, each checked against a plain recount."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from sspe.provenance import provenance  # noqa: E402
+from sspe.results import SCHEMA, Table, write_results  # noqa: E402
+from sspe.viz import results as V  # noqa: E402
+
+DIAMETER = 100.0
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    yield
+    plt.close("all")
+
+
+def _method(errors, visib):
+    recs = [{"scene_id": 1, "im_id": i, "gt_id": 0, "visib_fract": v, "add_error_mm": e, "proj2d_px": None,
+             "rot_err_deg": None if e is None else 1.0, "trans_err_mm": None, "valid": e is not None}
+            for i, (e, v) in enumerate(zip(errors, visib))]
+    hits = sum(e is not None and e < 0.1 * DIAMETER for e in errors)
+    return {"summary": {"add_recall": 100 * hits / len(errors), "proj2d_recall": None, "metric": "ADD",
+                        "n_images": len(errors), "n_invalid": sum(e is None for e in errors),
+                        "mean_rot_err_deg": 1.0, "mean_trans_err_mm": None, "time_per_image_s": None,
+                        "diameter_mm": DIAMETER, "add_threshold": 0.1},
+            "per_image": recs}
+
+
+def _payload(variant, obj, split, seed, head_errors, vote_errors, visib):
+    prov = {**provenance("python -m sspe.experiments a --test"), "wall_time_s": 1.0}
+    return {"schema": SCHEMA, "kind": "evaluation", "variant": variant, "object": obj, "obj_id": 1,
+            "dataset": "synthetic-test-simulated", "split": split, "seed": seed, "config": {"preset": "tiny"},
+            "methods": {variant: _method(head_errors, visib), "PVNet": _method(vote_errors, visib)},
+            "experiment": {"training": {"wall_time_s": 120.0}}, "provenance": prov}
+
+
+VISIB = [0.1, 0.3, 0.6, 0.9]
+
+
+@pytest.fixture
+def results():
+    out = []
+    for seed in (0, 1):
+        for obj, shift in (("ape", 0.0), ("can", 20.0)):
+            # head: hits where error < 10 mm; seed 1 loses one more hit on ape
+            head = [5.0 + shift, 50.0, None, 8.0 + (5.0 if seed and obj == "ape" else 0.0)]
+            out.append(_payload("SSPE-r", obj, "test_lmo", seed, head, [1.0, 2.0, 30.0, 3.0], VISIB))
+            out.append(_payload("SSPE-ours", obj, "test_lmo", seed, [1.0, 1.0, 1.0, 200.0], [1.0, 2.0, 30.0, 3.0],
+                                VISIB))
+    return out
+
+
+def test_load_study_reads_a_folder_and_names_the_command_when_absent(tmp_path, results):
+    with pytest.raises(FileNotFoundError, match="make results-b"):
+        V.load_study(tmp_path, "study_b")
+    folder = tmp_path / "study_a" / "cpu"
+    folder.mkdir(parents=True)
+    with pytest.raises(FileNotFoundError, match="make results-a"):
+        V.load_study(tmp_path, "study_a")
+    for i, r in enumerate(results):
+        write_results(folder / f"r{i}.json", r)
+    assert len(V.load_study(tmp_path, "study_a")) == len(results)
+
+
+def test_variant_recalls_match_a_recount(results):
+    rec = V.variant_recalls(results, "test_lmo", ["SSPE-r", "SSPE-ours"])
+    assert list(rec) == ["SSPE-r", "SSPE-ours", "PVNet"]
+    # SSPE-r errors (mm, hit below 10): ape seed 0 (5, 50, -, 8) 2/4, can (25, 50, -, 8) 1/4: mean
+    # 37.5 %; seed 1: ape (5, 50, -, 13) 1/4, can 1/4: 25 %
+    assert rec["SSPE-r"] == {0: pytest.approx(37.5), 1: pytest.approx(25.0)}
+    assert rec["SSPE-ours"] == {0: pytest.approx(75.0), 1: pytest.approx(75.0)}
+    assert rec["PVNet"] == {0: pytest.approx(75.0), 1: pytest.approx(75.0)}
+    only_can = V.variant_recalls(results, "test_lmo", ["SSPE-r"], objects=["can"])
+    assert only_can["SSPE-r"] == {0: 25.0, 1: 25.0}
+    with pytest.raises(ValueError, match="split"):
+        V.variant_recalls(results, "test_lm", ["SSPE-r"])
+    with pytest.raises(ValueError, match="list of result payloads"):
+        V.variant_recalls("folder", "test_lmo", ["SSPE-r"])
+
+
+def test_error_curves_pool_and_sort_with_failures_infinite(results):
+    curves = V.error_curves(results, "test_lmo", ["SSPE-r", "SSPE-ours"])
+    assert set(curves) == {"SSPE-r", "SSPE-ours", "PVNet"}
+    loop = sorted(np.inf if e is None else e / DIAMETER
+                  for r in results if r["variant"] == "SSPE-r"
+                  for e in (x["add_error_mm"] for x in r["methods"]["SSPE-r"]["per_image"]))
+    np.testing.assert_array_equal(curves["SSPE-r"], loop)
+    assert len(curves["PVNet"]) == 16  # voting from the first variant's files only
+    ax = V.plot_error_cdf(curves)
+    assert ax.get_xscale() == "log" and len(ax.get_lines()) == 4  # three curves and the threshold
+    with pytest.raises(ValueError, match="non-empty"):
+        V.plot_error_cdf({"x": np.array([])})
+
+
+def test_recall_vs_visibility_matches_a_loop(results):
+    binned = V.recall_vs_visibility(results, "test_lmo", ["SSPE-r"], bins=(0, 0.5, 1.0))
+    hits, counts = np.zeros(2), np.zeros(2)
+    for r in results:
+        if r["variant"] != "SSPE-r":
+            continue
+        for x in r["methods"]["SSPE-r"]["per_image"]:
+            b = 0 if x["visib_fract"] < 0.5 else 1
+            counts[b] += 1
+            hits[b] += x["valid"] and x["add_error_mm"] < 10.0
+    np.testing.assert_allclose(binned["SSPE-r"], 100 * hits / counts)
+    np.testing.assert_array_equal(binned["count"], counts)
+    ax = V.plot_recall_vs_visibility(binned)
+    assert ax.get_ylim() == (0.0, 100.0)
+    with pytest.raises(ValueError, match="increasing"):
+        V.recall_vs_visibility(results, "test_lmo", ["SSPE-r"], bins=(0.5, 0.2))
+    with pytest.raises(ValueError, match="recall_vs_visibility"):
+        V.plot_recall_vs_visibility({"SSPE-r": [1.0]})
+
+
+def test_plot_variant_recalls_and_tables(results):
+    rec = V.variant_recalls(results, "test_lmo", ["SSPE-r", "SSPE-ours"])
+    ax = V.plot_variant_recalls(rec, paper={"SSPE-r": 57.6, "SSPE-ours": 59.6}, title="t")
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["SSPE-r", "SSPE-ours", "PVNet"]
+    with pytest.raises(ValueError, match="at least one"):
+        V.plot_variant_recalls({})
+    table = V.provenance_table({"A": results})
+    assert isinstance(table, Table) and table.rows[0][1] == len(results) and "2 CPUs" not in table.rows[0][0]
+    assert table.rows[0][4] == "0, 1"
+    with pytest.raises(ValueError, match="no results"):
+        V.provenance_table({"A": []})
+    e2e = V.end_to_end_table(results)
+    assert len(e2e.rows) == len(results) and e2e.rows[0][-1] == pytest.approx(2.0)
+    row = next(r for r in e2e.rows if r[0] == "ape" and r[1] == "SSPE-r" and r[3] == 0)
+    assert row[4] == 50.0 and row[5] == 75.0
