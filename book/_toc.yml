@@ -7,6 +7,7 @@ chapters:
   - file: 04_local_constraint
   - file: 05_global_constraint
   - file: 06_training
+  - file: 07_results
   - file: 09_speed
   - file: 10_real_data
   - file: paper_vs_code

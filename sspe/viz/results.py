@@ -168,7 +168,8 @@ def error_curves(results, split: str, variants: Sequence[str], voting: bool = Tr
                                                        else x["add_error_mm"] / d for x in m["per_image"]]
     if not out:
         raise ValueError(f"no results of {list(variants)} on split {split!r}")
-    return {k: np.sort(np.asarray(v, dtype=float)) for k, v in out.items()}
+    order = [v for v in variants if v in out] + [k for k in out if k not in variants]
+    return {k: np.sort(np.asarray(out[k], dtype=float)) for k in order}
 
 
 def plot_error_cdf(curves: Mapping[str, np.ndarray], threshold: float = 0.1, ax: Axes | None = None,
