@@ -483,6 +483,12 @@ def verdict(est: Estimate | None) -> str:
     return "inconclusive"
 
 
+def _level(a: Mapping, b: Mapping) -> float:
+    """Mean of ``a``'s values over the (object, seed) pairs it shares with ``b``."""
+    values = [a[o][s] for o in sorted(set(a) & set(b)) for s in sorted(set(a[o]) & set(b[o]))]
+    return sum(values) / len(values)
+
+
 def _paired(a: Mapping, b: Mapping) -> list[float]:
     return [a[o][s] - b[o][s] for o in sorted(set(a) & set(b)) for s in sorted(set(a[o]) & set(b[o]))]
 
@@ -522,22 +528,25 @@ def claims(results) -> Table:
             if diffs:
                 found = True
                 est = Estimate.of(diffs)
-                rows.append([name, f"{better} − {worse}", "/".join(setting), paper_effect, est, est.n,
+                levels = f"{_level(cols[a], cols[b]):.1f} / {_level(cols[b], cols[a]):.1f}"
+                rows.append([name, f"{better} − {worse}", "/".join(setting), paper_effect, est, est.n, levels,
                              verdict(est)])
         if not found:
-            rows.append([name, f"{better} − {worse}", part, paper_effect, None, 0, "no data"])
+            rows.append([name, f"{better} − {worse}", part, paper_effect, None, 0, "–", "no data"])
     sil = _silhouettes(res)
     for setting, diffs in sorted(sil.items()):
         est = Estimate.of(diffs, digits=3)
-        rows.append([_CLUSTER, _SIL, "/".join(setting), "t-SNE (qualitative)", est, est.n, verdict(est)])
+        rows.append([_CLUSTER, _SIL, "/".join(setting), "t-SNE (qualitative)", est, est.n, "–", verdict(est)])
     if not sil:
-        rows.append([_CLUSTER, _SIL, "-", "t-SNE (qualitative)", None, 0, "no data"])
+        rows.append([_CLUSTER, _SIL, "-", "t-SNE (qualitative)", None, 0, "–", "no data"])
     rows.append(["SSPE-ours improves on the previous best (DPVR) on Occlusion LINEMOD",
                  "100 (SSPE-ours / DPVR − 1), %", "-",
-                 float(PAPER["claims"]["lmo_gain_over_previous_best_percent"]), None, 0, "no data"])
+                 float(PAPER["claims"]["lmo_gain_over_previous_best_percent"]), None, 0, "–", "no data"])
     notes = ["Effect: mean paired difference over objects x seeds (recall points; silhouette units for "
              "clustering), ± sample std, [95 % t-interval]. 'reproduced' needs the interval above 0.",
+             "Levels: the mean recall of each side over the same pairs (better / worse); where both are "
+             "near 0 the comparison says little.",
              "Our PVNet is voting + PnP on the same network's vectors, not PVNet's published model.",
              "DPVR is not part of this companion, so its claim has no data."]
     return Table("Claims of the paper", ["claim", "comparison", "setting", "paper effect", "our effect",
-                                        "pairs", "verdict"], rows, notes, show_ci=True)
+                                        "pairs", "levels (%)", "verdict"], rows, notes, show_ci=True)

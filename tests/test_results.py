@@ -292,6 +292,9 @@ def test_claims_verdicts():
     diffs = [val["SSPE-ours", o, s] - val["SSPE-lc", o, s] for o in OBJS for s in SEEDS]
     assert triplet["our effect"].mean == pytest.approx(np.mean(diffs))
     assert triplet["our effect"].std == pytest.approx(np.std(diffs, ddof=1))
+    ours_mean = np.mean([val["SSPE-ours", o, s] for o in OBJS for s in SEEDS])
+    lc_mean = np.mean([val["SSPE-lc", o, s] for o in OBJS for s in SEEDS])
+    assert triplet["levels (%)"] == f"{ours_mean:.1f} / {lc_mean:.1f}"
     assert rows["stronger masking helps"]["verdict"] == "inconclusive"
     assert rows["stronger masking helps"]["paper effect"] == 5.8
     assert rows["ours beats SSPE-r on LINEMOD"]["verdict"] == "no data"
