@@ -59,6 +59,18 @@ def _rotation(R: Any, name: str) -> np.ndarray:
     return r
 
 
+def _estimate_and_truth(est: Any, gt: Any, parse, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(parse(est), parse(gt))``, or None when the estimate is not finite (an infinite error).
+
+    Raises:
+        ValueError: a wrong shape (from ``parse``) or a non-finite ground truth ``<name>_gt``.
+    """
+    e, g = parse(est, f"{name}_est"), parse(gt, f"{name}_gt")
+    if not np.isfinite(g).all():
+        raise ValueError(f"expected a finite {name}_gt, got non-finite entries")
+    return (e, g) if np.isfinite(e).all() else None
+
+
 def _translation(t: Any, name: str) -> np.ndarray:
     v = _array(t, name)
     if v.shape not in ((3,), (3, 1), (1, 3)):
@@ -183,12 +195,10 @@ def rotation_error_deg(R_est: Any, R_gt: Any) -> float:
     Raises:
         ValueError: on wrong shapes or a non-finite ``R_gt``.
     """
-    R_e = _rotation(R_est, "R_est")
-    R_g = _rotation(R_gt, "R_gt")
-    if not np.isfinite(R_g).all():
-        raise ValueError("expected a finite R_gt, got non-finite entries")
-    if not np.isfinite(R_e).all():
+    pair = _estimate_and_truth(R_est, R_gt, _rotation, "R")
+    if pair is None:
         return float("inf")
+    R_e, R_g = pair
     cos = np.clip((np.trace(R_e.T @ R_g) - 1.0) / 2.0, -1.0, 1.0)
     return float(np.degrees(np.arccos(cos)))
 
@@ -203,13 +213,10 @@ def translation_error(t_est: Any, t_gt: Any) -> float:
     Raises:
         ValueError: on wrong shapes or a non-finite ``t_gt``.
     """
-    t_e = _translation(t_est, "t_est")
-    t_g = _translation(t_gt, "t_gt")
-    if not np.isfinite(t_g).all():
-        raise ValueError("expected a finite t_gt, got non-finite entries")
-    if not np.isfinite(t_e).all():
+    pair = _estimate_and_truth(t_est, t_gt, _translation, "t")
+    if pair is None:
         return float("inf")
-    return float(np.linalg.norm(t_e - t_g))
+    return float(np.linalg.norm(pair[0] - pair[1]))
 
 
 # --------------------------------------------------------------------------- correctness and recall
