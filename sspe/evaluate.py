@@ -116,7 +116,7 @@ def _network_input(view: dict, device: torch.device) -> torch.Tensor:
 @torch.inference_mode()
 def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.ndarray, device: torch.device,
             head_generator: torch.Generator | None = None, vote_generator: torch.Generator | None = None,
-            oracle_mask: np.ndarray | None = None) -> dict:
+            oracle_mask: np.ndarray | None = None, keep_field: bool = False) -> dict:
     """Poses of one image by the head and by voting + PnP, from test-time information only.
 
     Args:
@@ -124,7 +124,11 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         cfg: its config (input policy ``train.crop``, ``train.input_size``, ``train.crop_margin``).
         image: (H, W, 3) uint8 RGB; K: (3, 3) its camera matrix.
         kpts_3d: (n, 3) mm, the keypoints the network was trained on (for PnP).
-        oracle_mask: (H, W) bool ground-truth mask, used only with ``model.sample_test = "gt"``.
+        oracle_mask: (H, W) bool ground-truth mask, used only with ``model.sample_test = "gt"``
+            (otherwise only carried into ``field["mask_gt"]``).
+        keep_field: also return ``field``: the network's input view and output, ``image`` (h, w, 3)
+            uint8, ``K`` (3, 3) of the view, ``mask_pred`` (h, w) bool, ``vectors`` (n, 2, h, w)
+            float32 and ``mask_gt`` (h, w) bool (``oracle_mask`` in the view; all False without it).
 
     Returns:
         dict with ``methods``: ``{"head": (R, t, valid), "voting": (R, t, valid)}`` (``head`` only
@@ -166,8 +170,12 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     empty = not bool(mask.any())
     _sync(device)
     times["network"] += time.perf_counter() - tic
+    field = None
+    if keep_field:
+        field = {"image": view["image"], "K": view["K"], "mask_pred": mask[0].cpu().numpy(),
+                 "vectors": out["vectors"][0].float().cpu().numpy(), "mask_gt": np.asarray(view["mask"], bool)}
     if empty:
-        return {"methods": failed, "times": times}
+        return {"methods": failed, "times": times} | ({"field": field} if keep_field else {})
     methods = {}
     if model.head is not None:
         tic = time.perf_counter()
@@ -186,6 +194,8 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     result = {"methods": methods, "times": times}
     if model.head is not None:
         result["features"] = features
+    if keep_field:
+        result["field"] = field
     return result
 
 

@@ -44,7 +44,7 @@ from sspe.experiments import study_c
 from sspe.results import write_results
 
 __all__ = ["STUDY", "run_dir", "result_path", "train_model", "run_model", "feature_source", "features",
-           "jobs", "run"]
+           "field_path", "field_sample", "jobs", "run"]
 
 STUDY = "study_b"
 
@@ -227,6 +227,49 @@ def features(ctx: StudyContext, seed: int) -> list[str]:
     return files
 
 
+def field_path(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
+    return ctx.study_dir(STUDY) / obj / f"field_{variant}_seed{seed}.npz"
+
+
+def field_sample(ctx: StudyContext, obj: str, variant: str, seed: int) -> list[str]:
+    """Store one test view with the trained network's field beside a simulated one (Study A's
+    simulator on the same view's true mask and keypoints), for the book's side-by-side figure.
+
+    The view is the most visible of the first ``scale.feature_images`` instances of
+    ``scale.feature_split``; the file holds ``image`` (h, w, 3) uint8, ``K`` (3, 3), ``mask_pred``,
+    ``mask_gt`` (h, w) bool, ``kpts_2d`` (n, 2) px, ``predicted`` and ``simulated`` (n, 2, h, w)
+    float16 fields, ``ids`` (scene, image, gt) and the strings ``variant``, ``object``, ``split``.
+    """
+    path = field_path(ctx, obj, variant, seed)
+    folder = run_dir(ctx, obj, variant, seed)
+    if path.is_file() or not _finished(folder):
+        return []
+    from sspe.geometry import project_points
+    from sspe.simulate import simulate_field
+
+    split = ctx.scale.feature_split
+    device = torch.device("cpu")
+    model, cfg, ckpt = load_model(folder / "last.pt", device)
+    ds = BopDataset(ctx.data, split, obj_id=int(ckpt["obj_id"]))
+    first = range(min(len(ds), ctx.scale.feature_images))
+    index = max(first, key=lambda i: (ds.samples[i].visib_fract, -i))
+    s = ds[index]
+    kpts = ckpt["kpts_3d"].double().numpy()
+    gen, vote = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        pred = predict(model, cfg, s["image"], s["K"], kpts, device, gen, vote, oracle_mask=s["mask"],
+                       keep_field=True)
+    f = pred["field"]
+    kpts_2d = np.asarray(project_points(kpts, f["K"], s["R"], s["t"]), dtype=np.float64)  # (n, 2) px in the view
+    simulated = simulate_field(f["mask_gt"], kpts_2d, np.random.default_rng([int(seed), 11]), ctx.scale.simulator)
+    study_c._save_npz(path, image=f["image"], K=f["K"], mask_pred=f["mask_pred"], mask_gt=f["mask_gt"],
+                      kpts_2d=kpts_2d, predicted=f["vectors"].astype(np.float16),
+                      simulated=simulated.astype(np.float16),
+                      ids=np.array([s["scene_id"], s["im_id"], s["gt_id"]]), variant=np.array(variant),
+                      object=np.array(obj), split=np.array(split))
+    return [str(path)]
+
+
 def jobs(ctx: StudyContext, objects=None, variants=None, seeds=None) -> list:
     """One job per (object, variant, seed), seeds outermost."""
     return [(run_model, (ctx, obj, v, int(seed)))
@@ -242,6 +285,9 @@ def run(ctx: StudyContext, workers: int = 1, objects=None, variants=None, seeds=
                      desc="Study B (object x variant x seed)")
     for seed in (ctx.scale.b_seeds if seeds is None else seeds):
         files += features(ctx, int(seed))
+        for variant in ("SSPE-ours",) if "SSPE-ours" in ctx.scale.b_variants else ():
+            if ctx.scale.feature_object in ctx.scale.b_objects:
+                files += field_sample(ctx, ctx.scale.feature_object, variant, int(seed))
     if ctx.progress:
         print(f"Study B: {len(files)} files written in {time.perf_counter() - start:.1f} s "
               f"under {ctx.study_dir(STUDY)}")

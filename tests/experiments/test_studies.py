@@ -74,6 +74,12 @@ def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(q
         head, vote = (r["methods"][k]["per_image"] for k in (r["variant"], "PVNet"))
         assert [(x["scene_id"], x["im_id"]) for x in head] == [(x["scene_id"], x["im_id"]) for x in vote]
         assert len(head) == 2
+    field = np.load(out / "study_b" / "quick" / "holepuncher" / "field_SSPE-ours_seed0.npz")
+    h, w = field["image"].shape[:2]
+    assert field["predicted"].shape == field["simulated"].shape == (9, 2, h, w) and field["mask_gt"].any()
+    norms = np.linalg.norm(field["simulated"].astype(np.float32), axis=1)[:, field["mask_gt"]]
+    np.testing.assert_allclose(norms, 1.0, atol=2e-3)  # unit vectors on the true mask of the view
+    assert not field["simulated"][:, :, ~field["mask_gt"]].any()
     runs = sorted(p.parent.name for p in (work / "study_b" / "quick").rglob("run.json"))
     assert len(runs) == 2 and runs[0].startswith("SSPE-ours_seed0_") and runs[1].startswith("SSPE-r_seed0_")
 
