@@ -52,7 +52,8 @@ class StudyScale:
         feature_object, feature_split, feature_images, feature_per_keypoint, knn_k: Study C.
         d_objects, d_seeds: Study D's grid.
         b_objects, b_variants, b_seeds: Study B's grid (end to end, trained at ``preset``);
-        b_max_test_images: its evaluation's ``max_images``; b_threads: torch threads per training.
+        b_max_test_images: its evaluation's ``max_images``; b_threads: torch threads per training;
+        b_overrides: :func:`sspe.config.make_config` overrides of its trainings (on top of ``preset``).
     """
 
     name: str
@@ -78,6 +79,7 @@ class StudyScale:
     b_seeds: tuple = (0,)
     b_max_test_images: int | None = None
     b_threads: int = 1
+    b_overrides: dict = field(default_factory=dict)
 
     def config_overrides(self, seed: int) -> dict:
         """:func:`sspe.config.make_config` overrides that record this scale in each config."""
@@ -96,6 +98,12 @@ SCALES: dict[str, StudyScale] = {
                         feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,),
                         b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2),
     "cpu": StudyScale("cpu", "cpu"),
+    # Study B on one GPU in about 10 minutes (3 workers sharing it): the cpu preset's 128 x 128
+    # object windows at the paper's width and batch, 4x the steps. Sized from the cpu preset's
+    # cost, not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.
+    "gpu": StudyScale("gpu", "cpu", b_threads=4,
+                      b_overrides={"model.base_channels": 64, "train.batch_size": 32, "train.max_steps": 6000,
+                                   "train.num_workers": 4}),
 }
 
 

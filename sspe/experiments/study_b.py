@@ -52,7 +52,7 @@ STUDY = "study_b"
 def _config(ctx: StudyContext, variant: str, seed: int):
     from sspe.config import make_config
 
-    return make_config(variant, ctx.scale.preset, **{"train.seed": int(seed)})
+    return make_config(variant, ctx.scale.preset, **{**ctx.scale.b_overrides, "train.seed": int(seed)})
 
 
 def run_dir(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
@@ -102,6 +102,8 @@ def train_model(ctx: StudyContext, obj: str, variant: str, seed: int, position: 
     cmd = [sys.executable, "-m", "sspe.train", "--preset", ctx.scale.preset, "--variant", variant,
            "--object", obj, "--data", str(ctx.data), "--out", str(folder), "--resume", "--seed", str(seed),
            "--threads", str(ctx.scale.b_threads)]
+    for key, value in ctx.scale.b_overrides.items():
+        cmd += ["--set", f"{key}={json.dumps(value)}"]
     total = _config(ctx, variant, seed).train.max_steps
     bar = None
     if ctx.progress:

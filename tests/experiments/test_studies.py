@@ -194,3 +194,21 @@ def test_cli_bad_inputs(tmp_path):
         main(["a", "--data", str(tmp_path), "--quick", "--scale", "cpu"])
     with pytest.raises(SystemExit):
         main(["e", "--data", str(tmp_path)])  # not a study
+
+
+@pytest.mark.parametrize("name", ["quick", "cpu", "gpu"])
+def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
+    from sspe.experiments.common import StudyContext
+    from sspe.experiments.scales import study_scale
+    from sspe.experiments.study_b import _config, run_dir
+
+    scale = study_scale(name)
+    ctx = StudyContext(data=tmp_path, out=tmp_path, work=tmp_path, scale=scale, command="test")
+    for variant in scale.b_variants:
+        cfg = _config(ctx, variant, 0)
+        assert cfg.variant == variant and cfg.preset == scale.preset and cfg.train.seed == 0
+        for key, value in scale.b_overrides.items():
+            section, field = key.split(".")
+            assert getattr(getattr(cfg, section), field) == value
+    dirs = {run_dir(ctx, o, v, s) for o in scale.b_objects for v in scale.b_variants for s in (0, 1)}
+    assert len(dirs) == 2 * len(scale.b_objects) * len(scale.b_variants)  # one folder per model
