@@ -8,6 +8,7 @@ chapters:
   - file: 05_global_constraint
   - file: 06_training
   - file: 07_results
+  - file: 08_feature_space
   - file: 09_speed
   - file: 10_real_data
   - file: paper_vs_code
