@@ -41,10 +41,10 @@ from sspe.evaluate import evaluate, load_model, predict
 from sspe.experiments.common import StudyContext, digest, result_is_valid
 from sspe.experiments.runner import run_jobs
 from sspe.experiments import study_c
-from sspe.results import write_results
+from sspe.results import SCHEMA, write_results
 
 __all__ = ["STUDY", "run_dir", "result_path", "train_model", "run_model", "feature_source", "features",
-           "field_path", "field_sample", "jobs", "run"]
+           "field_path", "field_sample", "curve_path", "training_curve", "jobs", "run"]
 
 STUDY = "study_b"
 
@@ -272,6 +272,40 @@ def field_sample(ctx: StudyContext, obj: str, variant: str, seed: int) -> list[s
     return [str(path)]
 
 
+CURVE_EVERY = 10  # steps per point of the stored training curves
+
+
+def curve_path(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
+    return ctx.study_dir(STUDY) / obj / f"training_{variant}_seed{seed}.json"
+
+
+def training_curve(ctx: StudyContext, obj: str, variant: str, seed: int) -> list[str]:
+    """Store a finished run's loss curves (``log.jsonl``, every term averaged over
+    :data:`CURVE_EVERY` steps) as a :mod:`sspe.results` study file (``study`` =
+    ``"training_curve"``, ``payload`` = {"every", "step", "lr", each logged term}), so the book can
+    show how far the networks got without the run folders."""
+    path = curve_path(ctx, obj, variant, seed)
+    folder = run_dir(ctx, obj, variant, seed)
+    if path.is_file() or not _finished(folder):
+        return []
+    from sspe.viz.training import read_log
+
+    log = read_log(folder / "log.jsonl")
+    starts = np.arange(0, len(log["step"]), CURVE_EVERY)  # bins of CURVE_EVERY steps, the last one shorter
+    counts = np.diff(np.append(starts, len(log["step"])))
+    keys = [k for k in ("lr", "total", "seg", "vector", "pose", "triplet") if k in log]
+    payload = {"every": CURVE_EVERY, "step": log["step"][starts + counts - 1].astype(int).tolist()}
+    payload |= {k: (np.add.reduceat(log[k], starts) / counts).round(6).tolist() for k in keys}
+    info = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+    write_results(path, {
+        "schema": SCHEMA, "kind": "study", "study": "training_curve", "variant": variant, "object": obj,
+        "obj_id": int(info["obj_id"]), "dataset": _dataset(ctx), "split": info.get("split", "train"),
+        "seed": int(seed), "config": json.loads((folder / "config.json").read_text(encoding="utf-8")),
+        "payload": payload, "experiment": {"study": STUDY, "scale": ctx.scale.name, "training": _train_summary(folder)},
+        "provenance": {**info["provenance"], "wall_time_s": float(info["provenance"].get("wall_time_s") or 0.0)}})
+    return [str(path)]
+
+
 def jobs(ctx: StudyContext, objects=None, variants=None, seeds=None) -> list:
     """One job per (object, variant, seed), seeds outermost."""
     return [(run_model, (ctx, obj, v, int(seed)))
@@ -286,6 +320,9 @@ def run(ctx: StudyContext, workers: int = 1, objects=None, variants=None, seeds=
     files = run_jobs(jobs(ctx, objects, variants, seeds), workers, ctx.progress,
                      desc="Study B (object x variant x seed)")
     for seed in (ctx.scale.b_seeds if seeds is None else seeds):
+        for obj in (ctx.scale.b_objects if objects is None else objects):
+            for variant in (ctx.scale.b_variants if variants is None else variants):
+                files += training_curve(ctx, obj, variant, int(seed))
         files += features(ctx, int(seed))
         for variant in ("SSPE-ours",) if "SSPE-ours" in ctx.scale.b_variants else ():
             if ctx.scale.feature_object in ctx.scale.b_objects:

@@ -11,7 +11,8 @@ The tables in the paper's layout are :func:`sspe.results.table1`, :func:`~sspe.r
   units of the diameter (the recall is this curve read at 0.1);
 * :func:`recall_vs_visibility` / :func:`plot_recall_vs_visibility`: recall against the visible
   fraction of the object (why the occluded set is harder);
-* :func:`end_to_end_table`: Study B's models, head against voting + PnP on the same vectors.
+* :func:`end_to_end_table`: Study B's models, head against voting + PnP on the same vectors;
+  :func:`plot_training_curves`: their stored loss curves.
 
 Every function takes result payloads (:func:`sspe.results.load_results_dir`) of evaluation files;
 the learned head of a file is its method named like its variant, voting + PnP is ``"PVNet"``.
@@ -32,7 +33,7 @@ from sspe.results import Table, load_results_dir
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
-           "end_to_end_table"]
+           "plot_training_curves", "end_to_end_table"]
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
@@ -259,6 +260,36 @@ def plot_recall_vs_visibility(binned: Mapping, ax: Axes | None = None, title: st
     if title:
         ax.set_title(title, fontsize=10)
     return ax
+
+
+def plot_training_curves(curves: Sequence[Mapping], terms: Sequence[str] = ("seg", "vector", "pose"),
+                         figsize: tuple | None = None):
+    """Study B's stored loss curves (``study == "training_curve"`` files), one panel per term, one
+    line per model (log scale).
+
+    Returns:
+        The matplotlib Figure.
+    """
+    curves = [c for c in curves if isinstance(c, Mapping) and c.get("study") == "training_curve"]
+    if not curves:
+        raise ValueError("expected at least one training-curve result (study 'training_curve')")
+    if not terms:
+        raise ValueError("expected at least one loss term")
+    fig, axes = plt.subplots(1, len(terms), figsize=figsize or (4.2 * len(terms), 3.4), squeeze=False)
+    for ax, term in zip(axes[0], terms):
+        for i, c in enumerate(sorted(curves, key=lambda c: (c["object"], c["variant"]))):
+            if term in c["payload"]:
+                ax.plot(c["payload"]["step"], c["payload"][term], color=f"C{i}", lw=1.2,
+                        label=f"{c['variant']} {c['object']}")
+        ax.set_yscale("log")
+        ax.set_title({"seg": "segmentation (CE)", "vector": "vectors (L1)", "pose": "pose (m)",
+                      "triplet": "triplet", "total": "total"}.get(term, term), fontsize=10)
+        ax.set_xlabel("optimiser step")
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].set_ylabel(f"loss (mean of {curves[0]['payload'].get('every', 1)} steps)")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def end_to_end_table(results) -> Table:

@@ -60,7 +60,7 @@ def test_quick_run_writes_valid_results(quick):
 
 def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(quick):
     _, out, work, _ = quick
-    b = sorted((out / "study_b" / "quick" / "holepuncher").glob("*.json"))
+    b = sorted((out / "study_b" / "quick" / "holepuncher").glob("SSPE-*.json"))
     assert [p.name for p in b] == sorted(f"{v}_{s}_seed0.json" for v in ("SSPE-r", "SSPE-ours")
                                          for s in ("test_lm", "test_lmo"))
     for path in b:
@@ -74,6 +74,12 @@ def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(q
         head, vote = (r["methods"][k]["per_image"] for k in (r["variant"], "PVNet"))
         assert [(x["scene_id"], x["im_id"]) for x in head] == [(x["scene_id"], x["im_id"]) for x in vote]
         assert len(head) == 2
+    curve = load_results(out / "study_b" / "quick" / "holepuncher" / "training_SSPE-r_seed0.json")
+    assert curve["study"] == "training_curve" and curve["payload"]["every"] == 10
+    (run,) = [d for d in (work / "study_b" / "quick" / "holepuncher").iterdir() if d.name.startswith("SSPE-r_")]
+    logged = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert curve["payload"]["step"] == [logged[-1]["step"]]  # 4 steps: one (short) bin
+    assert curve["payload"]["vector"] == [pytest.approx(np.mean([r["vector"] for r in logged]), abs=1e-6)]
     field = np.load(out / "study_b" / "quick" / "holepuncher" / "field_SSPE-ours_seed0.npz")
     h, w = field["image"].shape[:2]
     assert field["predicted"].shape == field["simulated"].shape == (9, 2, h, w) and field["mask_gt"].any()

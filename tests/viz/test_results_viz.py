@@ -135,3 +135,13 @@ def test_plot_variant_recalls_and_tables(results):
     assert len(e2e.rows) == len(results) and e2e.rows[0][-1] == pytest.approx(2.0)
     row = next(r for r in e2e.rows if r[0] == "ape" and r[1] == "SSPE-r" and r[3] == 0)
     assert row[4] == 50.0 and row[5] == 75.0
+
+
+def test_plot_training_curves_draws_one_line_per_model_and_term():
+    curves = [{"study": "training_curve", "object": o, "variant": v,
+               "payload": {"every": 10, "step": [9, 19], "seg": [0.5, 0.1], "vector": [0.6, 0.4]}}
+              for o in ("ape", "can") for v in ("SSPE-r", "SSPE-ours")]
+    fig = V.plot_training_curves(curves + [{"study": "other"}], terms=("seg", "vector"))
+    assert len(fig.axes) == 2 and all(len(ax.get_lines()) == 4 for ax in fig.axes)
+    with pytest.raises(ValueError, match="training-curve"):
+        V.plot_training_curves([{"study": "other"}])
