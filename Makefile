@@ -11,13 +11,13 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book data system clean-book help results results-a results-b results-c results-d bench
+.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-a-long bench
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
-	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d: one study)"
+	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -a-long: one study)"
 
 $(STAMP): environment.txt pyproject.toml
 	bash scripts/setup_system.sh
@@ -45,9 +45,14 @@ book: $(STAMP) data
 RESULTS_FLAGS := $(if $(filter 1,$(SSPE_QUICK)),--quick,)
 results: $(STAMP) data
 	$(PY) -m sspe.experiments all --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
+	$(if $(RESULTS_FLAGS),,$(MAKE) results-a-long)
 
 results-a results-b results-c results-d: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
+
+# Study A with 4x the head-training budget on 2 objects x 2 seeds (sspe.experiments.scales "cpu-long").
+results-a-long: $(STAMP) data
+	$(PY) -m sspe.experiments a --scale cpu-long --data $(SYNTH_DIR) --out book/results --workers 2
 
 # The model benchmark read by the speed chapter (run it on a quiet machine).
 bench: $(STAMP)

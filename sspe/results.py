@@ -331,8 +331,17 @@ def is_occluded(dataset: str, split: str) -> bool:
     return dataset.lower() == "lmo" or "lmo" in split.lower() or "occlu" in split.lower()
 
 
+def preset_label(r: Mapping) -> str:
+    """The scale part of a result's setting: its config's ``preset``, followed by the study scale's
+    ``experiment.label`` in brackets when the file has one (a study run at a non-default size, e.g.
+    ``"cpu [8000 steps]"``), so that results of two sizes form two settings."""
+    label = r.get("experiment", {}).get("label") if isinstance(r.get("experiment"), Mapping) else None
+    preset = str(r["config"].get("preset", "?"))
+    return f"{preset} [{label}]" if label else preset
+
+
 def _setting(r: Mapping) -> tuple[str, str, str]:
-    return r["dataset"], r["split"], str(r["config"].get("preset", "?"))
+    return r["dataset"], r["split"], preset_label(r)
 
 
 def _values(results: list[dict], part: str | None) -> dict:
@@ -500,7 +509,7 @@ def _silhouettes(results: list[dict]) -> dict:
         if r["kind"] == "study" and r["study"] == "feature_clustering":
             sil = r["payload"].get("silhouette", {})
             if isinstance(sil, dict) and {"SSPE-ours", "SSPE-r"} <= set(sil):
-                setting = (r.get("dataset", "?"), r.get("split", "?"), str(r["config"].get("preset", "?")))
+                setting = (r.get("dataset", "?"), r.get("split", "?"), preset_label(r))
                 out[setting].append(float(sil["SSPE-ours"]) - float(sil["SSPE-r"]))
     return out
 

@@ -335,3 +335,15 @@ def test_duplicate_results_rejected():
     r = evaluation("SSPE-lc", "can", 0, {"SSPE-lc": 60.0})
     with pytest.raises(ValueError, match="two results for synthetic-cpu/test_lmo/cpu SSPE-lc/SSPE-lc can seed 0"):
         res.table2([r, copy.deepcopy(r)])
+
+
+def test_a_labelled_study_size_is_its_own_setting():
+    base = ablation_results({"SSPE-m": 5.0, "SSPE-r": 5.0, "SSPE-rp": 5.5, "SSPE-lc": 7.0, "SSPE-ours": 4.0})
+    longer = copy.deepcopy(base)
+    for r in longer:
+        r["experiment"] = {"label": "8000 steps"}
+    assert res.preset_label(base[0]) == base[0]["config"]["preset"]
+    assert res.preset_label(longer[0]) == f"{base[0]['config']['preset']} [8000 steps]"
+    t = res.table2(base + longer)  # same objects and seeds: two settings, no clash
+    ours = [c for c in t.columns if "(ours" in c]
+    assert len(ours) == 10 and sum("[8000 steps]" in c for c in ours) == 5

@@ -54,6 +54,8 @@ class StudyScale:
         b_objects, b_variants, b_seeds: Study B's grid (end to end, trained at ``preset``);
         b_max_test_images: its evaluation's ``max_images``; b_threads: torch threads per training;
         b_overrides: :func:`sspe.config.make_config` overrides of its trainings (on top of ``preset``).
+        label: recorded as ``experiment.label`` in Study A's files when set, so that the tables keep
+            results of this size apart from the default's (:func:`sspe.results.preset_label`).
     """
 
     name: str
@@ -80,6 +82,7 @@ class StudyScale:
     b_max_test_images: int | None = None
     b_threads: int = 1
     b_overrides: dict = field(default_factory=dict)
+    label: str | None = None
 
     def config_overrides(self, seed: int) -> dict:
         """:func:`sspe.config.make_config` overrides that record this scale in each config."""
@@ -98,6 +101,10 @@ SCALES: dict[str, StudyScale] = {
                         feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,),
                         b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2),
     "cpu": StudyScale("cpu", "cpu"),
+    # Study A with 4x the head-training budget on 2 objects x 2 seeds (~40 min on 2 cores): does the
+    # ranking of the variants change when the heads are less far from converged?
+    "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0, 1), steps=8000,
+                           label="8000 steps"),
     # Study B on one GPU in about 10 minutes (3 workers sharing it): the cpu preset's 128 x 128
     # object windows at the paper's width and batch, 4x the steps. Sized from the cpu preset's
     # cost, not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.

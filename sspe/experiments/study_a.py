@@ -52,6 +52,8 @@ def evaluation_payload(ctx: StudyContext, study: str, variant: str, config, opti
                   "head_training": options.to_dict(), "training": stats, "train_split": ctx.train_split,
                   "train_scenes": ctx.train_scenes, "train_instances": len(data.train),
                   "test_instances": len(ctx.test_indices(data.tests[split])), **(extra or {})}
+    if ctx.scale.label:
+        experiment["label"] = ctx.scale.label
     return {"schema": SCHEMA, "kind": "evaluation", "variant": variant, "object": model.name,
             "obj_id": model.obj_id, "dataset": ctx.dataset, "split": split, "seed": int(seed),
             "config": config.to_dict(), "experiment": experiment, "methods": methods,

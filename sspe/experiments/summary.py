@@ -17,7 +17,8 @@ from collections import defaultdict
 
 import numpy as np
 
-from sspe.results import CLAIMS, Estimate, Table, is_occluded, load_results_dir, validate_results, verdict
+from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, validate_results,
+                          verdict)
 
 __all__ = ["median_error_pct", "error_table", "error_claims"]
 
@@ -45,7 +46,7 @@ def _values(results: list[dict], part: str) -> dict:
     for r in results:
         if is_occluded(r["dataset"], r["split"]) != (part == "occluded"):
             continue
-        setting = (r["dataset"], r["split"], str(r["config"].get("preset", "?")))
+        setting = (r["dataset"], r["split"], preset_label(r))
         for method, m in r["methods"].items():
             if method != r["variant"] and method != "PVNet":
                 continue

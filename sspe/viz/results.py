@@ -29,7 +29,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from sspe.results import Table, load_results_dir
+from sspe.results import Table, load_results_dir, preset_label
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
@@ -86,7 +86,7 @@ def provenance_table(studies: Mapping[str, Sequence[Mapping]]) -> Table:
         commands = sorted({p.get("command", "?") for p in prov})
         cpus = sorted({str(p.get("hardware", {}).get("cpu_count", "?")) for p in prov})
         rows.append([label, len(results), ", ".join(sorted({r.get("dataset", "?") for r in results})),
-                     ", ".join(sorted({str(r["config"].get("preset", "?")) for r in results})),
+                     ", ".join(sorted({preset_label(r) for r in results})),
                      ", ".join(str(s) for s in sorted({r["seed"] for r in results if "seed" in r})),
                      ", ".join(commits), f"{dates[0]} – {dates[-1]}" if dates else "?",
                      " | ".join(commands), f"{'/'.join(cpus)} CPUs"])
