@@ -37,7 +37,7 @@ __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls"
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
-                  "study_d": "make results-d"}
+                  "study_d": "make results-d", "study_a/cpu-long": "make results-a-long"}
 VOTING = "PVNet"
 
 
@@ -49,7 +49,7 @@ def load_study(root: str | os.PathLike, study: str, scale: str = "cpu") -> list[
             command that writes it).
     """
     folder = Path(root) / study / scale
-    hint = STUDY_COMMANDS.get(study, "python -m sspe.experiments")
+    hint = STUDY_COMMANDS.get(f"{study}/{scale}", STUDY_COMMANDS.get(study, "python -m sspe.experiments"))
     if not folder.is_dir():
         raise FileNotFoundError(f"no results folder {folder}; write it with `{hint}`")
     results = load_results_dir(folder, kind="evaluation")

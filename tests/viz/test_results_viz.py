@@ -61,6 +61,8 @@ def results():
 def test_load_study_reads_a_folder_and_names_the_command_when_absent(tmp_path, results):
     with pytest.raises(FileNotFoundError, match="make results-b"):
         V.load_study(tmp_path, "study_b")
+    with pytest.raises(FileNotFoundError, match="make results-a-long"):
+        V.load_study(tmp_path, "study_a", "cpu-long")
     folder = tmp_path / "study_a" / "cpu"
     folder.mkdir(parents=True)
     with pytest.raises(FileNotFoundError, match="make results-a"):
