@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--objects", help="comma-separated objects (default: the scale's)")
     parser.add_argument("--seeds", help="comma-separated seeds (default: the scale's)")
-    parser.add_argument("--variants", help="comma-separated variants for Study A (default: the five)")
+    parser.add_argument("--variants", help="comma-separated variants for Studies A and B (default: the scale's)")
     parser.add_argument("--train-split", default="train", help="split the heads train on (default train)")
     parser.add_argument("--train-scenes", choices=("single", "all"), default="single",
                         help="'single': the synthetic benchmark's single-object scenes (default)")
