@@ -50,7 +50,7 @@ results: $(STAMP) data
 results-a results-b results-c results-d: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 
-# Study A with 4x the head-training budget on 2 objects x 2 seeds (sspe.experiments.scales "cpu-long").
+# Study A with 4x the head-training budget on 2 objects x 1 seed (sspe.experiments.scales "cpu-long").
 results-a-long: $(STAMP) data
 	$(PY) -m sspe.experiments a --scale cpu-long --data $(SYNTH_DIR) --out book/results --workers 2
 

@@ -101,9 +101,9 @@ SCALES: dict[str, StudyScale] = {
                         feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,),
                         b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2),
     "cpu": StudyScale("cpu", "cpu"),
-    # Study A with 4x the head-training budget on 2 objects x 2 seeds (~40 min on 2 cores): does the
+    # Study A with 4x the head-training budget on 2 objects x 1 seed (~25 min on 2 cores): does the
     # ranking of the variants change when the heads are less far from converged?
-    "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0, 1), steps=8000,
+    "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0,), steps=8000,
                            label="8000 steps"),
     # Study B on one GPU in about 10 minutes (3 workers sharing it): the cpu preset's 128 x 128
     # object windows at the paper's width and batch, 4x the steps. Sized from the cpu preset's
