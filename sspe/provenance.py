@@ -129,6 +129,22 @@ def _to_json(obj: Any) -> Any:
     raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
 
 
+def read_json(path: str | os.PathLike, missing: str) -> Any:
+    """Parse the JSON file ``path``.
+
+    Raises:
+        FileNotFoundError: no such file; the message is ``missing`` (what the file is, and how to
+            write it). ValueError: not valid JSON, naming the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(missing)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+
+
 def atomic_write_json(path: str | os.PathLike, obj: Any, indent: int | None = 1) -> Path:
     """Write ``obj`` as JSON to ``path`` atomically (temp file in the same folder, fsync, replace).
 

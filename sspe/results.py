@@ -46,7 +46,7 @@ from typing import Any
 
 from scipy import stats
 
-from sspe.provenance import atomic_write_json
+from sspe.provenance import atomic_write_json, read_json
 
 SCHEMA = "sspe-results/1"
 KINDS = ("evaluation", "study")
@@ -213,13 +213,7 @@ def _plain(obj):
 
 def load_results(path: str | os.PathLike) -> dict:
     """Read and validate one results file; ValueError names the file and the bad key."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"results file {path} does not exist")
-    try:
-        payload = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from err
+    payload = read_json(path, f"results file {path} does not exist")
     return validate_results(payload, str(path))
 
 

@@ -136,3 +136,14 @@ def test_sha256_file_matches_hashlib_across_blocks(tmp_path):
     path = tmp_path / "blob.bin"
     path.write_bytes(data)
     assert sha256_file(path) == hashlib.sha256(data).hexdigest()
+
+
+def test_read_json_names_the_missing_file_and_bad_json(tmp_path):
+    path = tmp_path / "r.json"
+    with pytest.raises(FileNotFoundError, match="write it with make x"):
+        prov.read_json(path, "r.json is missing; write it with make x")
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="r.json: not valid JSON"):
+        prov.read_json(path, "missing")
+    path.write_text('{"a": [1, 2]}')
+    assert prov.read_json(path, "missing") == {"a": [1, 2]}

@@ -14,15 +14,14 @@ that file and draws it:
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
+from sspe.provenance import read_json
 from sspe.results import Table
 
 __all__ = ["BENCH_COMMAND", "load_bench", "voting_arrays", "head_seconds", "loglog_slope", "provenance_table",
@@ -40,13 +39,7 @@ def load_bench(path: str | os.PathLike) -> dict:
         FileNotFoundError: no such file (the message gives :data:`BENCH_COMMAND`).
         ValueError: not JSON, another benchmark, a missing key, or no voting rows.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"benchmark result {path} does not exist; write it with `{BENCH_COMMAND}`")
-    try:
-        result = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    result = read_json(path, f"benchmark result {path} does not exist; write it with `{BENCH_COMMAND}`")
     return _check(result, str(path))
 
 
