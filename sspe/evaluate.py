@@ -56,7 +56,7 @@ from sspe.results import SCHEMA, write_results
 from sspe.train import resolve_device
 from sspe.voting import voting_pnp
 
-__all__ = ["main", "build_parser", "load_model", "predict", "evaluate"]
+__all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset_of"]
 
 ADD_THRESHOLD = 0.1
 PROJ2D_THRESHOLD_PX = 5.0
@@ -89,7 +89,9 @@ def load_model(path: str | Path, device: torch.device) -> tuple[torch.nn.Module,
     return model.to(device).eval(), cfg, ckpt
 
 
-def _dataset_name(root: Path, given: str | None) -> str:
+def dataset_of(root: Path, given: str | None = None) -> str:
+    """The results' dataset label: ``given``, else ``synthetic-<preset>`` for a synthetic benchmark
+    (from its ``.complete``), else the folder's name."""
     if given:
         return given
     marker = root / ".complete"
@@ -282,7 +284,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
     prov["wall_time_s"] = round(time.time() - start, 3)
     return {
         "schema": SCHEMA, "kind": "evaluation", "variant": cfg.variant, "object": str(ckpt["object"]),
-        "obj_id": obj_id, "dataset": _dataset_name(Path(data), dataset_name), "split": split, "seed": cfg.train.seed,
+        "obj_id": obj_id, "dataset": dataset_of(Path(data), dataset_name), "split": split, "seed": cfg.train.seed,
         "config": cfg.to_dict(), "methods": methods, "provenance": prov,
         "evaluation": {"checkpoint": str(checkpoint), "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
                        "input_policy": cfg.train.crop, "input_size": list(cfg.train.input_size),

@@ -37,7 +37,8 @@ import numpy as np
 import torch
 
 from sspe.data.bop import BopDataset
-from sspe.evaluate import evaluate, load_model, predict
+from sspe.config import make_config
+from sspe.evaluate import dataset_of, evaluate, load_model, predict
 from sspe.experiments.common import StudyContext, digest, result_is_valid
 from sspe.experiments.runner import run_jobs
 from sspe.experiments import study_c
@@ -50,8 +51,6 @@ STUDY = "study_b"
 
 
 def _config(ctx: StudyContext, variant: str, seed: int):
-    from sspe.config import make_config
-
     return make_config(variant, ctx.scale.preset, **{**ctx.scale.b_overrides, "train.seed": int(seed)})
 
 
@@ -66,9 +65,7 @@ def result_path(ctx: StudyContext, variant: str, obj: str, split: str, seed: int
 
 
 def _dataset(ctx: StudyContext) -> str:
-    from sspe.evaluate import _dataset_name
-
-    return _dataset_name(Path(ctx.data), None)
+    return dataset_of(Path(ctx.data))
 
 
 def _finished(folder: Path) -> bool:
@@ -306,12 +303,18 @@ def training_curve(ctx: StudyContext, obj: str, variant: str, seed: int) -> list
     return [str(path)]
 
 
+def _grid(ctx: StudyContext, objects=None, variants=None, seeds=None) -> tuple[tuple, tuple, tuple]:
+    """(objects, variants, seeds): the given ones, else the scale's."""
+    scale = ctx.scale
+    return (tuple(scale.b_objects if objects is None else objects),
+            tuple(scale.b_variants if variants is None else variants),
+            tuple(int(s) for s in (scale.b_seeds if seeds is None else seeds)))
+
+
 def jobs(ctx: StudyContext, objects=None, variants=None, seeds=None) -> list:
     """One job per (object, variant, seed), seeds outermost."""
-    return [(run_model, (ctx, obj, v, int(seed)))
-            for seed in (ctx.scale.b_seeds if seeds is None else seeds)
-            for obj in (ctx.scale.b_objects if objects is None else objects)
-            for v in (ctx.scale.b_variants if variants is None else variants)]
+    objects, variants, seeds = _grid(ctx, objects, variants, seeds)
+    return [(run_model, (ctx, obj, v, seed)) for seed in seeds for obj in objects for v in variants]
 
 
 def run(ctx: StudyContext, workers: int = 1, objects=None, variants=None, seeds=None) -> list[str]:
@@ -319,14 +322,15 @@ def run(ctx: StudyContext, workers: int = 1, objects=None, variants=None, seeds=
     start = time.perf_counter()
     files = run_jobs(jobs(ctx, objects, variants, seeds), workers, ctx.progress,
                      desc="Study B (object x variant x seed)")
-    for seed in (ctx.scale.b_seeds if seeds is None else seeds):
-        for obj in (ctx.scale.b_objects if objects is None else objects):
-            for variant in (ctx.scale.b_variants if variants is None else variants):
-                files += training_curve(ctx, obj, variant, int(seed))
-        files += features(ctx, int(seed))
-        for variant in ("SSPE-ours",) if "SSPE-ours" in ctx.scale.b_variants else ():
-            if ctx.scale.feature_object in ctx.scale.b_objects:
-                files += field_sample(ctx, ctx.scale.feature_object, variant, int(seed))
+    objects, variants, seeds = _grid(ctx, objects, variants, seeds)
+    sample = ctx.scale.feature_object in ctx.scale.b_objects and "SSPE-ours" in ctx.scale.b_variants
+    for seed in seeds:
+        for obj in objects:
+            for variant in variants:
+                files += training_curve(ctx, obj, variant, seed)
+        files += features(ctx, seed)
+        if sample:
+            files += field_sample(ctx, ctx.scale.feature_object, "SSPE-ours", seed)
     if ctx.progress:
         print(f"Study B: {len(files)} files written in {time.perf_counter() - start:.1f} s "
               f"under {ctx.study_dir(STUDY)}")
