@@ -95,13 +95,9 @@ def provenance_table(studies: Mapping[str, Sequence[Mapping]]) -> Table:
                  ["'+dirty': the working tree had uncommitted changes when the run started."])
 
 
-def _methods(r: Mapping, head: bool, voting: bool) -> list[tuple[str, str]]:
-    out = []
-    if head and r["variant"] in r["methods"]:
-        out.append((r["variant"], r["variant"]))
-    if voting and VOTING in r["methods"]:
-        out.append((f"{VOTING} (on {r['variant']})" if r["variant"] != VOTING else VOTING, VOTING))
-    return out
+def _methods(r: Mapping, voting: bool) -> list[str]:
+    """The file's head (keyed by its variant) and, with ``voting``, ``"PVNet"``, where present."""
+    return [k for k in (r["variant"], VOTING if voting else None) if k is not None and k in r["methods"]]
 
 
 def variant_recalls(results, split: str, variants: Sequence[str], objects: Sequence[str] | None = None) -> dict:
@@ -160,12 +156,12 @@ def error_curves(results, split: str, variants: Sequence[str], voting: bool = Tr
     for r in res:
         if r["variant"] not in variants:
             continue
-        for name, key in _methods(r, True, voting and r["variant"] == variants[0]):
+        for key in _methods(r, voting and r["variant"] == variants[0]):
             m = r["methods"][key]
             d = m["summary"].get("diameter_mm")
             if not d:
                 raise ValueError(f"{r['object']} {r['variant']}: the summary has no diameter_mm")
-            out[VOTING if key == VOTING else name] += [np.inf if x["add_error_mm"] is None or not x["valid"]
+            out[key] += [np.inf if x["add_error_mm"] is None or not x["valid"]
                                                        else x["add_error_mm"] / d for x in m["per_image"]]
     if not out:
         raise ValueError(f"no results of {list(variants)} on split {split!r}")
@@ -211,7 +207,7 @@ def recall_vs_visibility(results, split: str, variants: Sequence[str], bins: Seq
     hits: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
     counts: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
     for r in [r for r in _check_results(results) if r["split"] == split and r["variant"] in variants]:
-        for name, key in _methods(r, True, voting and r["variant"] == variants[0]):
+        for key in _methods(r, voting and r["variant"] == variants[0]):
             m = r["methods"][key]
             thr = m["summary"].get("add_threshold", 0.1) * m["summary"]["diameter_mm"]
             for x in m["per_image"]:
@@ -221,9 +217,8 @@ def recall_vs_visibility(results, split: str, variants: Sequence[str], bins: Seq
                 b = min(int(np.searchsorted(edges, v, side="right")) - 1, len(edges) - 2)
                 if b < 0:
                     continue
-                k = VOTING if key == VOTING else name
-                counts[k][b] += 1
-                hits[k][b] += bool(x["valid"] and x["add_error_mm"] is not None and x["add_error_mm"] < thr)
+                counts[key][b] += 1
+                hits[key][b] += bool(x["valid"] and x["add_error_mm"] is not None and x["add_error_mm"] < thr)
     if not counts:
         raise ValueError(f"no results of {list(variants)} on split {split!r} with visib_fract")
     first = next(iter(counts))

@@ -129,7 +129,7 @@ def test_plot_variant_recalls_and_tables(results):
     with pytest.raises(ValueError, match="at least one"):
         V.plot_variant_recalls({})
     table = V.provenance_table({"A": results})
-    assert isinstance(table, Table) and table.rows[0][1] == len(results) and "2 CPUs" not in table.rows[0][0]
+    assert isinstance(table, Table) and table.rows[0][1] == len(results) and table.rows[0][-1].endswith(" CPUs")
     assert table.rows[0][4] == "0, 1"
     with pytest.raises(ValueError, match="no results"):
         V.provenance_table({"A": []})
