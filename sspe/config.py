@@ -88,11 +88,21 @@ class ModelConfig:
             1x1-conv MLP is 4 -> 128 -> 128 -> 128, so D = local_widths[-1].
         global_widths: hidden widths of Phi_g; its input is the n*D concatenated group features
             (SSPE: 8 * 128 = 1024 -> 512 -> 256 -> 7) and its output is 4 (q) + 3 (t).
-        translation: how Phi_g's 3 translation outputs map to t in mm: ``"centre_logdepth"``
-            (object origin in normalised camera coordinates and log-depth, the default) or
+        translation: how Phi_g's 3 translation outputs map to t in mm: ``"size"`` (centre from
+            the pixels' centroid, depth from their apparent size, the default), ``"centre_logdepth"``
+            (object origin in normalised camera coordinates and log-depth about depth_ref_mm) or
             ``"direct"`` (t = depth_ref_mm * output). See :mod:`sspe.nn.pose_head`.
-        depth_ref_mm: reference depth in mm for the translation parameterisation (LINEMOD objects
-            lie 0.6-1.2 m from the camera).
+        depth_ref_mm: reference depth in mm of ``"centre_logdepth"`` and ``"direct"`` (LINEMOD
+            objects lie 0.6-1.2 m from the camera).
+        input_norm: ``"centroid"`` (pixel coordinates relative to the sampled pixels' centroid in
+            units of their RMS radius, the default) or ``"none"`` (the paper's raw [x, y, dx, dy]).
+        rotation: ``"quaternion"`` (the paper's) or ``"6d"`` (Zhou et al.'s continuous representation).
+        rotation_frame: ``"allocentric"`` (relative to the viewing ray of the predicted translation,
+            the default) or ``"camera"`` (the rotation itself).
+        pair_features: feed each pair's line intersection and |sin| of its angle to Phi_s (beyond
+            the paper; pairs only).
+        size_prior_mm: k of the ``"size"`` translation, mm (z = k / s for pixels of RMS radius s); the
+            trainers replace it by the training split's estimate, stored with the weights.
         sample_train: mask the m pixels are sampled from while training, ``"gt"`` (paper's
             reading, default) or ``"pred"`` (the authors' code).
         sample_test: mask sampled from at test time, ``"pred"`` (default) or ``"gt"`` (oracle).
@@ -109,8 +119,13 @@ class ModelConfig:
     aggregator: str = "mean"
     local_widths: tuple = (128, 128, 128)
     global_widths: tuple = (512, 256)
-    translation: str = "centre_logdepth"
+    translation: str = "size"
     depth_ref_mm: float = 1000.0
+    input_norm: str = "centroid"
+    rotation: str = "quaternion"
+    rotation_frame: str = "allocentric"
+    pair_features: bool = False
+    size_prior_mm: float = 50.0
     sample_train: str = "gt"
     sample_test: str = "pred"
     pretrained: str | None = None
@@ -125,7 +140,14 @@ class ModelConfig:
         if self.pairwise and self.m_vectors % 2:
             raise ValueError(f"expected an even model.m_vectors for pairs, got {self.m_vectors}")
         _check_choice("model.aggregator", self.aggregator, ("max", "mean"))
-        _check_choice("model.translation", self.translation, ("centre_logdepth", "direct"))
+        _check_choice("model.translation", self.translation, ("size", "centre_logdepth", "direct"))
+        _check_choice("model.input_norm", self.input_norm, ("centroid", "none"))
+        _check_choice("model.rotation", self.rotation, ("6d", "quaternion"))
+        _check_choice("model.rotation_frame", self.rotation_frame, ("allocentric", "camera"))
+        if not isinstance(self.pair_features, bool):
+            raise ValueError(f"expected model.pair_features a bool, got {self.pair_features!r}")
+        if self.pair_features and not self.pairwise:
+            raise ValueError("expected model.pair_features False for single vectors (it needs pairs)")
         _check_choice("model.sample_train", self.sample_train, ("gt", "pred"))
         _check_choice("model.sample_test", self.sample_test, ("gt", "pred"))
         for name in ("local_widths", "global_widths"):
@@ -133,8 +155,9 @@ class ModelConfig:
             if not (isinstance(widths, tuple) and len(widths) >= 1
                     and all(isinstance(w, int) and w >= 1 for w in widths)):
                 raise ValueError(f"expected model.{name} a non-empty tuple of positive ints, got {widths!r}")
-        if not self.depth_ref_mm > 0:
-            raise ValueError(f"expected model.depth_ref_mm > 0, got {self.depth_ref_mm!r}")
+        for name in ("depth_ref_mm", "size_prior_mm"):
+            if not (isinstance(getattr(self, name), (int, float)) and getattr(self, name) > 0):
+                raise ValueError(f"expected model.{name} > 0, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -427,7 +450,8 @@ def apply_variant(config: Config, name: str) -> Config:
         raise ValueError(f"unknown variant {name!r}; valid variants: {list(VARIANTS)}")
     row = VARIANTS[name]
     model = dataclasses.replace(config.model, pose_head=row.pose_head, pairwise=row.pairwise,
-                                aggregator=row.aggregator)
+                                aggregator=row.aggregator,
+                                pair_features=config.model.pair_features and row.pairwise)
     default_loss = LossConfig()
     loss = dataclasses.replace(
         config.loss,

@@ -9,16 +9,17 @@
 * Study C (:mod:`~sspe.experiments.study_c`): Figure 2 quantified - how well SSPE-r's local and
   SSPE-ours' pairwise features cluster by keypoint.
 * Study D (:mod:`~sspe.experiments.study_d`): the paper's choices against its authors' code's.
+* Head design (:mod:`~sspe.experiments.head_design`): each change of the pose head, one at a time.
 
 Shared pieces: :mod:`~sspe.experiments.scales` (sizes), :mod:`~sspe.experiments.instances` (data),
 :mod:`~sspe.experiments.head_training`, :mod:`~sspe.experiments.evaluation`,
 :mod:`~sspe.experiments.common` (paths and caches), :mod:`~sspe.experiments.runner` (workers).
-The command line is ``python -m sspe.experiments {a,b,c,d,all} --data ROOT --out book/results``.
+The command line is ``python -m sspe.experiments {a,b,c,d,design,all} --data ROOT --out book/results``.
 """
 
 from __future__ import annotations
 
-from sspe.experiments import study_a, study_b, study_c, study_d
+from sspe.experiments import head_design, study_a, study_b, study_c, study_d
 
 __all__ = ["STUDIES"]
 
@@ -39,6 +40,10 @@ def _run_d(ctx, workers=1, objects=None, seeds=None, variants=None):
     return study_d.run(ctx, workers, objects=objects, seeds=seeds)
 
 
+def _run_design(ctx, workers=1, objects=None, seeds=None, variants=None):
+    return head_design.run(ctx, workers, objects=objects, seeds=seeds)
+
+
 #: Study letter -> (what it shows, runner ``(ctx, workers, objects, seeds, variants) -> files``), in
 #: the order ``all`` runs them.
 STUDIES = {
@@ -46,4 +51,5 @@ STUDIES = {
     "b": ("end to end at the CPU preset, beside voting + PnP on the same vectors", _run_b),
     "c": ("feature clustering by keypoint (Figure 2)", _run_c),
     "d": ("paper vs authors' code options (SSPE-ours)", _run_d),
+    "design": ("the pose head's design, one change at a time", _run_design),
 }

@@ -46,13 +46,13 @@ from sspe.config import Config
 from sspe.data.augment import random_erase, warp_sample
 from sspe.geometry import project_points
 from sspe.losses import total_loss
-from sspe.nn.pose_head import PoseHead
+from sspe.nn.pose_head import PoseHead, estimate_size_prior
 from sspe.simulate import SimulatorConfig, mask_box, simulate_at
 
 from sspe.experiments.instances import Instances, ObjectModel
 
 __all__ = ["HeadOptions", "build_head", "sample_indices", "erase_object", "direction_vectors",
-           "TrainingSampler", "sampler_key", "train_heads", "train_head"]
+           "TrainingSampler", "sampler_key", "size_prior_of", "train_heads", "train_head"]
 
 POSE_UPDATES = ("exact", "pnp")
 FEW_PIXELS = ("resample", "zero_pose")
@@ -94,12 +94,9 @@ class HeadOptions:
 
 def build_head(config: Config) -> PoseHead:
     """The pose head of a config (the same module :func:`sspe.nn.build_model` puts on PVNet)."""
-    c = config.model
-    if not c.pose_head:
+    if not config.model.pose_head:
         raise ValueError(f"variant {config.variant!r} has no pose head (model.pose_head is False)")
-    return PoseHead(n_keypoints=c.n_keypoints, m_vectors=c.m_vectors, pairwise=c.pairwise,
-                    aggregator=c.aggregator, local_widths=c.local_widths, global_widths=c.global_widths,
-                    translation=c.translation, depth_ref_mm=c.depth_ref_mm)
+    return PoseHead.from_config(config.model)
 
 
 def sample_indices(count: int, n: int, m: int, rng: np.random.Generator) -> np.ndarray:
@@ -239,6 +236,21 @@ class TrainingSampler:
                 "valid": torch.tensor([x[3] for x in items]), "few": torch.tensor([x[4] for x in items])}
 
 
+def size_prior_of(instances: Instances) -> float:
+    """k of the ``"size"`` translation for one object: :func:`sspe.nn.pose_head.estimate_size_prior`
+    over its (non-empty) training instances' visible pixels and depths."""
+    xy, depths = [], []
+    for i in instances.nonempty():
+        ys, xs = np.nonzero(instances.masks[i])
+        x0, y0 = int(instances.boxes[i][0]), int(instances.boxes[i][1])
+        K = instances.K[i]
+        xy.append(np.stack([(xs + x0 - K[0, 2]) / K[0, 0], (ys + y0 - K[1, 2]) / K[1, 1]], axis=1))
+        depths.append(float(instances.t[i][2]))
+    if not xy:
+        raise ValueError(f"no non-empty training instance of object {instances.obj_id} to estimate k from")
+    return estimate_size_prior(xy, depths)
+
+
 def _lr_factor(step: int, steps: int, milestones: tuple, gamma: float) -> float:
     """Step schedule: gamma to the number of milestone fractions already passed."""
     return gamma ** sum(step >= round(f * steps) for f in milestones)
@@ -253,10 +265,12 @@ def sampler_key(config: Config, options: HeadOptions) -> tuple:
 class _Run:
     """One head being trained: its model, optimiser, loss config and statistics."""
 
-    def __init__(self, config: Config, options: HeadOptions, seed: int) -> None:
+    def __init__(self, config: Config, options: HeadOptions, seed: int, size_prior_mm: float) -> None:
         self.config, self.options = config, options
         torch.manual_seed(int(seed))
         self.head = build_head(config).train()
+        self.head.size_prior_mm.fill_(size_prior_mm)  # k of the "size" translation, this object's
+        self.size_prior_mm = size_prior_mm
         self.optimiser = torch.optim.Adam(self.head.parameters(), lr=config.train.lr)
         self.loss_cfg = dataclasses.replace(config.loss, lambda_s=0.0, lambda_k=0.0)
         self.generator = torch.Generator().manual_seed(int(seed) * 7919 + 17)  # random triplet mining
@@ -300,7 +314,8 @@ class _Run:
                 "samples_per_s": round(samples / max(seconds, 1e-9), 1),
                 "few_pixel_fraction": self.few / samples,
                 "final_loss": {k: v / tail for k, v in self.sums.items()},
-                "torch_threads": torch.get_num_threads(), "heads_sharing_batches": n_shared}
+                "torch_threads": torch.get_num_threads(), "heads_sharing_batches": n_shared,
+                "size_prior_mm": self.size_prior_mm}
 
 
 def train_heads(specs: list[tuple[Config, HeadOptions]], obj: ObjectModel, instances: Instances,
@@ -335,10 +350,11 @@ def train_heads(specs: list[tuple[Config, HeadOptions]], obj: ObjectModel, insta
         groups.setdefault(sampler_key(config, options), []).append(i)
     results: list = [None] * len(specs)
     kpts_3d = torch.from_numpy(obj.kpts_3d).float()
+    k = size_prior_of(instances)
     for members in groups.values():
         config, options = specs[members[0]]
         sampler = TrainingSampler(obj, instances, config, options, sim, seed)
-        runs = [_Run(*specs[i], seed) for i in members]
+        runs = [_Run(*specs[i], seed, k) for i in members]
         bar = None
         if progress:
             from tqdm.auto import tqdm

@@ -50,7 +50,7 @@ class StudyScale:
         eval_batch: test instances per head forward.
         simulator: the correspondence simulator's parameters.
         feature_object, feature_split, feature_images, feature_per_keypoint, knn_k: Study C.
-        d_objects, d_seeds: Study D's grid.
+        d_objects, d_seeds: Study D's grid. design_objects, design_seeds: the head-design study's.
         b_objects, b_variants, b_seeds: Study B's grid (end to end, trained at ``preset``);
         b_max_test_images: its evaluation's ``max_images``; b_threads: torch threads per training;
         b_overrides: :func:`sspe.config.make_config` overrides of its trainings (on top of ``preset``).
@@ -76,6 +76,8 @@ class StudyScale:
     knn_k: int = 10
     d_objects: tuple = ("holepuncher", "glue")
     d_seeds: tuple = (0, 1, 2)
+    design_objects: tuple = ("holepuncher",)
+    design_seeds: tuple = (0, 1)
     b_objects: tuple = ("holepuncher", "eggbox")
     b_variants: tuple = ("SSPE-r", "SSPE-lc", "SSPE-ours")
     b_seeds: tuple = (0,)
@@ -98,7 +100,7 @@ class StudyScale:
 SCALES: dict[str, StudyScale] = {
     "quick": StudyScale("quick", "tiny", objects=("holepuncher",), seeds=(0,), steps=6, batch_size=4,
                         m_vectors=16, max_test_images=4, eval_batch=4, feature_images=2,
-                        feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,),
+                        feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,), design_seeds=(0,),
                         b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2),
     "cpu": StudyScale("cpu", "cpu"),
     # Study A with 4x the head-training budget on 2 objects x 1 seed (~25 min on 2 cores): does the

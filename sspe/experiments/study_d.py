@@ -26,6 +26,7 @@ columns); :func:`study_d_table` summarises them.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -40,8 +41,8 @@ from sspe.experiments.evaluation import evaluate_heads
 from sspe.experiments.runner import run_jobs
 from sspe.experiments.study_a import evaluation_payload, method_seconds
 
-__all__ = ["STUDY", "BASE_VARIANT", "Option", "OPTIONS", "method_name", "run_object_seed", "jobs", "run",
-           "study_d_table"]
+__all__ = ["STUDY", "BASE_VARIANT", "Option", "OPTIONS", "OptionStudy", "PAPER_VS_CODE", "method_name",
+           "run_object_seed", "jobs", "run", "study_d_table"]
 
 STUDY = "study_d"
 BASE_VARIANT = "SSPE-ours"
@@ -49,16 +50,26 @@ BASE_VARIANT = "SSPE-ours"
 
 @dataclass(frozen=True)
 class Option:
-    """One paper-vs-code difference: config overrides and head-training option changes."""
+    """One row of an option study: a variant with config overrides and head-training option changes.
+
+    Attributes:
+        description: one line for the tables.
+        overrides: :func:`sspe.config.make_config` overrides.
+        head_options: :class:`~sspe.experiments.head_training.HeadOptions` changes.
+        variant: the variant the row trains (its method name is ``"<variant> [<row>]"``).
+        baseline: the row it is compared with (same object and seed); None for a reference row.
+    """
 
     description: str
     overrides: dict = field(default_factory=dict)
     head_options: dict = field(default_factory=dict)
+    variant: str = BASE_VARIANT
+    baseline: str | None = "paper"
 
 
 #: The options, the paper's choices first.
 OPTIONS: dict[str, Option] = {
-    "paper": Option("the paper's choices (library defaults)"),
+    "paper": Option("the paper's choices (library defaults)", baseline=None),
     "mining=random": Option("triplet: random positive and negative (code) vs batch-hard",
                             {"loss.mining": "random"}),
     "pose_points=cube": Option("pose loss on unit-cube corners (code) vs keypoints (paper)",
@@ -73,36 +84,64 @@ OPTIONS: dict[str, Option] = {
 }
 
 
-def method_name(option: str) -> str:
+def method_name(option: str, options: dict | None = None) -> str:
     """The variant and method name of an option's results, e.g. ``"SSPE-ours [mining=random]"``."""
-    return f"{BASE_VARIANT} [{option}]"
+    row = (OPTIONS if options is None else options)[option]
+    return f"{row.variant} [{option.rpartition('/')[2]}]"
 
 
-def result_path(ctx: StudyContext, option: str, obj: str, split: str, seed: int) -> Path:
-    return ctx.study_dir(STUDY) / obj / f"{option}_{split}_seed{seed}.json"
+@dataclass(frozen=True)
+class OptionStudy:
+    """A study of :class:`Option` rows in Study A's setting: where its files go and which grid it runs.
+
+    Attributes:
+        name: the results folder (``<out>/<name>/<scale>``) and ``experiment.study`` of its files.
+        title: for the tables. options: the rows. objects_field, seeds_field: the
+            :class:`~sspe.experiments.scales.StudyScale` fields with its grid.
+    """
+
+    name: str
+    title: str
+    options: dict
+    objects_field: str = "d_objects"
+    seeds_field: str = "d_seeds"
+    what: str = "SSPE-ours with one paper-vs-code difference changed at a time"
+    baseline_word: str = "paper"
+    labels: tuple = ("code better", "paper better")
 
 
-def _expect(ctx, option, obj, split, seed) -> dict:
-    return {"kind": "evaluation", "variant": method_name(option), "object": obj, "split": split, "seed": seed,
-            "dataset": ctx.dataset, "experiment.study": STUDY, "experiment.scale": ctx.scale.name}
+PAPER_VS_CODE = OptionStudy(STUDY, "Study D: paper vs authors' code", OPTIONS)
 
 
-def run_object_seed(ctx: StudyContext, obj: str, seed: int, options: tuple, position: int = 0) -> list[str]:
+def result_path(ctx: StudyContext, option: str, obj: str, split: str, seed: int,
+                study: OptionStudy = PAPER_VS_CODE) -> Path:
+    return ctx.study_dir(study.name) / obj / f"{option.replace('/', '_')}_{split}_seed{seed}.json"
+
+
+def _expect(ctx, option, obj, split, seed, study: OptionStudy) -> dict:
+    return {"kind": "evaluation", "variant": method_name(option, study.options), "object": obj, "split": split,
+            "seed": seed, "dataset": ctx.dataset, "experiment.study": study.name,
+            "experiment.scale": ctx.scale.name}
+
+
+def run_object_seed(ctx: StudyContext, obj: str, seed: int, options: tuple, position: int = 0,
+                    study: OptionStudy = PAPER_VS_CODE) -> list[str]:
     """Train (or load) and evaluate the missing (option, split) results of one (object, seed).
 
     Returns:
         The files written.
     """
-    todo = {s: [o for o in options if not result_is_valid(result_path(ctx, o, obj, s, seed),
-                                                          _expect(ctx, o, obj, s, seed))]
+    table = study.options
+    todo = {s: [o for o in options if not result_is_valid(result_path(ctx, o, obj, s, seed, study),
+                                                          _expect(ctx, o, obj, s, seed, study))]
             for s in ctx.test_splits}
     needed = [o for o in options if any(o in os_ for os_ in todo.values())]
     if not needed:
         return []
     data = ctx.object_data(obj)
-    names = {o: method_name(o) for o in needed}
-    configs = {o: ctx.config(BASE_VARIANT, seed, **OPTIONS[o].overrides) for o in needed}
-    opts = {o: ctx.options(**OPTIONS[o].head_options) for o in needed}
+    names = {o: method_name(o, table) for o in needed}
+    configs = {o: ctx.config(table[o].variant, seed, **table[o].overrides) for o in needed}
+    opts = {o: ctx.options(**table[o].head_options) for o in needed}
     trained = ctx.heads([(configs[o], opts[o]) for o in needed], data, seed, position)
     heads = {names[o]: h for o, (h, _, _) in zip(needed, trained)}
     stats = {o: st for o, (_, st, _) in zip(needed, trained)}
@@ -116,60 +155,65 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, options: tuple, posi
         for o in split_options:
             result = results[names[o]]
             wall = stats[o]["seconds"] + method_seconds(result)
-            payload = evaluation_payload(ctx, STUDY, names[o], configs[o], opts[o], data, split, seed,
+            payload = evaluation_payload(ctx, study.name, names[o], configs[o], opts[o], data, split, seed,
                                          {names[o]: result}, stats[o], wall,
-                                         {"option": o, "description": OPTIONS[o].description})
-            path = result_path(ctx, o, obj, split, seed)
+                                         {"option": o, "description": table[o].description})
+            path = result_path(ctx, o, obj, split, seed, study)
             path.parent.mkdir(parents=True, exist_ok=True)
             write_results(path, payload)
             written.append(str(path))
     return written
 
 
-def jobs(ctx: StudyContext, options=None, objects=None, seeds=None) -> list:
-    options = tuple(OPTIONS if options is None else options)
-    unknown = [o for o in options if o not in OPTIONS]
+def jobs(ctx: StudyContext, options=None, objects=None, seeds=None, study: OptionStudy = PAPER_VS_CODE) -> list:
+    options = tuple(study.options if options is None else options)
+    unknown = [o for o in options if o not in study.options]
     if unknown:
-        raise ValueError(f"unknown Study D option(s) {unknown}; valid options: {list(OPTIONS)}")
-    return [(run_object_seed, (ctx, obj, int(seed), options))
-            for seed in (ctx.scale.d_seeds if seeds is None else seeds)
-            for obj in (ctx.scale.d_objects if objects is None else objects)]
+        raise ValueError(f"unknown {study.title} option(s) {unknown}; valid options: {list(study.options)}")
+    objects = getattr(ctx.scale, study.objects_field) if objects is None else objects
+    seeds = getattr(ctx.scale, study.seeds_field) if seeds is None else seeds
+    fn = functools.partial(run_object_seed, study=study)
+    return [(fn, (ctx, obj, int(seed), options)) for seed in seeds for obj in objects]
 
 
-def run(ctx: StudyContext, workers: int = 1, options=None, objects=None, seeds=None) -> list[str]:
-    """Run Study D (resumable) and return the files written."""
+def run(ctx: StudyContext, workers: int = 1, options=None, objects=None, seeds=None,
+        study: OptionStudy = PAPER_VS_CODE) -> list[str]:
+    """Run an option study (default Study D; resumable) and return the files written."""
     start = time.perf_counter()
-    files = run_jobs(jobs(ctx, options, objects, seeds), workers, ctx.progress,
-                     desc="Study D (object x seed)")
+    files = run_jobs(jobs(ctx, options, objects, seeds, study), workers, ctx.progress,
+                     desc=f"{study.title} (object x seed)")
     if ctx.progress:
-        print(f"Study D: {len(files)} result files written in {time.perf_counter() - start:.1f} s "
-              f"under {ctx.study_dir(STUDY)}")
+        print(f"{study.title}: {len(files)} result files written in {time.perf_counter() - start:.1f} s "
+              f"under {ctx.study_dir(study.name)}")
     return files
 
 
 METRICS = ("add_recall", "median_error_pct")
 
 
-def _effect(est: Estimate | None, higher_is_better: bool) -> str:
+def _effect(est: Estimate | None, higher_is_better: bool, labels: tuple) -> str:
     if est is None or est.ci_low is None:
         return "–"
+    option_better, baseline_better = labels
     if est.ci_low > 0:
-        return "code better" if higher_is_better else "paper better"
+        return option_better if higher_is_better else baseline_better
     if est.ci_high < 0:
-        return "paper better" if higher_is_better else "code better"
+        return baseline_better if higher_is_better else option_better
     return "no detectable difference"
 
 
-def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall") -> Table:
-    """Study D's summary: each option's score per object, and its paired difference to the paper's
-    choices (same object and seed) over objects x seeds, with a 95 % t-interval.
+def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall",
+                  study: OptionStudy = PAPER_VS_CODE) -> Table:
+    """An option study's summary (default Study D): each option's score per object, and its paired
+    difference to its baseline row (same object and seed) over objects x seeds, with a 95 % t-interval.
 
     Args:
-        results: result payloads or a folder of result files (others than Study D's are ignored).
+        results: result payloads or a folder of result files (others than the study's are ignored).
         split: the test split summarised.
         metric: ``"add_recall"`` (ADD(-S) 0.1d recall, %, higher is better) or ``"median_error_pct"``
             (median ADD(-S) error in % of the diameter, :func:`sspe.experiments.summary.median_error_pct`,
             lower is better; pairs with an infinite median are left out of the difference).
+        study: which option study.
     """
     from sspe.experiments.summary import median_error_pct
 
@@ -177,36 +221,38 @@ def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall") 
         raise ValueError(f"expected metric in {METRICS}, got {metric!r}")
     if isinstance(results, (str, os.PathLike)):
         results = load_results_dir(results, kind="evaluation")
-    values: dict = defaultdict(lambda: defaultdict(dict))  # option -> object -> seed -> recall
+    table = study.options
+    values: dict = defaultdict(lambda: defaultdict(dict))  # option -> object -> seed -> value
     for r in results:
         validate_results(r)
         experiment = r.get("experiment") if isinstance(r.get("experiment"), dict) else {}
         option = experiment.get("option")
-        if r["kind"] != "evaluation" or experiment.get("study") != STUDY or r["split"] != split:
+        if r["kind"] != "evaluation" or experiment.get("study") != study.name or r["split"] != split:
             continue
-        if option not in OPTIONS:
+        if option not in table:
             continue
-        m = r["methods"][method_name(option)]
+        m = r["methods"][method_name(option, table)]
         values[option][r["object"]][r["seed"]] = (m["summary"]["add_recall"] if metric == "add_recall"
                                                   else median_error_pct(m))
     objects = sorted({o for per in values.values() for o in per})
-    base = values.get("paper", {})
     rows = []
-    for option, spec in OPTIONS.items():
+    for option, spec in table.items():
         if option not in values:
             continue
         per = values[option]
+        base = values.get(spec.baseline, {}) if spec.baseline else {}
         cells = [Estimate.of(per[o].values()) if per.get(o) and all(map(math.isfinite, per[o].values()))
                  else None for o in objects]
         diffs = [per[o][s] - base[o][s] for o in per if o in base for s in per[o] if s in base[o]
                  if math.isfinite(per[o][s]) and math.isfinite(base[o][s])]
-        est = Estimate.of(diffs) if diffs and option != "paper" else None
-        rows.append([option, spec.description, *cells, est, _effect(est, metric == "add_recall")])
+        est = Estimate.of(diffs) if diffs else None
+        rows.append([option, spec.description, *cells, est, _effect(est, metric == "add_recall", study.labels)])
     what = ("ADD(-S) 0.1d recall in %" if metric == "add_recall"
             else "median ADD(-S) error in % of the diameter (lower is better; '–': infinite)")
-    notes = [f"Study D on simulated correspondences, split {split}: SSPE-ours with one paper-vs-code "
-             f"difference changed at a time; {what}, mean ± std over seeds.",
-             "Difference: mean paired (same object and seed) difference option − paper over objects x "
-             "seeds [95 % t-interval]; 'code better' / 'paper better' where it excludes 0."]
-    return Table(f"Study D: paper vs authors' code ({split})",
-                 ["option", "what", *objects, "option − paper", "effect"], rows, notes, show_ci=True)
+    notes = [f"{study.title} on simulated correspondences, split {split}: {study.what}; {what}, "
+             f"mean ± std over seeds.",
+             f"Difference: mean paired (same object and seed) difference option − {study.baseline_word} over "
+             f"objects x seeds [95 % t-interval]; '{study.labels[0]}' / '{study.labels[1]}' where it excludes 0."]
+    return Table(f"{study.title} ({split})",
+                 ["option", "what", *objects, f"option − {study.baseline_word}", "effect"], rows, notes,
+                 show_ci=True)

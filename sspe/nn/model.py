@@ -40,12 +40,7 @@ class SSPEModel(nn.Module):
             self.pvnet.backbone.load_pretrained(config.pretrained)
         self.head: PoseHead | None = None
         if config.pose_head:
-            self.head = PoseHead(
-                n_keypoints=config.n_keypoints, m_vectors=config.m_vectors, pairwise=config.pairwise,
-                aggregator=config.aggregator, local_widths=config.local_widths,
-                global_widths=config.global_widths, translation=config.translation,
-                depth_ref_mm=config.depth_ref_mm,
-            )
+            self.head = PoseHead.from_config(config)
 
     def forward(
         self,

@@ -1,32 +1,47 @@
 """The SSPE pose estimator: local features, aggregation, pose regression (Section 2, Eqs. 1, 4, 5).
 
 Input: for each keypoint i, m direction vectors u_ik = [x, y, dx, dy] (see :mod:`sspe.nn.sampling`
-for the coordinates). Three steps:
+for the coordinates: x, y normalised camera coordinates of the pixel, dx, dy the unit vector read
+there). Four steps; the defaults go beyond the paper where measurement showed the paper's literal
+reading does not learn at a CPU budget (``book/paper_vs_code.md``), each with the paper's choice as
+an option:
 
+0. Input normalisation (``input_norm``). ``"centroid"`` (default): with c the centroid and s the RMS
+   radius of all n*m sampled pixels of the sample, the head sees x' = (x - c) / s, so that an object
+   of 0.1 normalised units and one pixel of 0.002 give inputs of order 1; c and log s go to Phi_g.
+   ``"none"``: the paper's raw [x, y, dx, dy].
 1. Local features. A shared MLP Phi_s (Linear layers on the last dimension, equivalently SSPE's 1x1
    convolutions; LeakyReLU(0.1) between layers, none after the last, no batch norm, as SSPE) maps
    - single vectors (SSPE-m, -r, -rp): f_ik = Phi_s(u_ik), n x m features, or
    - pairs (SSPE-lc, -ours), Eq. (1): f_ih = Phi_s([u_ik, u_il]), k = 2h - 1, l = 2h, i.e.
      consecutive disjoint pairs of the random sample: n x m/2 features of dimension D.
+     ``pair_features`` (beyond the paper, which lets Phi_s learn it) also feeds the intersection
+     point X of the pair's two lines and |sin| of the angle between them (11 inputs).
 2. Aggregation, Eq. (4): g_i = Lambda({f_i1, ..., f_ih}) with Lambda = max (SSPE) or mean (ours),
    per keypoint, so the result does not depend on the order of the sampled vectors (or pairs).
-3. Pose, Eq. (5): [q, t] = Phi_g([g_1, ..., g_n]), an MLP on the n*D concatenated group features
-   with 7 outputs: a quaternion (w, x, y, z) (normalised, R from :mod:`sspe.geometry`) and 3
-   translation parameters.
+3. Pose, Eq. (5): [r, p] = Phi_g([g_1, ..., g_n] (, c, log s)), an MLP with a rotation output r and
+   3 translation parameters p.
 
-Translation parameterisation (``"centre_logdepth"``, default). Phi_g predicts (a, b, s) and
+Rotation (``rotation``, ``rotation_frame``). r is a quaternion (w, x, y, z) (4 outputs, the paper's)
+or Zhou et al.'s continuous 6D representation (6 outputs: two columns, Gram-Schmidt). In the
+``"allocentric"`` frame (default) r is the rotation relative to the viewing ray of the predicted
+translation: R = R_ray(t) R_r, with R_ray the smallest rotation taking the optical axis to t / |t|,
+so that an object that moves across the image without turning keeps its target (an apparent
+rotation is a function of where the object is); ``"camera"`` regresses R itself.
 
-    z = z_ref * exp(s),    t = z * [a, b, 1]  (mm),
+Translation (``translation``), t in mm:
 
-i.e. (a, b) = (t_x / t_z, t_y / t_z) is the projection of the object's origin in normalised
-camera coordinates, and t = z K^-1 [u, v, 1] for its pixel projection (u, v). Why: (a, b) live in
-the same normalised coordinates as the head's inputs x, y, where the keypoints are visible, so the
-head regresses a quantity it can see; depth enters as a positive scale whose log gives relative
-depth errors equal weight near and far and keeps z > 0; and because inputs and outputs are in
-normalised camera coordinates, cropping or resizing the image (with K adjusted) changes neither.
-At initialisation (a, b, s) ~ 0, t ~ (0, 0, z_ref): an object on the optical axis at z_ref.
-``"direct"`` predicts t = z_ref * output, as SSPE regresses t itself (its outputs start at
-(0, 0, z_ref) too). s is clamped to [-10, 10] so that exp cannot overflow.
+* ``"size"`` (default): (a, b) = c + s (p_0, p_1) and z = (k / s) exp(p_2), t = z [a, b, 1]: the
+  centre starts at the pixels' centroid and the depth at the apparent-size estimate k / s, where k
+  (buffer ``size_prior_mm``, mm) is a per-object constant - about the object's RMS radius as seen
+  by the sampled pixels - set from the training split by :func:`estimate_size_prior` and stored
+  with the weights.
+* ``"centre_logdepth"``: (a, b) = (p_0, p_1), z = z_ref exp(p_2) - the object's projected centre
+  in normalised coordinates and a log-depth about ``depth_ref_mm``.
+* ``"direct"``: t = z_ref p, as SSPE regresses t itself.
+
+The exponents are clamped to [-10, 10] so that exp cannot overflow. At initialisation every head
+predicts the identity (relative) rotation and (p_0, p_1, p_2) ~ 0.
 
 The head works alone (the experiments train heads on simulated vector fields): :meth:`PoseHead.forward`
 takes sampled direction vectors (B, n, m, 4); :meth:`PoseHead.forward_dense` takes dense fields
@@ -38,10 +53,18 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sspe.geometry import quaternion_to_rotation_matrix
+from sspe.geometry import quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
 from sspe.nn.sampling import gather_direction_vectors, sample_pixels
 
-__all__ = ["PoseHead", "mlp"]
+__all__ = ["PoseHead", "mlp", "INPUT_NORMS", "TRANSLATIONS", "ROTATIONS", "ROTATION_FRAMES",
+           "normalise_inputs", "pair_intersections", "rotation_6d_to_matrix", "ray_rotation",
+           "estimate_size_prior"]
+
+INPUT_NORMS = ("centroid", "none")
+TRANSLATIONS = ("size", "centre_logdepth", "direct")
+ROTATIONS = ("6d", "quaternion")
+ROTATION_FRAMES = ("allocentric", "camera")
+_MIN_RADIUS = 1e-6  # normalised units; guards the empty (all-zero) input of an invalid sample
 
 
 def mlp(widths: list[int], last_activation: bool = False) -> nn.Sequential:
@@ -54,6 +77,75 @@ def mlp(widths: list[int], last_activation: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def normalise_inputs(u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Step 0: pixel coordinates relative to the sample's centroid, in units of its RMS radius.
+
+    Args:
+        u: (B, n, m, 4) direction vectors [x, y, dx, dy].
+
+    Returns:
+        (u', c, s): u' (B, n, m, 4) with x' = (x - c) / s, y' likewise, dx, dy unchanged;
+        c (B, 2) the centroid of the n*m pixels; s (B,) their RMS distance to c (>= 1e-6).
+    """
+    xy = u[..., :2]
+    c = xy.mean(dim=(1, 2))  # (B, 2): c = 1/(nm) sum_ik p_ik
+    s = (xy - c[:, None, None]).square().sum(-1).mean(dim=(1, 2)).sqrt().clamp_min(_MIN_RADIUS)  # (B,)
+    xy_n = (xy - c[:, None, None]) / s[:, None, None, None]  # x' = (x - c) / s
+    return torch.cat([xy_n, u[..., 2:]], dim=-1), c, s
+
+
+def pair_intersections(pairs: torch.Tensor, limit: float = 4.0) -> torch.Tensor:
+    """The intersection point of each pair's two lines and |sin| of their angle (``pair_features``).
+
+    Line k passes through p_k with direction d_k. Solving p_k + a d_k = p_l + b d_l gives
+    a = cross(p_l - p_k, d_l) / cross(d_k, d_l). Near-parallel pairs put X far away; each coordinate
+    is clamped to [-limit, limit] (in the input's units: RMS radii under ``input_norm="centroid"``,
+    where the keypoints lie within a few radii of the centroid).
+
+    Args:
+        pairs: (..., 8) [x_k, y_k, dx_k, dy_k, x_l, y_l, dx_l, dy_l].
+
+    Returns:
+        (..., 3): X_x, X_y and |sin| = |cross(d_k, d_l)| / (|d_k| |d_l|) (0 for a zero vector).
+    """
+    p_k, d_k, p_l, d_l = pairs[..., 0:2], pairs[..., 2:4], pairs[..., 4:6], pairs[..., 6:8]
+
+    def cross(a, b):
+        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+    den = cross(d_k, d_l)  # (...)
+    safe = torch.where(den.abs() < 1e-6, torch.full_like(den, 1e-6), den.abs()) * torch.where(den < 0, -1.0, 1.0)
+    a = cross(p_l - p_k, d_l) / safe
+    X = (p_k + a[..., None] * d_k).clamp(-limit, limit)  # X = p_k + a d_k
+    norms = torch.linalg.vector_norm(d_k, dim=-1) * torch.linalg.vector_norm(d_l, dim=-1)
+    sin = den.abs() / norms.clamp_min(1e-12)
+    return torch.cat([X, sin[..., None]], dim=-1)
+
+
+def rotation_6d_to_matrix(r: torch.Tensor) -> torch.Tensor:
+    """Zhou et al. (2019): (..., 6) -> (..., 3, 3) by Gram-Schmidt on the two 3-vectors (columns)."""
+    a1, a2 = r[..., :3], r[..., 3:6]
+    b1 = torch.nn.functional.normalize(a1, dim=-1, eps=1e-8)  # b1 = a1 / |a1|
+    b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1, eps=1e-8)
+    b3 = torch.linalg.cross(b1, b2, dim=-1)  # b3 = b1 x b2
+    return torch.stack([b1, b2, b3], dim=-1)  # columns [b1 b2 b3]
+
+
+def ray_rotation(t: torch.Tensor) -> torch.Tensor:
+    """The smallest rotation taking the optical axis e_z to the ray t / |t|: (B, 3) -> (B, 3, 3).
+
+    Rodrigues for the axis-angle between e_z and r: with v = e_z x r = (-r_y, r_x, 0) and
+    c = r_z, R = I + [v]_x + [v]_x^2 / (1 + c) (c > -1: the object is in front of the camera).
+    """
+    r = torch.nn.functional.normalize(t, dim=-1, eps=1e-12)
+    rx, ry, rz = r.unbind(-1)
+    zero = torch.zeros_like(rx)
+    vx = torch.stack([torch.stack([zero, zero, rx], -1), torch.stack([zero, zero, ry], -1),
+                      torch.stack([-rx, -ry, zero], -1)], dim=-2)  # [v]_x for v = (-r_y, r_x, 0)
+    eye = torch.eye(3, dtype=t.dtype, device=t.device).expand_as(vx)
+    return eye + vx + vx @ vx / (1 + rz).clamp_min(1e-6)[:, None, None]
+
+
 class PoseHead(nn.Module):
     """SSPE pose estimator on direction vectors.
 
@@ -62,10 +154,14 @@ class PoseHead(nn.Module):
         m_vectors: m, vectors sampled per keypoint by :meth:`forward_dense` (even for pairs).
         pairwise: pairs [u_ik, u_il] (Eq. 1) instead of single vectors.
         aggregator: ``"max"`` or ``"mean"`` (Lambda, Eq. 4).
-        local_widths: Phi_s widths after the 4 or 8 inputs; D = local_widths[-1].
-        global_widths: Phi_g hidden widths; input n*D, output 7.
-        translation: ``"centre_logdepth"`` or ``"direct"`` (see the module docstring).
-        depth_ref_mm: z_ref of the translation parameterisation, mm.
+        local_widths: Phi_s widths after the 4, 8 or 11 inputs; D = local_widths[-1].
+        global_widths: Phi_g hidden widths; input n*D (+ 3 with ``input_norm="centroid"``).
+        translation: one of :data:`TRANSLATIONS` (see the module docstring).
+        depth_ref_mm: z_ref of ``"centre_logdepth"`` and ``"direct"``, mm.
+        input_norm: one of :data:`INPUT_NORMS`.
+        rotation: one of :data:`ROTATIONS`. rotation_frame: one of :data:`ROTATION_FRAMES`.
+        pair_features: feed the pair's line intersection and |sin| to Phi_s (pairs only).
+        size_prior_mm: initial k of ``"size"`` (mm); :func:`estimate_size_prior` gives an object's.
 
     >>> head = PoseHead(n_keypoints=9, local_widths=(32, 32), global_widths=(64,))
     >>> out = head(torch.randn(2, 9, 200, 4))
@@ -81,34 +177,59 @@ class PoseHead(nn.Module):
         aggregator: str = "mean",
         local_widths: tuple = (128, 128, 128),
         global_widths: tuple = (512, 256),
-        translation: str = "centre_logdepth",
+        translation: str = "size",
         depth_ref_mm: float = 1000.0,
+        input_norm: str = "centroid",
+        rotation: str = "6d",
+        rotation_frame: str = "allocentric",
+        pair_features: bool = False,
+        size_prior_mm: float = 50.0,
     ) -> None:
         super().__init__()
-        if aggregator not in ("max", "mean"):
-            raise ValueError(f"expected aggregator 'max' or 'mean', got {aggregator!r}")
-        if translation not in ("centre_logdepth", "direct"):
-            raise ValueError(f"expected translation 'centre_logdepth' or 'direct', got {translation!r}")
+        for name, value, choices in (("aggregator", aggregator, ("max", "mean")),
+                                     ("translation", translation, TRANSLATIONS),
+                                     ("input_norm", input_norm, INPUT_NORMS), ("rotation", rotation, ROTATIONS),
+                                     ("rotation_frame", rotation_frame, ROTATION_FRAMES)):
+            if value not in choices:
+                raise ValueError(f"expected {name} in {choices}, got {value!r}")
         if n_keypoints < 1 or m_vectors < 1 or (pairwise and m_vectors % 2):
             raise ValueError(f"expected n_keypoints >= 1 and m_vectors >= 1 (even for pairs), got {n_keypoints}, {m_vectors}")
-        if not (depth_ref_mm > 0):
-            raise ValueError(f"expected depth_ref_mm > 0, got {depth_ref_mm}")
-        self.n_keypoints = n_keypoints
-        self.m_vectors = m_vectors
-        self.pairwise = pairwise
-        self.aggregator = aggregator
-        self.translation = translation
-        self.depth_ref_mm = float(depth_ref_mm)
-        in_dim = 8 if pairwise else 4
+        if not (depth_ref_mm > 0 and size_prior_mm > 0):
+            raise ValueError(f"expected depth_ref_mm > 0 and size_prior_mm > 0, got {depth_ref_mm}, {size_prior_mm}")
+        if pair_features and not pairwise:
+            raise ValueError("pair_features needs pairwise=True (single vectors have no pair to intersect)")
+        self.n_keypoints, self.m_vectors = n_keypoints, m_vectors
+        self.pairwise, self.aggregator, self.pair_features = pairwise, aggregator, pair_features
+        self.translation, self.depth_ref_mm = translation, float(depth_ref_mm)
+        self.input_norm, self.rotation, self.rotation_frame = input_norm, rotation, rotation_frame
+        self.register_buffer("size_prior_mm", torch.tensor(float(size_prior_mm)))
+        in_dim = (8 + 3 * pair_features) if pairwise else 4
         self.feature_dim = int(local_widths[-1])
+        self.rot_dim = 6 if rotation == "6d" else 4
+        global_in = n_keypoints * self.feature_dim + (3 if input_norm == "centroid" else 0)
         self.phi_s = mlp([in_dim, *local_widths])
-        self.phi_g = mlp([n_keypoints * self.feature_dim, *global_widths, 7])
+        self.phi_g = mlp([global_in, *global_widths, self.rot_dim + 3])
         last = self.phi_g[-1]
-        with torch.no_grad():  # start at the identity rotation and (0, 0, z_ref)
+        with torch.no_grad():  # start at the identity (relative) rotation and p = 0
             last.bias.zero_()
-            last.bias[0] = 1.0
+            if rotation == "6d":
+                last.bias[0] = last.bias[4] = 1.0  # columns (1, 0, 0) and (0, 1, 0)
+            else:
+                last.bias[0] = 1.0  # q = (1, 0, 0, 0)
             if translation == "direct":
-                last.bias[6] = 1.0
+                last.bias[self.rot_dim + 2] = 1.0  # t = (0, 0, z_ref)
+
+    @classmethod
+    def from_config(cls, config) -> "PoseHead":
+        """The head of a :class:`sspe.config.ModelConfig` (the one place a config becomes a head)."""
+        if not config.pose_head:
+            raise ValueError("model.pose_head is False: this config has no pose head")
+        return cls(n_keypoints=config.n_keypoints, m_vectors=config.m_vectors, pairwise=config.pairwise,
+                   aggregator=config.aggregator, local_widths=config.local_widths,
+                   global_widths=config.global_widths, translation=config.translation,
+                   depth_ref_mm=config.depth_ref_mm, input_norm=config.input_norm, rotation=config.rotation,
+                   rotation_frame=config.rotation_frame, pair_features=config.pair_features,
+                   size_prior_mm=config.size_prior_mm)
 
     def forward(self, u: torch.Tensor) -> dict[str, torch.Tensor]:
         """Pose from sampled direction vectors.
@@ -124,28 +245,47 @@ class PoseHead(nn.Module):
         if u.dim() != 4 or u.shape[1] != self.n_keypoints or u.shape[3] != 4:
             raise ValueError(f"expected vectors of shape (B, {self.n_keypoints}, m, 4), got {tuple(u.shape)}")
         B, n, m, _ = u.shape
+        if self.pairwise and m % 2:
+            raise ValueError(f"expected an even number of vectors m for pairs, got {m}")
+        u_n, c, s = normalise_inputs(u)  # step 0
+        x = u_n if self.input_norm == "centroid" else u
         if self.pairwise:
-            if m % 2:
-                raise ValueError(f"expected an even number of vectors m for pairs, got {m}")
-            x = u.reshape(B, n, m // 2, 8)  # Eq. (1): [u_ik, u_il], k = 2h-1, l = 2h
-        else:
-            x = u
+            x = x.reshape(B, n, m // 2, 8)  # Eq. (1): [u_ik, u_il], k = 2h-1, l = 2h
+            if self.pair_features:
+                x = torch.cat([x, pair_intersections(x)], dim=-1)  # (B, n, h, 11)
         features = self.phi_s(x)  # (B, n, h, D)
         if self.aggregator == "max":  # Eq. (4)
             groups = features.amax(dim=2)  # (B, n, D)
         else:
             groups = features.mean(dim=2)  # (B, n, D)
-        out = self.phi_g(groups.reshape(B, n * self.feature_dim))  # Eq. (5): (B, 7)
-        out = out.to(torch.promote_types(out.dtype, torch.float32))  # pose maths in >= fp32 (AMP)
-        q_raw, p = out[:, :4], out[:, 4:]
-        R = quaternion_to_rotation_matrix(q_raw)
-        quaternion = q_raw / torch.linalg.vector_norm(q_raw, dim=-1, keepdim=True)
-        if self.translation == "centre_logdepth":
-            z = self.depth_ref_mm * torch.exp(p[:, 2:3].clamp(-10.0, 10.0))  # (B, 1)
-            t = torch.cat([p[:, :2] * z, z], dim=1)  # t = z [a, b, 1]
+        g = groups.reshape(B, n * self.feature_dim)
+        if self.input_norm == "centroid":
+            g = torch.cat([g, c.to(g.dtype), s.log()[:, None].to(g.dtype)], dim=1)  # (B, nD + 3)
+        out = self.phi_g(g)  # Eq. (5): (B, rot_dim + 3)
+        dtype = torch.promote_types(out.dtype, torch.float32)  # pose maths in >= fp32 (AMP)
+        out, c, s = out.to(dtype), c.to(dtype), s.to(dtype)
+        r, p = out[:, :self.rot_dim], out[:, self.rot_dim:]
+        t = self._translation(p, c, s)
+        R = rotation_6d_to_matrix(r) if self.rotation == "6d" else quaternion_to_rotation_matrix(r)
+        if self.rotation_frame == "allocentric":
+            R = ray_rotation(t) @ R  # R = R_ray(t) R_allo
+        if self.rotation == "quaternion" and self.rotation_frame == "camera":
+            quaternion = r / torch.linalg.vector_norm(r, dim=-1, keepdim=True)
         else:
-            t = self.depth_ref_mm * p
+            quaternion = rotation_matrix_to_quaternion(R)
         return {"features": features, "quaternion": quaternion, "R": R, "translation": t}
+
+    def _translation(self, p: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """t (B, 3) mm from Phi_g's 3 translation outputs p (see the module docstring)."""
+        if self.translation == "direct":
+            return self.depth_ref_mm * p  # t = z_ref p
+        if self.translation == "size":
+            ab = c + s[:, None] * p[:, :2]  # (a, b) = c + s (p_0, p_1)
+            z = self.size_prior_mm.to(p.dtype) / s[:, None] * torch.exp(p[:, 2:3].clamp(-10.0, 10.0))  # z = k/s e^p2
+        else:
+            ab = p[:, :2]
+            z = self.depth_ref_mm * torch.exp(p[:, 2:3].clamp(-10.0, 10.0))  # z = z_ref e^p2
+        return torch.cat([ab * z, z], dim=1)  # t = z [a, b, 1]
 
     def forward_dense(
         self,
@@ -176,3 +316,32 @@ class PoseHead(nn.Module):
         out = self.forward(gather_direction_vectors(vectors, pixels, K))
         out.update(pixels=pixels, valid=valid)
         return out
+
+
+def estimate_size_prior(xy: list, depths_mm) -> float:
+    """k of the ``"size"`` translation: the median over training instances of z * s.
+
+    Args:
+        xy: per instance, (P, 2) normalised camera coordinates of its visible mask pixels
+            (numpy or torch; instances with fewer than 2 pixels are skipped).
+        depths_mm: (N,) the instances' depths t_z, mm.
+
+    Returns:
+        k in mm: z = k / s is then the depth of an object whose pixels have RMS radius s.
+    """
+    depths = torch.as_tensor(depths_mm, dtype=torch.float64).reshape(-1)
+    if len(xy) != len(depths) or len(xy) == 0:
+        raise ValueError(f"expected as many pixel sets as depths (>= 1), got {len(xy)} and {len(depths)}")
+    values = []
+    for p, z in zip(xy, depths):
+        p = torch.as_tensor(p, dtype=torch.float64)
+        if p.dim() != 2 or p.shape[1] != 2:
+            raise ValueError(f"expected pixel sets of shape (P, 2), got {tuple(p.shape)}")
+        if len(p) < 2 or not z > 0:
+            continue
+        s = (p - p.mean(0)).square().sum(-1).mean().sqrt()  # RMS radius, as normalise_inputs
+        if s > 0:
+            values.append(float(z * s))
+    if not values:
+        raise ValueError("no instance with at least 2 pixels and a positive depth to estimate k from")
+    return float(torch.tensor(values).median())

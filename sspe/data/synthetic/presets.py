@@ -3,8 +3,8 @@
 The paper (Sec. 3.2) adds 10000 cut-and-paste multi-object images and 8 x 10000 rendered
 single-object images to LINEMOD's training data; its test sets are LINEMOD's (about 1000 images per
 object) and Occlusion LINEMOD's 1214 images. ``paper`` uses those sizes; ``cpu`` gives about 1000
-training images per object (700 single renders plus ~340 composites showing it), 200 LINEMOD-like and
-200 Occlusion-LINEMOD-like test images; ``tiny`` exercises every code path in seconds.
+training images per object (700 single renders plus ~340 composites showing it), 100 LINEMOD-like test
+images per object (so that one object's recall moves in steps of 1 %) and 200 Occlusion-LINEMOD-like test images; ``tiny`` exercises every code path in seconds.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ class SynthPreset:
 
 PRESETS: dict[str, SynthPreset] = {
     "tiny": SynthPreset("tiny", train_per_object=6, train_composites=4, test_lm_per_object=2, test_lmo=4),
-    "cpu": SynthPreset("cpu", train_per_object=700, train_composites=600, test_lm_per_object=25, test_lmo=200),
+    "cpu": SynthPreset("cpu", train_per_object=700, train_composites=600, test_lm_per_object=100, test_lmo=200),
     "paper": SynthPreset("paper", train_per_object=10000, train_composites=10000, test_lm_per_object=1000,
                          test_lmo=1214),
 }

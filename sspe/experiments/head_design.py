@@ -1,0 +1,70 @@
+"""The head-design study: what each change of the pose head does, one change at a time.
+
+The paper leaves open how Phi_g's outputs become a pose and in which coordinates the head reads its
+inputs. Its literal reading - absolute normalised camera coordinates in, a quaternion in the camera
+frame and a translation about a fixed reference depth out - learns little at a CPU budget
+(``book/paper_vs_code.md``). The library's default head (:mod:`sspe.nn.pose_head`) differs in three
+places; this study trains, in Study A's setting, the default head of SSPE-r, SSPE-lc and SSPE-ours
+beside heads that undo one change each (and all of them: ``previous``), plus two options the default
+does not take (the 6D rotation, the pair's line intersection as an input) and, for SSPE-ours, the
+unit of the pose loss (which sets lambda_p L_p against lambda_t L_t) and random triplet mining.
+
+Rows are ``<variant>/<change>``; each is compared with ``<variant>/default`` on the same object and
+seed. Output: ``<out>/head_design/<scale>/<object>/<variant>_<change>_<split>_seed<s>.json``
+(methods ``"<variant> [<change>]"``), by the machinery of :mod:`sspe.experiments.study_d`.
+"""
+
+from __future__ import annotations
+
+from sspe.experiments import study_d
+from sspe.experiments.study_d import Option, OptionStudy
+
+__all__ = ["STUDY", "CHANGES", "OPTIONS", "HEAD_DESIGN", "run", "table"]
+
+STUDY = "head_design"
+
+_PREVIOUS = {"model.input_norm": "none", "model.translation": "centre_logdepth", "model.rotation_frame": "camera"}
+
+#: change -> (description, overrides, variants it applies to).
+CHANGES = {
+    "default": ("the library's head (centroid / RMS-radius inputs, size-based translation, "
+                "allocentric rotation)", {}, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "input_norm=none": ("raw normalised camera coordinates as inputs (the paper's [x, y, dx, dy])",
+                        {"model.input_norm": "none"}, ("SSPE-r", "SSPE-lc")),
+    "translation=centre_logdepth": ("translation: projected centre and log-depth about 1 m",
+                                    {"model.translation": "centre_logdepth"}, ("SSPE-r", "SSPE-lc")),
+    "rotation_frame=camera": ("rotation regressed in the camera frame", {"model.rotation_frame": "camera"},
+                              ("SSPE-r", "SSPE-lc")),
+    "rotation=6d": ("6D rotation (Zhou et al. 2019) instead of the quaternion", {"model.rotation": "6d"},
+                    ("SSPE-r", "SSPE-lc")),
+    "pair_features": ("pairs: + the lines' intersection and |sin| of their angle (beyond the paper)",
+                      {"model.pair_features": True}, ("SSPE-lc",)),
+    "previous": ("all three changes undone (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "pose_unit=cm": ("pose loss in cm instead of m (lambda_p L_p 100x larger against lambda_t L_t)",
+                     {"loss.pose_unit_mm": 10.0}, ("SSPE-ours",)),
+    "pose_unit=mm": ("pose loss in mm instead of m", {"loss.pose_unit_mm": 1.0}, ("SSPE-ours",)),
+    "mining=random": ("triplet: random positive and negative instead of batch-hard", {"loss.mining": "random"},
+                      ("SSPE-ours",)),
+}
+
+#: The rows: ``<variant>/<change>``.
+OPTIONS: dict[str, Option] = {
+    f"{variant}/{change}": Option(description, overrides, variant=variant,
+                                  baseline=None if change == "default" else f"{variant}/default")
+    for variant in ("SSPE-r", "SSPE-lc", "SSPE-ours")
+    for change, (description, overrides, variants) in CHANGES.items() if variant in variants
+}
+
+HEAD_DESIGN = OptionStudy(STUDY, "Head design", OPTIONS, objects_field="design_objects",
+                          seeds_field="design_seeds", what="one change of the pose head at a time",
+                          baseline_word="default", labels=("change better", "default better"))
+
+
+def run(ctx, workers: int = 1, options=None, objects=None, seeds=None) -> list[str]:
+    """Run the head-design study (resumable) and return the files written."""
+    return study_d.run(ctx, workers, options, objects, seeds, study=HEAD_DESIGN)
+
+
+def table(results, split: str = "test_lm", metric: str = "add_recall"):
+    """The study's summary table (:func:`sspe.experiments.study_d.study_d_table`)."""
+    return study_d.study_d_table(results, split, metric, study=HEAD_DESIGN)
