@@ -50,6 +50,7 @@ takes sampled direction vectors (B, n, m, 4); :meth:`PoseHead.forward_dense` tak
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -323,25 +324,25 @@ def estimate_size_prior(xy: list, depths_mm) -> float:
 
     Args:
         xy: per instance, (P, 2) normalised camera coordinates of its visible mask pixels
-            (numpy or torch; instances with fewer than 2 pixels are skipped).
+            (instances with fewer than 2 pixels are skipped).
         depths_mm: (N,) the instances' depths t_z, mm.
 
     Returns:
         k in mm: z = k / s is then the depth of an object whose pixels have RMS radius s.
     """
-    depths = torch.as_tensor(depths_mm, dtype=torch.float64).reshape(-1)
+    depths = np.asarray(depths_mm, dtype=np.float64).reshape(-1)
     if len(xy) != len(depths) or len(xy) == 0:
         raise ValueError(f"expected as many pixel sets as depths (>= 1), got {len(xy)} and {len(depths)}")
     values = []
     for p, z in zip(xy, depths):
-        p = torch.as_tensor(p, dtype=torch.float64)
-        if p.dim() != 2 or p.shape[1] != 2:
-            raise ValueError(f"expected pixel sets of shape (P, 2), got {tuple(p.shape)}")
+        p = np.asarray(p, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ValueError(f"expected pixel sets of shape (P, 2), got {p.shape}")
         if len(p) < 2 or not z > 0:
             continue
-        s = (p - p.mean(0)).square().sum(-1).mean().sqrt()  # RMS radius, as normalise_inputs
+        s = np.sqrt(((p - p.mean(0)) ** 2).sum(1).mean())  # RMS radius, as normalise_inputs
         if s > 0:
-            values.append(float(z * s))
+            values.append(z * s)
     if not values:
         raise ValueError("no instance with at least 2 pixels and a positive depth to estimate k from")
-    return float(torch.tensor(values).median())
+    return float(np.median(values))

@@ -8,10 +8,13 @@ from sspe.nn.pose_head import PoseHead
 from sspe.nn.sampling import gather_direction_vectors, sample_pixels
 
 SMALL = dict(local_widths=(16, 8), global_widths=(12,))
+#: The paper's literal head: raw inputs, a camera-frame quaternion (the structural tests read Phi_s
+#: and Phi_g directly on the inputs).
+LITERAL = dict(input_norm="none", rotation="quaternion", rotation_frame="camera", translation="centre_logdepth")
 
 
 def small_head(**kw):
-    args = dict(n_keypoints=3, m_vectors=6, **SMALL)
+    args = dict(n_keypoints=3, m_vectors=6, **SMALL, **LITERAL)
     args.update(kw)
     torch.manual_seed(0)
     return PoseHead(**args)
@@ -98,7 +101,7 @@ def test_aggregation_and_phi_g_by_loop(pairwise, aggregator):
     torch.testing.assert_close(out["quaternion"], raw[:, :4] / raw[:, :4].norm(dim=-1, keepdim=True))
 
 
-def test_translation_parameterisations():
+def test_translation_parameterisations_of_the_literal_head():
     for translation in ("centre_logdepth", "direct"):
         head = small_head(translation=translation, depth_ref_mm=800.0)
         last = head.phi_g[-1]
@@ -118,7 +121,7 @@ def test_translation_parameterisations():
         torch.testing.assert_close(out["quaternion"][0], torch.tensor([0.0, 0.0, 0.0, 1.0]))
 
 
-def test_initial_pose_is_identity_at_reference_depth():
+def test_initial_pose_of_the_literal_head_is_identity_at_reference_depth():
     for translation in ("centre_logdepth", "direct"):
         head = small_head(translation=translation)
         with torch.no_grad():
@@ -146,7 +149,7 @@ def test_forward_dense_matches_forward():
 def test_head_gradcheck(pairwise, aggregator):
     torch.manual_seed(0)
     head = PoseHead(n_keypoints=2, m_vectors=4, pairwise=pairwise, aggregator=aggregator,
-                    local_widths=(5, 3), global_widths=(4,)).double()
+                    local_widths=(5, 3), global_widths=(4,), **LITERAL).double()
     u = torch.randn(1, 2, 4, 4, dtype=torch.float64, requires_grad=True)
 
     def f(x):
@@ -170,3 +173,199 @@ def test_head_bad_inputs():
         PoseHead(translation="xyz")
     with pytest.raises(ValueError, match="even for pairs"):
         PoseHead(m_vectors=5, pairwise=True)
+
+
+# ------------------------------------------------------------------ the default head and its options
+
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from sspe.config import make_config  # noqa: E402
+from sspe.geometry import rotation_matrix_to_quaternion  # noqa: E402
+from sspe.nn.pose_head import (estimate_size_prior, normalise_inputs, pair_intersections,  # noqa: E402
+                               ray_rotation, rotation_6d_to_matrix)
+
+
+def object_vectors(B=2, n=3, m=6, seed=0, dtype=torch.float64):
+    """Direction vectors of a small object off the optical axis (normalised coordinates ~0.1)."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.randn(B, n, m, 4, generator=g, dtype=dtype)
+    u[..., :2] = 0.04 * u[..., :2] + torch.tensor([0.1, -0.05], dtype=dtype)
+    u[..., 2:] = torch.nn.functional.normalize(u[..., 2:], dim=-1)
+    return u
+
+
+def test_normalise_inputs_against_a_loop():
+    u = object_vectors(B=2, n=3, m=4)
+    u_n, c, s = normalise_inputs(u)
+    for b in range(2):
+        pts = [u[b, i, k, :2] for i in range(3) for k in range(4)]
+        centre = sum(pts) / len(pts)
+        radius = math.sqrt(sum(float((p - centre) @ (p - centre)) for p in pts) / len(pts))
+        torch.testing.assert_close(c[b], centre)
+        assert abs(float(s[b]) - radius) < 1e-12
+        for i in range(3):
+            for k in range(4):
+                torch.testing.assert_close(u_n[b, i, k, :2], (u[b, i, k, :2] - centre) / radius)
+                torch.testing.assert_close(u_n[b, i, k, 2:], u[b, i, k, 2:])
+    # an empty (all-zero) sample keeps finite values
+    _, _, s0 = normalise_inputs(torch.zeros(1, 3, 4, 4))
+    assert float(s0) > 0
+
+
+def test_default_head_is_invariant_to_moving_and_scaling_the_pixels_in_its_inputs():
+    """Under input_norm="centroid" Phi_s sees the same numbers after a shift and zoom of the pixels."""
+    head = PoseHead(n_keypoints=3, m_vectors=6, **SMALL).double()
+    u = object_vectors()
+    v = u.clone()
+    v[..., :2] = 1.7 * u[..., :2] + 0.03
+    torch.testing.assert_close(head(u)["features"], head(v)["features"])
+
+
+def test_pair_intersections_against_a_solved_system():
+    torch.manual_seed(1)
+    pairs = torch.randn(5, 8, dtype=torch.float64)
+    out = pair_intersections(pairs, limit=1e9)
+    for row, got in zip(pairs, out):
+        p_k, d_k, p_l, d_l = row[0:2], row[2:4], row[4:6], row[6:8]
+        A = torch.stack([d_k, -d_l], dim=1)  # p_k + a d_k = p_l + b d_l
+        a, b = torch.linalg.solve(A, p_l - p_k)
+        torch.testing.assert_close(got[:2], p_k + a * d_k)
+        torch.testing.assert_close(got[:2], p_l + b * d_l)
+        cos = float(d_k @ d_l) / float(d_k.norm() * d_l.norm())
+        assert abs(float(got[2]) - math.sqrt(1 - cos * cos)) < 1e-9
+    # parallel lines: a finite point on the clamp
+    par = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0]])
+    assert torch.isfinite(pair_intersections(par)).all() and float(pair_intersections(par)[0, 2]) == 0.0
+
+
+def test_rotation_6d_gives_rotations_and_recovers_a_rotation_from_its_columns():
+    torch.manual_seed(2)
+    R = rotation_6d_to_matrix(torch.randn(4, 6, dtype=torch.float64))
+    torch.testing.assert_close(R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(4, 3, 3))
+    torch.testing.assert_close(torch.linalg.det(R), torch.ones(4, dtype=torch.float64))
+    q = torch.nn.functional.normalize(torch.randn(3, 4, dtype=torch.float64), dim=-1)
+    R0 = quaternion_to_rotation_matrix(q)
+    six = torch.cat([R0[:, :, 0], R0[:, :, 1]], dim=1)
+    torch.testing.assert_close(rotation_6d_to_matrix(six), R0)
+
+
+def test_ray_rotation_maps_the_optical_axis_onto_the_ray_by_the_smallest_rotation():
+    t = torch.tensor([[100.0, -50.0, 800.0], [0.0, 0.0, 500.0], [-300.0, 200.0, 400.0]], dtype=torch.float64)
+    R = ray_rotation(t)
+    torch.testing.assert_close(R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(3, 3, 3))
+    torch.testing.assert_close(R[:, :, 2], t / t.norm(dim=1, keepdim=True))  # R e_z = t / |t|
+    torch.testing.assert_close(R[1], torch.eye(3, dtype=torch.float64))
+    # smallest rotation: its axis is perpendicular to both e_z and the ray (axis = e_z x r)
+    q = rotation_matrix_to_quaternion(R)
+    axis = torch.nn.functional.normalize(q[:, 1:], dim=-1)
+    r = t / t.norm(dim=1, keepdim=True)
+    for b in (0, 2):
+        want = torch.nn.functional.normalize(torch.linalg.cross(torch.tensor([0.0, 0, 1], dtype=torch.float64), r[b]), dim=0)
+        torch.testing.assert_close(axis[b], want)
+
+
+@pytest.mark.parametrize("rotation", ["quaternion", "6d"])
+def test_default_head_initial_pose_is_frontal_at_the_apparent_size_depth(rotation):
+    """With Phi_g's last layer at its bias only: t = (k / s) [c, 1] and R = R_ray(t) (allocentric)."""
+    head = PoseHead(n_keypoints=3, m_vectors=6, rotation=rotation, size_prior_mm=40.0, **SMALL).double()
+    with torch.no_grad():
+        head.phi_g[-1].weight.zero_()
+    u = object_vectors()
+    out = head(u)
+    _, c, s = normalise_inputs(u)
+    z = 40.0 / s
+    torch.testing.assert_close(out["translation"], torch.cat([c * z[:, None], z[:, None]], dim=1))
+    torch.testing.assert_close(out["R"], ray_rotation(out["translation"]))
+    torch.testing.assert_close(out["R"], quaternion_to_rotation_matrix(out["quaternion"]))
+
+
+def test_size_translation_and_allocentric_rotation_against_their_formulas():
+    head = PoseHead(n_keypoints=3, m_vectors=6, rotation="quaternion", size_prior_mm=55.0, **SMALL).double()
+    p = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
+    q = torch.tensor([0.9, 0.1, -0.3, 0.2], dtype=torch.float64)
+    with torch.no_grad():
+        head.phi_g[-1].weight.zero_()
+        head.phi_g[-1].bias.copy_(torch.cat([q, p]))
+    u = object_vectors(B=1)
+    out = head(u)
+    _, c, s = normalise_inputs(u)
+    a, b = c[0] + s[0] * p[:2]  # (a, b) = c + s (p0, p1)
+    z = 55.0 / s[0] * math.exp(0.1)  # z = k / s exp(p2)
+    t = torch.stack([a * z, b * z, z])
+    torch.testing.assert_close(out["translation"][0], t)
+    R_allo = quaternion_to_rotation_matrix(q)
+    torch.testing.assert_close(out["R"][0], ray_rotation(t[None])[0] @ R_allo)
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(rotation="6d"), dict(pair_features=True),
+                                dict(pairwise=False, aggregator="max"), dict(translation="direct")])
+def test_default_head_and_options_gradcheck(kw):
+    torch.manual_seed(0)
+    head = PoseHead(n_keypoints=2, m_vectors=4, local_widths=(5, 3), global_widths=(4,), **kw).double()
+    u = object_vectors(B=1, n=2, m=4).requires_grad_(True)
+
+    def f(x):
+        out = head(x)
+        return out["R"], out["translation"], out["features"]
+
+    assert torch.autograd.gradcheck(f, (u,))
+
+
+def test_pair_features_enter_phi_s():
+    head = PoseHead(n_keypoints=3, m_vectors=6, pair_features=True, **SMALL).double()
+    assert head.phi_s[0].in_features == 11
+    u = object_vectors()
+    x = normalise_inputs(u)[0].reshape(2, 3, 3, 8)
+    want = head.phi_s(torch.cat([x, pair_intersections(x)], dim=-1))
+    torch.testing.assert_close(head(u)["features"], want)
+
+
+def test_estimate_size_prior_is_the_median_of_depth_times_rms_radius():
+    rng = np.random.default_rng(0)
+    xy, depths, values = [], [], []
+    for _ in range(5):
+        p = rng.normal(0.1, 0.03, size=(50, 2))
+        z = rng.uniform(600, 1200)
+        xy.append(p)
+        depths.append(z)
+        values.append(z * np.sqrt(((p - p.mean(0)) ** 2).sum(1).mean()))
+    assert abs(estimate_size_prior(xy, depths) - float(np.median(values))) < 1e-9
+    with pytest.raises(ValueError, match="as many pixel sets as depths"):
+        estimate_size_prior(xy, depths[:2])
+    with pytest.raises(ValueError, match=r"shape \(P, 2\)"):
+        estimate_size_prior([np.zeros((3, 3))], [1.0])
+    with pytest.raises(ValueError, match="no instance"):
+        estimate_size_prior([np.zeros((1, 2))], [1.0])
+
+
+def test_size_prior_is_saved_with_the_weights():
+    head = PoseHead(n_keypoints=3, m_vectors=6, **SMALL)
+    head.size_prior_mm.fill_(61.5)
+    other = PoseHead(n_keypoints=3, m_vectors=6, **SMALL)
+    other.load_state_dict(head.state_dict())
+    assert float(other.size_prior_mm) == 61.5
+
+
+def test_from_config_builds_the_configured_head():
+    cfg = make_config("SSPE-lc", preset="tiny", **{"model.pair_features": True, "model.rotation": "6d",
+                                                   "model.size_prior_mm": 33.0})
+    head = PoseHead.from_config(cfg.model)
+    assert head.pair_features and head.rotation == "6d" and float(head.size_prior_mm) == 33.0
+    with pytest.raises(ValueError, match="pair_features False for single vectors"):
+        make_config("SSPE-r", preset="tiny", **{"model.pair_features": True})
+    with pytest.raises(ValueError, match="no pose head"):
+        PoseHead.from_config(make_config("PVNet", preset="tiny").model)
+
+
+def test_new_options_reject_bad_values():
+    for kw, match in ((dict(input_norm="rms"), "input_norm"), (dict(rotation="euler"), "rotation"),
+                      (dict(rotation_frame="world"), "rotation_frame"), (dict(size_prior_mm=0.0), "size_prior_mm"),
+                      (dict(pairwise=False, pair_features=True), "pair_features")):
+        with pytest.raises(ValueError, match=match):
+            PoseHead(**kw)
+    for key, value in (("model.input_norm", "x"), ("model.rotation", "x"), ("model.rotation_frame", "x"),
+                       ("model.size_prior_mm", -1.0), ("model.pair_features", "yes")):
+        with pytest.raises(ValueError, match=key):
+            make_config("SSPE-lc", preset="tiny", **{key: value})
