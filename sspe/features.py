@@ -8,6 +8,9 @@ distances and cluster sizes), so the claim is measured on the features themselve
 * :func:`silhouette_cosine`: the mean silhouette of the keypoint labels under the cosine distance
   ``1 - cos(f, g)`` (the triplet term of Eq. 2 works with cosine similarities, Eq. 3), in [-1, 1];
   1 means every feature is closer to all features of its keypoint than to any other keypoint's.
+* :func:`cosine_separation`: the mean cosine between two features of the same keypoint minus the
+  mean cosine between features of different keypoints; 0 for collapsed features (all parallel, or
+  no structure by keypoint), up to 2 for perfectly separated ones.
 * :func:`knn_purity`: the mean fraction of each feature's k nearest neighbours (cosine distance,
   itself excluded) that belong to the same keypoint, in [0, 1]; chance level is about 1 / n.
 
@@ -18,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["silhouette_cosine", "knn_purity", "tsne_embedding"]
+__all__ = ["silhouette_cosine", "cosine_separation", "knn_purity", "tsne_embedding"]
 
 
 def _check(features, labels=None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -81,6 +84,34 @@ def silhouette_cosine(features, labels, chunk: int = 2048) -> float:
         s = (b - a) / np.maximum(np.maximum(a, b), 1e-300)
         scores[start:stop] = np.where(n_own > 0, s, 0.0)
     return float(scores.mean())
+
+
+def cosine_separation(features, labels) -> float:
+    """Within-keypoint minus between-keypoint mean cosine similarity (the collapse measure).
+
+    Means over unordered pairs of distinct features: W = mean cos(f_a, f_b) over pairs with the same
+    label, B = mean over pairs with different labels; returns W - B. Computed from per-label sums of
+    unit vectors, ||sum_a u_a||^2 = N + 2 sum_{a<b} cos(u_a, u_b), in O(N D).
+
+    Args:
+        features: (N, D) non-zero features. labels: (N,) integer labels, at least two labels and a
+            label with two features.
+    """
+    f, y = _check(features, labels)
+    u = _unit(f)
+    labels_, inverse = np.unique(y, return_inverse=True)
+    counts = np.bincount(inverse)
+    if len(labels_) < 2 or counts.max() < 2:
+        raise ValueError(f"expected >= 2 labels and a label with >= 2 features, got counts {counts.tolist()}")
+    sums = np.zeros((len(labels_), u.shape[1]))
+    np.add.at(sums, inverse, u)  # S_l = sum of the unit features of label l
+    within_pairs = (counts * (counts - 1) / 2).sum()
+    within = ((sums ** 2).sum(1) - counts).sum() / 2  # sum over same-label pairs of cos
+    total_sum = sums.sum(0)
+    all_pairs = len(u) * (len(u) - 1) / 2
+    everything = (total_sum @ total_sum - len(u)) / 2  # sum over all pairs of cos
+    between_pairs = all_pairs - within_pairs
+    return float(within / within_pairs - (everything - within) / between_pairs)
 
 
 def knn_purity(features, labels, k: int = 10, chunk: int = 2048) -> float:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import silhouette_score
 
-from sspe.features import knn_purity, silhouette_cosine, tsne_embedding
+from sspe.features import cosine_separation, knn_purity, silhouette_cosine, tsne_embedding
 
 
 def cosine_distance(a, b):
@@ -113,3 +113,24 @@ def test_bad_k_and_perplexity(clustered):
         knn_purity(f, y, k=0)
     with pytest.raises(ValueError, match="perplexity"):
         tsne_embedding(f, perplexity=0)
+
+
+def test_cosine_separation_matches_a_loop_over_pairs(clustered):
+    f, y = clustered
+    within, between = [], []
+    for a in range(len(f)):
+        for b in range(a + 1, len(f)):
+            (within if y[a] == y[b] else between).append(1.0 - cosine_distance(f[a], f[b]))
+    assert cosine_separation(f, y) == pytest.approx(np.mean(within) - np.mean(between), abs=1e-10)
+
+
+def test_cosine_separation_is_zero_for_collapsed_features_and_two_for_opposite_clusters():
+    y = np.array([0, 0, 0, 1, 1, 1])
+    collapsed = np.ones((6, 4)) + 1e-9 * np.arange(24).reshape(6, 4)
+    assert abs(cosine_separation(collapsed, y)) < 1e-6
+    opposite = np.array([[1.0, 0]] * 3 + [[-1.0, 0]] * 3)
+    assert cosine_separation(opposite, y) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match=">= 2 labels"):
+        cosine_separation(np.ones((3, 2)), np.array([0, 0, 0]))
+    with pytest.raises(ValueError, match="labels of shape"):
+        cosine_separation(np.ones((3, 2)), np.array([0, 1]))

@@ -16,7 +16,9 @@ Output under ``<out>/study_c/<scale>/``, per seed: ``features_<object>_<variant>
 ``feature_per_keypoint`` features per keypoint, so a few thousand in all) and
 ``feature_clustering_<object>_seed<s>.json``, a :mod:`sspe.results` study file (``study`` =
 ``"feature_clustering"``, ``payload["silhouette"]`` = {variant: score}, read by
-:func:`sspe.results.claims`; also ``knn_purity``, ``k``, the feature files). The metrics are computed
+:func:`sspe.results.claims`; also ``knn_purity``, ``cosine_separation`` (the collapse measure:
+within- minus between-keypoint mean cosine, :func:`sspe.features.cosine_separation`), ``k``, the
+feature files). The metrics are computed
 on exactly the stored (float16) features, so the book reproduces them from the npz files.
 """
 
@@ -30,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sspe.features import knn_purity, silhouette_cosine
+from sspe.features import cosine_separation, knn_purity, silhouette_cosine
 from sspe.results import SCHEMA, write_results
 
 from sspe.experiments.common import StudyContext, result_is_valid
@@ -73,9 +75,11 @@ def balanced_subsample(labels: np.ndarray, per_label: int, rng: np.random.Genera
 
 
 def clustering_metrics(features: np.ndarray, labels: np.ndarray, k: int) -> dict:
-    """``{"silhouette": cosine silhouette, "knn_purity": k-NN purity}`` of features grouped by label."""
+    """``{"silhouette", "knn_purity", "cosine_separation"}`` of features grouped by label (the last is
+    the collapse measure: within- minus between-keypoint mean cosine)."""
     f = np.asarray(features, dtype=np.float32)
-    return {"silhouette": silhouette_cosine(f, labels), "knn_purity": knn_purity(f, labels, k=k)}
+    return {"silhouette": silhouette_cosine(f, labels), "knn_purity": knn_purity(f, labels, k=k),
+            "cosine_separation": cosine_separation(f, labels)}
 
 
 def _save_npz(path: Path, **arrays) -> None:
@@ -148,7 +152,9 @@ def clustering_study(ctx: StudyContext, obj: str, obj_id: int, ids: np.ndarray, 
         "obj_id": int(obj_id), "dataset": dataset, "split": split, "seed": int(seed),
         "config": {"preset": ctx.scale.preset, "scale": ctx.scale.name, "models": configs},
         "payload": {"silhouette": {v: m["silhouette"] for v, m in metrics.items()},
-                    "knn_purity": {v: m["knn_purity"] for v, m in metrics.items()}, "k": ctx.scale.knn_k,
+                    "knn_purity": {v: m["knn_purity"] for v, m in metrics.items()},
+                    "cosine_separation": {v: m["cosine_separation"] for v, m in metrics.items()},
+                    "k": ctx.scale.knn_k,
                     "metric": "cosine", "n_features": counts, "features_files": files,
                     "source": source_label},
         "experiment": {"study": STUDY, "scale": ctx.scale.name},
