@@ -35,7 +35,7 @@ from sspe.voting import voting_pnp
 from sspe.experiments.instances import Instances, ObjectModel
 
 __all__ = ["field_rng", "SimulatedField", "simulated_fields", "head_inputs", "evaluate_heads",
-           "evaluate_voting", "method_result"]
+           "sampled_field", "evaluate_voting", "method_result"]
 
 ADD_THRESHOLD = 0.1
 PROJ2D_THRESHOLD_PX = 5.0
@@ -208,12 +208,37 @@ def evaluate_heads(heads: dict[str, PoseHead], obj: ObjectModel, inst: Instances
     return (results, feats) if features else results
 
 
+def sampled_field(mask: torch.Tensor, vectors: torch.Tensor, m: int, generator: torch.Generator):
+    """The part of a field that a head with m vectors per keypoint reads (the information it sees).
+
+    The pixels are :func:`sspe.nn.sampling.sample_pixels`' draw for the instance (the heads' draw:
+    :func:`head_inputs` pads crops only to the right and bottom, which keeps the raster order of the
+    mask's pixels, so the same generator picks the same pixels); each keypoint keeps its vectors at
+    its own m pixels and zero (no vote) elsewhere.
+
+    Args:
+        mask: (h, w) bool crop. vectors: (n, 2, h, w). m: vectors per keypoint.
+        generator: the instance's generator (advanced by the draw).
+
+    Returns:
+        (mask, vectors): the union of the drawn pixels (h, w) and the sparse (n, 2, h, w) field.
+    """
+    n, _, h, w = vectors.shape
+    pixels = sample_pixels(mask[None], n, m, generator)[0][0]  # (n, m) flat indices
+    keep = torch.zeros(n, h * w, dtype=torch.bool)
+    keep.scatter_(1, pixels, True)
+    sparse = torch.where(keep.view(n, 1, h, w), vectors, torch.zeros_like(vectors))
+    return keep.any(0).view(h, w), sparse
+
+
 def evaluate_voting(obj: ObjectModel, inst: Instances, seed: int, sim: SimulatorConfig, indices=None,
-                    **voting_kwargs) -> dict:
+                    sampled_m: int | None = None, **voting_kwargs) -> dict:
     """Score RANSAC voting + PnP (the two-stage PVNet baseline) on the same simulated fields.
 
-    ``voting_kwargs`` go to :func:`sspe.voting.voting_pnp` (PVNet's defaults otherwise: all mask
-    pixels, 128 hypotheses a round, inlier cosine 0.99).
+    With ``sampled_m`` each keypoint votes only with the m vectors a head with m vectors per
+    keypoint reads (:func:`sampled_field`): the information the head sees, used by a robust
+    estimator. ``voting_kwargs`` go to :func:`sspe.voting.voting_pnp` (PVNet's defaults otherwise:
+    all mask pixels, 128 hypotheses a round, inlier cosine 0.99).
     """
     records, seconds = [], 0.0
     for f in simulated_fields(obj, inst, seed, sim, indices):
@@ -221,8 +246,11 @@ def evaluate_voting(obj: ObjectModel, inst: Instances, seed: int, sim: Simulator
             records.append(_errors(obj, inst, f.index, None, None))
             continue
         start = time.perf_counter()
-        R, t, valid = voting_pnp(torch.from_numpy(f.mask)[None], torch.from_numpy(f.vectors)[None],
-                                 obj.kpts_3d, f.K_crop, generator=_torch_generator(*f.generator_key),
+        mask, vectors = torch.from_numpy(f.mask), torch.from_numpy(f.vectors)
+        generator = _torch_generator(*f.generator_key)
+        if sampled_m is not None:
+            mask, vectors = sampled_field(mask, vectors, int(sampled_m), generator)
+        R, t, valid = voting_pnp(mask[None], vectors[None], obj.kpts_3d, f.K_crop, generator=generator,
                                  **voting_kwargs)
         seconds += time.perf_counter() - start
         records.append(_errors(obj, inst, f.index, R[0] if valid[0] else None, t[0] if valid[0] else None))

@@ -54,6 +54,7 @@ class StudyScale:
         b_objects, b_variants, b_seeds: Study B's grid (end to end, trained at ``preset``);
         b_max_test_images: its evaluation's ``max_images``; b_threads: torch threads per training;
         b_overrides: :func:`sspe.config.make_config` overrides of its trainings (on top of ``preset``).
+        references: also write Study A's reference rows (:mod:`sspe.experiments.references`).
         label: recorded as ``experiment.label`` in Study A's files when set, so that the tables keep
             results of this size apart from the default's (:func:`sspe.results.preset_label`).
     """
@@ -84,6 +85,7 @@ class StudyScale:
     b_max_test_images: int | None = None
     b_threads: int = 1
     b_overrides: dict = field(default_factory=dict)
+    references: bool = True
     label: str | None = None
 
     def config_overrides(self, seed: int) -> dict:

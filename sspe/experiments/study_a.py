@@ -26,6 +26,7 @@ from sspe.results import SCHEMA, write_results
 
 from sspe.experiments.common import StudyContext, result_is_valid
 from sspe.experiments.evaluation import evaluate_heads
+from sspe.experiments.references import NOISE_PX, REFERENCE_VARIANT, keypoint_config, reference_methods
 from sspe.experiments.runner import run_jobs
 
 __all__ = ["STUDY", "result_path", "evaluation_payload", "method_seconds", "run_object_seed", "jobs", "run"]
@@ -61,7 +62,8 @@ def evaluation_payload(ctx: StudyContext, study: str, variant: str, config, opti
 
 
 def run_object_seed(ctx: StudyContext, obj: str, seed: int, variants: tuple, position: int = 0) -> list[str]:
-    """Train (or load) and evaluate the missing (variant, split) results of one (object, seed).
+    """Train (or load) and evaluate the missing (variant, split) results of one (object, seed), and
+    the reference rows of :mod:`sspe.experiments.references` (variant ``"reference"``).
 
     Returns:
         The files written.
@@ -69,16 +71,20 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, variants: tuple, pos
     todo = {s: [v for v in variants if not result_is_valid(result_path(ctx, v, obj, s, seed),
                                                            _expect(ctx, v, obj, s, seed, STUDY))]
             for s in ctx.test_splits}
+    refs = [s for s in ctx.test_splits if ctx.scale.references and not result_is_valid(
+        result_path(ctx, REFERENCE_VARIANT, obj, s, seed), _expect(ctx, REFERENCE_VARIANT, obj, s, seed, STUDY))]
     needed = [v for v in variants if any(v in vs for vs in todo.values())]
-    if not needed:
+    if not needed and not refs:
         return []
     data = ctx.object_data(obj)
     options = ctx.options()
+    written = _write_references(ctx, data, obj, seed, refs, options)
+    if not needed:
+        return written
     configs = {v: ctx.config(v, seed) for v in needed}
     trained = ctx.heads([(configs[v], options) for v in needed], data, seed, position)
     heads = {v: h for v, (h, _, _) in zip(needed, trained)}
     stats = {v: st for v, (_, st, _) in zip(needed, trained)}
-    written = []
     for split, split_variants in todo.items():
         if not split_variants:
             continue
@@ -94,6 +100,25 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, variants: tuple, pos
             path.parent.mkdir(parents=True, exist_ok=True)
             write_results(path, payload)
             written.append(str(path))
+    return written
+
+
+def _write_references(ctx: StudyContext, data, obj: str, seed: int, splits: list, options) -> list[str]:
+    """The reference rows on ``splits`` (the keypoint head and voting on the heads' vectors follow the
+    pose stream and m of SSPE-r, the erasing shared by every variant but SSPE-m)."""
+    written = []
+    config = ctx.config("SSPE-r", seed)
+    for split in splits:
+        methods, stats = reference_methods(ctx, config, options, data, split, seed)
+        voting = ctx.voting(data, split, seed)
+        wall = stats["seconds"] + sum(method_seconds(m) for m in methods.values()) + method_seconds(voting)
+        payload = evaluation_payload(ctx, STUDY, REFERENCE_VARIANT, keypoint_config(config), options, data,
+                                     split, seed, {**methods, "PVNet": voting}, stats, wall,
+                                     {"reference_of": config.variant, "keypoint_noise_px": NOISE_PX})
+        path = result_path(ctx, REFERENCE_VARIANT, obj, split, seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_results(path, payload)
+        written.append(str(path))
     return written
 
 

@@ -120,3 +120,33 @@ def test_method_result_fits_the_schema(ape):
     empty = method_result(obj, [], 0.0)["summary"]
     assert empty["n_images"] == 0 and empty["add_recall"] == 0.0 and empty["time_per_image_s"] is None
     assert math.isclose(method["summary"]["diameter_mm"], obj.diameter)
+
+
+def test_sampled_field_holds_exactly_the_pixels_and_vectors_the_heads_read(ape):
+    from sspe.experiments.evaluation import _torch_generator, sampled_field
+
+    obj, inst = ape
+    n, m = len(obj.kpts_3d), 8
+    fields = [f for f in simulated_fields(obj, inst, 0, SimulatorConfig()) if f.mask is not None][:3]
+    u = head_inputs(fields, n, m)  # (B, n, m, 4): what the heads see (crops padded to one size)
+    for b, f in enumerate(fields):
+        mask, sparse = sampled_field(torch.from_numpy(f.mask), torch.from_numpy(f.vectors), m,
+                                     _torch_generator(*f.generator_key))
+        K = f.K_crop
+        for i in range(n):
+            xs = np.rint(u[b, i, :, 0].numpy() * K[0, 0] + K[0, 2]).astype(int)
+            ys = np.rint(u[b, i, :, 1].numpy() * K[1, 1] + K[1, 2]).astype(int)
+            want = set(zip(xs.tolist(), ys.tolist()))
+            got_y, got_x = np.nonzero(np.abs(sparse[i].numpy()).sum(0) > 0)
+            assert set(zip(got_x.tolist(), got_y.tolist())) <= want and len(want) == m
+            for x, y, dx, dy in zip(xs, ys, u[b, i, :, 2].numpy(), u[b, i, :, 3].numpy()):
+                np.testing.assert_allclose(sparse[i, :, y, x].numpy(), [dx, dy], atol=1e-6)
+                assert mask[y, x]
+        assert int(mask.sum()) <= n * m
+
+
+def test_voting_on_the_heads_clean_vectors_recovers_the_pose(ape):
+    obj, inst = ape
+    result = evaluate_voting(obj, inst, 0, CLEAN, sampled_m=8)
+    errors = [r["add_error_mm"] for r in result["per_image"] if r["valid"]]
+    assert errors and max(errors) < 1e-3 * obj.diameter
