@@ -1,0 +1,162 @@
+"""Run folders: one owner at a time, no temporary file left behind, outputs checked before the work.
+
+Not a section of the paper: the machinery that keeps two runs from mixing their files.
+
+* **One owner.** A process that writes a run folder (``sspe.train --out``, the synthetic
+  generator's ``--out``, ``sspe.experiments --out`` and ``--work``, the downloader's dataset folder)
+  first takes :func:`lock_folder`: an exclusive, non-blocking ``fcntl.flock`` on ``FOLDER/.lock``,
+  which holds the owner's pid. A second process gets :class:`FolderBusy` (a ``ValueError``, so its
+  command line ends with exit 2) naming the holder's pid; nothing of the folder is touched. For a
+  single output file (``sspe.evaluate --out``) :func:`lock_output` locks ``.NAME.lock`` beside it.
+  The kernel drops the lock when its process ends, however it ends (also on SIGKILL), so a stale
+  lock cannot block a rerun; the lock file itself stays (deleting it would let two processes lock
+  two different files of the same name).
+* **No temporaries left behind.** Files are written to a hidden temporary in the same folder and
+  renamed (:func:`sspe.provenance.atomic_write_json`, :func:`sspe.checkpoint.save_checkpoint`,
+  ...); a process killed mid-write leaves its temporary. The owner removes them when it starts,
+  with :func:`clean_temporaries` (which leaves alone the sub-folders that have owners of their own).
+* **Outputs checked first.** :func:`check_output_file` fails at once on an output path that cannot
+  be written, before an expensive run.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import re
+import tempfile
+from pathlib import Path
+
+__all__ = ["LOCK_NAME", "TEMPORARY", "FolderBusy", "RunLock", "lock_folder", "lock_output",
+           "clean_temporaries", "check_output_file"]
+
+LOCK_NAME = ".lock"
+#: Names of the temporaries this package writes: ``.NAME.XXXX.tmp`` (atomic writes),
+#: ``.NAME.extracting`` (archive extraction), ``.NAME.npz.XXXX.npz`` (the experiments' instance cache).
+TEMPORARY = re.compile(r"^\..+(\.tmp|\.extracting|\.npz\.[^.]+\.npz)$")
+
+
+class FolderBusy(ValueError):
+    """Another process holds the lock of a run folder or output."""
+
+
+class RunLock:
+    """A held lock; :meth:`release` (or leaving the ``with`` block) gives it up."""
+
+    def __init__(self, path: Path, fd: int) -> None:
+        self.path, self._fd = path, fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor drops the flock
+            self._fd = None
+
+    def __enter__(self) -> "RunLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
+
+
+def _make_folder(folder: Path) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise ValueError(f"{folder} exists and is not a folder; expected a folder (or a new path)") from None
+    except NotADirectoryError:
+        raise ValueError(f"cannot create folder {folder}: a part of its path is a file") from None
+    except OSError as err:
+        raise ValueError(f"cannot create folder {folder}: {err.strerror or err}") from None
+
+
+def _lock(path: Path, what: str) -> RunLock:
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as err:
+        raise ValueError(f"cannot write in {path.parent} ({err.strerror or err}); expected a writable "
+                         "folder") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as err:
+        if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            os.close(fd)
+            raise
+        holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+        os.close(fd)
+        pid = f"process {holder[0]}" if holder else "another process"
+        raise FolderBusy(f"{what} is in use by {pid} (lock {path}); wait for it to finish or choose "
+                         "another output") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return RunLock(path, fd)
+
+
+def lock_folder(folder: str | os.PathLike) -> RunLock:
+    """Create ``folder`` if needed and lock it for this process (``FOLDER/.lock``).
+
+    Returns:
+        The held :class:`RunLock` (a context manager).
+
+    Raises:
+        FolderBusy: another process holds the lock; the message names its pid.
+        ValueError: ``folder`` is a file, or cannot be created or written.
+    """
+    folder = Path(folder)
+    _make_folder(folder)
+    return _lock(folder / LOCK_NAME, str(folder))
+
+
+def check_output_file(path: str | os.PathLike) -> Path:
+    """Fail now if ``path`` cannot be written as a file: create its folder, try a temporary in it.
+
+    Raises:
+        ValueError: ``path`` is a folder, or its folder cannot be created or written.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder; expected the path of a file to write")
+    _make_folder(path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as err:
+        raise ValueError(f"cannot write {path} ({err.strerror or err}); expected a writable folder") from None
+    os.close(fd)
+    os.unlink(tmp)
+    return path
+
+
+def lock_output(path: str | os.PathLike) -> RunLock:
+    """Lock the output file ``path`` for this process (``.NAME.lock`` beside it); see :func:`lock_folder`.
+
+    Its folder is created; stale temporaries of ``path`` (``.NAME.XXXX.tmp``) are removed.
+    """
+    path = check_output_file(path)
+    lock = _lock(path.parent / f".{path.name}.lock", str(path))
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        stale.unlink(missing_ok=True)
+    return lock
+
+
+def clean_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporaries (:data:`TEMPORARY`) under ``folder``; call it holding the folder's lock.
+
+    Sub-folders with a ``.lock`` of their own (another run's folder, e.g. a training run inside the
+    experiments' work folder) are left to their owners.
+
+    Returns:
+        The removed files.
+    """
+    folder = Path(folder)
+    removed = []
+    for root, dirs, files in os.walk(folder):
+        dirs[:] = [d for d in dirs if not (Path(root) / d / LOCK_NAME).exists()]
+        for name in files:
+            if TEMPORARY.match(name):
+                path = Path(root) / name
+                path.unlink(missing_ok=True)
+                removed.append(path)
+    return removed
