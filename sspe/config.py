@@ -52,12 +52,15 @@ True
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = [
     "ModelConfig", "LossConfig", "AugmentConfig", "TrainConfig", "Config", "Variant", "VARIANTS",
-    "PRESETS", "variant", "preset", "apply_variant", "make_config",
+    "PRESETS", "variant", "preset", "apply_variant", "make_config", "parse_override",
 ]
 
 
@@ -338,21 +341,112 @@ class TrainConfig:
 _SECTIONS = {"model": ModelConfig, "loss": LossConfig, "augment": AugmentConfig, "train": TrainConfig}
 
 
+def _kinds(annotation: Any) -> list[str]:
+    """``"int | None"`` -> ``["int", "None"]`` (the fields' annotations are strings here)."""
+    return [k.strip() for k in str(annotation).split("|")]
+
+
+_EXPECTED = {"bool": "true or false", "int": "an int", "float": "a finite number", "str": "a str",
+             "tuple": "a list", "None": "null"}
+
+
+def _coerce_one(kind: str, value: Any, default: Any) -> tuple[bool, Any]:
+    """(whether ``value`` is of ``kind``, the value converted); bools are not numbers here."""
+    is_bool = isinstance(value, bool) or type(value).__name__ == "bool_"  # numpy's bool too
+    if kind == "None":
+        return value is None, None
+    if kind == "bool":
+        return is_bool, bool(value) if is_bool else value
+    if kind == "int":
+        ok = isinstance(value, numbers.Integral) and not is_bool
+        return ok, int(value) if ok else value
+    if kind == "float":
+        ok = isinstance(value, numbers.Real) and not is_bool and math.isfinite(float(value))
+        return ok, float(value) if ok else value
+    if kind == "str":
+        return isinstance(value, str), value
+    if kind == "tuple":
+        if not isinstance(value, (list, tuple)):
+            return False, value
+        # elements: of the default's element type where the default has one (ints, or numbers)
+        element = {type(v) for v in default} if isinstance(default, tuple) and default else set()
+        if element == {int}:
+            ok = all(_coerce_one("int", v, None)[0] for v in value)
+            return ok, tuple(int(v) for v in value) if ok else value
+        if element <= {int, float} and float in element:
+            ok = all(_coerce_one("float", v, None)[0] for v in value)
+            return ok, tuple(float(v) for v in value) if ok else value
+        return True, tuple(value)
+    return True, value  # an annotation this parser does not know: left to __post_init__
+
+
+def _coerce(where: str, annotation: Any, value: Any, default: Any) -> Any:
+    """``value`` as the field's declared type (ints become floats for float fields, lists tuples).
+
+    Raises:
+        ValueError: naming the field, the expected type and the value.
+    """
+    kinds = _kinds(annotation)
+    for kind in kinds:
+        ok, converted = _coerce_one(kind, value, default)
+        if ok:
+            return converted
+    if isinstance(default, tuple) and default and isinstance(value, (list, tuple)):
+        what = "ints" if all(type(v) is int for v in default) else "finite numbers"
+        expected = f"a list of {what}"
+    else:
+        expected = " or ".join(_EXPECTED.get(k, k) for k in kinds)
+    raise ValueError(f"expected {where} {expected}, got {value!r}")
+
+
 def _section_from_dict(cls: type, values: dict, where: str):
-    """Build a section dataclass from a JSON-like dict (lists become tuples where defaults are)."""
+    """Build a section dataclass from a JSON-like dict, each value parsed against its field's type
+    (``bool``, ``int``, finite ``float``, ``str``, ``tuple``, ``... | None``)."""
     if not isinstance(values, dict):
         raise ValueError(f"expected a dict for {where}, got {type(values).__name__}")
     defaults = cls()
-    names = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(values) - set(names))
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(fields))
     if unknown:
-        raise ValueError(f"unknown field(s) {unknown} in {where}; valid fields: {names}")
-    kwargs = {}
-    for key, value in values.items():
-        if isinstance(getattr(defaults, key), tuple) and isinstance(value, list):
-            value = tuple(value)
-        kwargs[key] = value
+        raise ValueError(f"unknown field(s) {unknown} in {where}; valid fields: {list(fields)}")
+    kwargs = {key: _coerce(f"{where}.{key}", fields[key].type, value, getattr(defaults, key))
+              for key, value in values.items()}
     return dataclasses.replace(defaults, **kwargs)
+
+
+def parse_override(key: str, text: str) -> Any:
+    """The value of ``--set KEY=TEXT``, parsed against the type of the field ``KEY`` names.
+
+    ``TEXT`` is JSON (``true``, ``16``, ``1e-3``, ``[96, 96]``, ``null``); for a ``str`` field it may
+    also be the bare text (``loss.mining=random``). NaN and infinities are refused.
+
+    >>> parse_override("train.lr", "1e-3"), parse_override("loss.mining", "random")
+    (0.001, 'random')
+    >>> parse_override("train.batch_size", "true")
+    Traceback (most recent call last):
+    ...
+    ValueError: --set train.batch_size=true: expected train.batch_size an int, got True
+
+    Raises:
+        ValueError: an unknown section or field, or a value of another type, naming both.
+    """
+    section, dot, name = key.partition(".")
+    if not dot or section not in _SECTIONS:
+        raise ValueError(f"unknown override {key!r}; expected 'section.field' with a section of {list(_SECTIONS)}")
+    fields = {f.name: f for f in dataclasses.fields(_SECTIONS[section])}
+    if name not in fields:
+        raise ValueError(f"unknown field(s) {[name]} in {section}; valid fields: {list(fields)}")
+    kinds = _kinds(fields[name].type)
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text
+    if "str" in kinds and not isinstance(value, str) and not (value is None and "None" in kinds):
+        value = text  # a str field takes the text as it is (split=123 is the split "123")
+    try:
+        return _coerce(key, fields[name].type, value, getattr(_SECTIONS[section](), name))
+    except ValueError as err:
+        raise ValueError(f"--set {key}={text}: {err}") from None
 
 
 @dataclass(frozen=True)
