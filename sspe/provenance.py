@@ -37,9 +37,9 @@ def git_state(repo_dir: str | os.PathLike | None = None) -> dict | None:
     cwd = Path(repo_dir) if repo_dir is not None else _REPO_DIR
 
     def run(*args: str) -> str | None:
-        try:
-            proc = subprocess.run(["git", "-C", str(cwd), *args], capture_output=True, text=True,
-                                  timeout=10, check=False)
+        try:  # --no-optional-locks: `git status` must not take .git/index.lock (a concurrent commit fails)
+            proc = subprocess.run(["git", "--no-optional-locks", "-C", str(cwd), *args], capture_output=True,
+                                  text=True, timeout=10, check=False)
         except (OSError, subprocess.SubprocessError):
             return None
         return proc.stdout.strip() if proc.returncode == 0 else None
@@ -134,13 +134,15 @@ def read_json(path: str | os.PathLike, missing: str) -> Any:
 
     Raises:
         FileNotFoundError: no such file; the message is ``missing`` (what the file is, and how to
-            write it). ValueError: not valid JSON, naming the file.
+            write it). ValueError: not UTF-8 text or not valid JSON, naming the file.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(missing)
     try:
         return json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start}: {err.reason}), so not a JSON file") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not valid JSON ({err})") from None
 

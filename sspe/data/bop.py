@@ -27,10 +27,10 @@ Choices where the BOP format leaves room:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Iterable, NamedTuple
 
@@ -38,7 +38,7 @@ import numpy as np
 from PIL import Image
 
 from sspe.data import linemod
-from sspe.provenance import sha256_file
+from sspe.provenance import atomic_write_json, read_json, sha256_file
 
 #: How to obtain a dataset; appended to the error raised for a missing root.
 GET_DATA_HINT = (
@@ -59,14 +59,53 @@ class BopSample(NamedTuple):
     visib_fract: float  # from scene_gt_info.json; NaN where that file is absent
 
 
-def _read_json(path: Path) -> Any:
+#: Appended to the error about an unreadable image or model file.
+_DAMAGED_HINT = ("restore the file; for the synthetic benchmark, rerun "
+                 "`python data_scripts/make_synthetic.py` on it with --verify")
+
+
+def read_image(path: str | os.PathLike, mode: str | None = None) -> np.ndarray:
+    """The pixels of an image file (``mode``, e.g. ``"RGB"``, converts them; None keeps the file's).
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: the file cannot be decoded (empty, truncated,
+            not an image), naming the file.
+    """
+    path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"missing BOP file {path}")
+        raise FileNotFoundError(f"missing image {path}")
     try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
+        with Image.open(path) as im:
+            return np.asarray(im.convert(mode) if mode else im)
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as err:
+        raise ValueError(f"{path}: not a readable image ({str(err).strip() or type(err).__name__}); "
+                         f"{_DAMAGED_HINT}") from None
+
+
+def read_model_mesh(path: str | os.PathLike):
+    """The ``trimesh.Trimesh`` of a model file (mm, vertices as stored, not processed).
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: the file cannot be parsed (empty, truncated,
+            not a mesh), naming the file.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing model {path}")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as err:  # noqa: BLE001 - trimesh raises ValueError, IndexError, struct.error, ...
+        raise ValueError(f"{path}: not a readable model ({str(err).strip() or type(err).__name__}); "
+                         f"{_DAMAGED_HINT}") from None
+    if len(mesh.vertices) == 0:
+        raise ValueError(f"{path}: not a readable model (no vertices); {_DAMAGED_HINT}")
+    return mesh
+
+
+def _read_json(path: Path) -> Any:
+    return read_json(path, f"missing BOP file {path}")
 
 
 def _read_dict(path: Path) -> dict:
@@ -100,8 +139,7 @@ def _mask(path: Path) -> np.ndarray:
     """(H, W) bool mask from a BOP mask png (non-zero is inside)."""
     if not path.is_file():
         raise FileNotFoundError(f"missing mask {path}")
-    with Image.open(path) as im:
-        arr = np.asarray(im)
+    arr = read_image(path)
     return arr.any(axis=-1) if arr.ndim == 3 else arr > 0
 
 
@@ -113,18 +151,6 @@ def _visib_from_masks(scene_dir: Path, im_id: int, gt_id: int) -> float:
     n_full = int(_mask(full_path).sum())
     n_visib = int(_mask(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png").sum())
     return n_visib / n_full if n_full else 0.0
-
-
-def _atomic_write_json(path: Path, data: Any) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _select_keypoints(points: np.ndarray, n: int) -> np.ndarray:
@@ -337,8 +363,7 @@ class BopDataset:
         index = index % len(self)
         s = self.samples[index]
         scene_dir = self.split_dir / f"{s.scene_id:06d}"
-        with Image.open(self.image_path(s.scene_id, s.im_id)) as im:
-            image = np.asarray(im.convert("RGB"), dtype=np.uint8)  # (H, W, 3)
+        image = read_image(self.image_path(s.scene_id, s.im_id), "RGB").astype(np.uint8, copy=False)  # (H, W, 3)
         mask = _mask(scene_dir / "mask_visib" / f"{s.im_id:06d}_{s.gt_id:06d}.png")  # (H, W)
         if mask.shape != image.shape[:2]:
             raise ValueError(f"mask of scene {s.scene_id} image {s.im_id} gt {s.gt_id} has shape "
@@ -357,8 +382,7 @@ class BopDataset:
             if depth_path is None:
                 raise FileNotFoundError(f"load_depth=True but no depth image {s.im_id:06d}.png "
                                         f"in {scene_dir / 'depth'}")
-            with Image.open(depth_path) as im:
-                raw = np.asarray(im, dtype=np.float32)  # (H, W) depth units
+            raw = read_image(depth_path).astype(np.float32)  # (H, W) depth units
             sample["depth"] = raw * np.float32(self._depth_scale[index])  # (H, W) mm
         return sample
 
@@ -378,10 +402,25 @@ class BopDataset:
         """The object's ``trimesh.Trimesh`` in mm (``models/obj_XXXXXX.ply``, vertices as stored)."""
         oid = self._parse_obj(obj_id)
         if oid not in self._meshes:
-            import trimesh
-
-            self._meshes[oid] = trimesh.load(self._model_path(oid), force="mesh", process=False)
+            self._meshes[oid] = read_model_mesh(self._model_path(oid))
         return self._meshes[oid]
+
+    def model_sha256(self, obj_id: int | str) -> str:
+        """Hex sha256 of the object's model file (``models/obj_XXXXXX.ply``)."""
+        return sha256_file(self._model_path(self._parse_obj(obj_id)))
+
+    def annotation_digest(self) -> str:
+        """Hex sha256 identifying what this dataset's samples are made of: the three scene files of
+        every scene with a sample, ``models/models_info.json`` and the models of its objects (file
+        names and contents; the images are not read: an edited image keeps the digest)."""
+        digest = hashlib.sha256()
+        files = [self.split_dir / f"{scene:06d}" / name for scene in sorted({s.scene_id for s in self.samples})
+                 for name in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json")]
+        files += [self.root / "models" / "models_info.json"] + [self._model_path(o) for o in self.obj_ids]
+        for path in files:
+            if path.is_file():
+                digest.update(f"{path.relative_to(self.root).as_posix()}\0{sha256_file(path)}\n".encode())
+        return digest.hexdigest()
 
     def model_points(self, obj_id: int | str) -> np.ndarray:
         """(N, 3) float64 model vertices in mm (cached, read-only array)."""
@@ -453,7 +492,7 @@ class BopDataset:
             if self.cache_keypoints and os.access(cache_path.parent, os.W_OK):
                 record = {"obj_id": oid, "n": n, "model_sha256": digest, "keypoints_mm": kpts.tolist()}
                 try:
-                    _atomic_write_json(cache_path, record)
+                    atomic_write_json(cache_path, record)
                 except OSError:
                     pass  # a read-only or full disk only loses the on-disk cache
         self._keypoints[(oid, n)] = kpts
