@@ -39,9 +39,10 @@ def tiny(tmp_path_factory) -> Path:
 
 
 def file_hashes(root: Path) -> dict[str, str]:
-    """sha256 of every file under root except .complete (which records the run's timing)."""
+    """sha256 of every file under root except .complete (which records the run's timing) and .lock
+    (the pid of the last writer)."""
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file() and p.name != ".complete"}
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name not in (".complete", ".lock")}
 
 
 def read_mask(path: Path) -> np.ndarray:
@@ -199,12 +200,12 @@ def test_same_files_with_two_workers_and_after_resume(tiny, tmp_path):
     summary = generate(two, "tiny", seed=0, workers=1, progress=False, log=messages.append)
     assert summary["generated_images"] == 4  # two damaged images, two of the scene that lost scene_gt.json
     assert file_hashes(two) == reference
-    # A complete output is left alone, and says so.
-    mtimes = {p: p.stat().st_mtime_ns for p in two.rglob("*")}
+    # A complete output is left alone (but for its lock, which names the last owner), and says so.
+    mtimes = {p: p.stat().st_mtime_ns for p in two.rglob("*") if p.name != ".lock"}
     messages.clear()
     again = generate(two, "tiny", seed=0, workers=1, progress=False, log=messages.append)
     assert again["already_complete"] and "already complete" in messages[0]
-    assert {p: p.stat().st_mtime_ns for p in two.rglob("*")} == mtimes
+    assert {p: p.stat().st_mtime_ns for p in two.rglob("*") if p.name != ".lock"} == mtimes
     with pytest.raises(ValueError, match="another preset or seed"):
         generate(two, "tiny", seed=1, progress=False, log=quiet)
 

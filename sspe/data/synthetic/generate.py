@@ -21,13 +21,17 @@ edge pixels); each image is made by one backend, so its annotations always match
 
 Resume: an image is done when its shard (or scene-file entry) and all its files exist; a run redoes
 only missing images, reassembles the scene files, and writes ``<out>/.complete`` (the summary) as its
-very last step. A complete output is left untouched.
+very last step. The models are rebuilt on every resume and rewritten where the files differ.
+
+Integrity: ``.complete`` lists every file written with its size and sha256 (``files``). A complete
+output is left untouched, unless ``verify``: then every file is checked against that list and those
+that differ or are missing are made again (an image's files with its image, a scene file with its
+scene). One process at a time writes an output (:func:`sspe.rundir.lock_folder`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import multiprocessing as mp
 import os
 import time
@@ -40,6 +44,8 @@ from sspe.data.linemod import IMAGE_HEIGHT, IMAGE_WIDTH, LINEMOD_K, LMO_TEST_SCE
 from sspe.data.synthetic import writer
 from sspe.data.synthetic.objects import OBJECT_IDS
 from sspe.data.synthetic.presets import SynthPreset, synth_preset
+from sspe.provenance import read_json, sha256_file
+from sspe.rundir import clean_temporaries, lock_folder
 
 SPLITS = ("train", "test_lm", "test_lmo")
 SPLIT_CODES = {"train": 1, "test_lm": 2, "test_lmo": 3}
@@ -131,13 +137,6 @@ def _ready(_: int) -> int:
 
 
 # --------------------------------------------------------------------------- bookkeeping
-def _clean_temporaries(out: Path) -> None:
-    for root, _, files in os.walk(out):
-        for name in files:
-            if name.startswith(".") and name.endswith(".tmp"):
-                os.unlink(os.path.join(root, name))
-
-
 def _listing(folder: Path) -> set[str]:
     return set(os.listdir(folder)) if folder.is_dir() else set()
 
@@ -161,19 +160,49 @@ def _todo(out: Path, split: str, kind: str, scene_id: int, obj_id, n: int) -> tu
     return jobs, stale
 
 
-def _write_models(out: Path) -> None:
+def _write_models(out: Path) -> list[str]:
+    """Build the models and write those whose files differ from what is on disk (or are missing)."""
     from sspe.data.synthetic.objects import build_object
 
-    names = [out / "models" / f"obj_{oid:06d}.ply" for oid in OBJECT_IDS] + [out / "models" / "models_info.json"]
-    if not all(p.is_file() for p in names):
-        writer.write_models(out, [build_object(oid) for oid in OBJECT_IDS])
+    return writer.write_models(out, [build_object(oid) for oid in OBJECT_IDS], only_differing=True)
+
+
+def manifest(out: str | os.PathLike, preset: SynthPreset) -> dict[str, list]:
+    """``{path relative to out: [size in bytes, sha256]}`` of every file the generator wrote there
+    (models, ``camera.json``, scene files, and each annotated image's rgb, depth and masks)."""
+    out = Path(out)
+    paths = [f"models/obj_{oid:06d}.ply" for oid in OBJECT_IDS] + ["models/models_info.json", "camera.json"]
+    for split, kind, scenes in phases(preset):
+        for scene_id, obj_id, n in scenes:
+            if n == 0:
+                continue  # a scene without images has no files
+            scene_dir = out / split / f"{scene_id:06d}"
+            ext = Job(split, scene_id, 0, kind, obj_id).rgb_ext
+            paths += [f"{split}/{scene_id:06d}/{name}" for name in writer.SCENE_FILES]
+            for im, rec in sorted(writer.read_scene(scene_dir).items()):
+                paths += [p.relative_to(out).as_posix() for p in writer.image_files(scene_dir, im, len(rec["gt"]), ext)]
+    return {rel: [(out / rel).stat().st_size, sha256_file(out / rel)] for rel in paths}
+
+
+def verify_files(out: str | os.PathLike, files: dict) -> list[tuple[str, str]]:
+    """The files of a :func:`manifest` that differ on disk: ``[(relative path, what differs)]``."""
+    out, bad = Path(out), []
+    for rel, (size, digest) in files.items():
+        path = out / rel
+        if not path.is_file():
+            bad.append((rel, "missing"))
+        elif path.stat().st_size != size:
+            bad.append((rel, f"{path.stat().st_size} bytes, expected {size}"))
+        elif sha256_file(path) != digest:
+            bad.append((rel, "sha256 differs"))
+    return bad
 
 
 def _check_config(out: Path, preset: SynthPreset, seed: int) -> None:
     config = {"format": FORMAT_VERSION, "preset": dataclasses.asdict(preset), "seed": int(seed)}
     path = out / ".config.json"
     if path.is_file():
-        old = json.loads(path.read_text(encoding="utf-8"))
+        old = read_json(path, f"missing {path}")
         if old != config:
             raise ValueError(f"{out} holds a synthetic benchmark made with {old}, not {config}; "
                              "choose another --out or delete it")
@@ -206,8 +235,8 @@ def summarize(out: str | os.PathLike, preset: SynthPreset) -> dict:
 
 # --------------------------------------------------------------------------- main entry
 def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: int = 0, workers: int = 1,
-             backend: str = "auto", progress: bool = True, log=print) -> dict:
-    """Generate (or finish) the synthetic benchmark in ``out``.
+             backend: str = "auto", progress: bool = True, log=print, verify: bool = False) -> dict:
+    """Generate (or finish, or repair) the synthetic benchmark in ``out``.
 
     Args:
         out: output root (created).
@@ -218,9 +247,16 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
         backend: renderer backend, ``"auto"``, ``"gl"`` or ``"numpy"``.
         progress: show a tqdm bar.
         log: callable for one-line messages.
+        verify: on a complete output, check every file against the sizes and sha256 digests of
+            ``.complete`` and make again what differs (see the module docstring).
 
     Returns:
-        The summary also written to ``<out>/.complete`` (``already_complete`` True if nothing ran).
+        The summary also written to ``<out>/.complete`` (``already_complete`` True if nothing ran,
+        ``verified_files`` the number of files checked by ``verify``).
+
+    Raises:
+        FolderBusy: another process is writing ``out``. ValueError: bad arguments, ``out`` made
+            with another preset or seed, or a file of it unreadable (named).
     """
     from sspe.data.synthetic.render import BACKENDS
 
@@ -230,19 +266,54 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     out = Path(out)
+    with lock_folder(out):
+        return _generate(out, preset, seed, workers, backend, progress, log, verify)
+
+
+def _read_complete(complete: Path, preset: SynthPreset, seed: int) -> dict:
+    again = "delete it and rerun to check the output and write it again"
+    try:
+        summary = read_json(complete, f"missing {complete}")
+    except ValueError as err:
+        raise ValueError(f"{err}; {again}") from None
+    if not isinstance(summary, dict):
+        raise ValueError(f"{complete}: expected a JSON object, got {type(summary).__name__}; {again}")
+    if summary.get("preset") != dataclasses.asdict(preset) or summary.get("seed") != seed:
+        raise ValueError(f"{complete.parent} is complete for another preset or seed ({summary.get('preset')}, "
+                         f"seed {summary.get('seed')}); choose another --out")
+    return summary
+
+
+def _generate(out: Path, preset: SynthPreset, seed: int, workers: int, backend: str, progress: bool, log,
+              verify: bool) -> dict:
     complete = out / ".complete"
     if complete.is_file():
-        summary = json.loads(complete.read_text(encoding="utf-8"))
-        if summary.get("preset") != dataclasses.asdict(preset) or summary.get("seed") != seed:
-            raise ValueError(f"{out} is complete for another preset or seed ({summary.get('preset')}, "
-                             f"seed {summary.get('seed')}); choose another --out")
-        log(f"{out}: already complete ({preset.name}, seed {seed}); nothing to do")
-        return {**summary, "already_complete": True}
+        summary = _read_complete(complete, preset, seed)
+        if not verify:
+            log(f"{out}: already complete ({preset.name}, seed {seed}); nothing to do (--verify checks every file)")
+            return {**summary, "already_complete": True}
+        files = summary.get("files")
+        if not isinstance(files, dict):
+            log(f"{complete} lists no files (an older version wrote it): checking the models and that every "
+                "image's files exist, then listing them")
+            bad = []
+        else:
+            bad = verify_files(out, files)
+            if not bad:
+                log(f"{out}: complete; all {len(files)} files have their recorded size and sha256")
+                return {**summary, "already_complete": True, "verified_files": len(files)}
+            shown = "; ".join(f"{rel} ({why})" for rel, why in bad[:5])
+            log(f"{out}: {len(bad)} of {len(files)} files differ from {complete.name}, making them again: {shown}"
+                + (" ..." if len(bad) > 5 else ""))
+        for rel, _ in bad:
+            (out / rel).unlink(missing_ok=True)
+        complete.unlink()  # not complete until every file is back
     t_start = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
     _check_config(out, preset, seed)
-    _clean_temporaries(out)
-    _write_models(out)
+    clean_temporaries(out)
+    rewritten = _write_models(out)
+    if rewritten:
+        log(f"{out}: wrote models {rewritten}")
     writer.write_camera(out, LINEMOD_K, IMAGE_WIDTH, IMAGE_HEIGHT)
 
     plan = []  # (split, kind, [(scene_id, n, jobs, stale)])
@@ -310,7 +381,7 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
         "preset": dataclasses.asdict(preset), "seed": seed, "format": FORMAT_VERSION,
         "splits": summarize(out, preset), "generated_images": n_todo, "workers": workers,
         "backend": sorted(backends), "startup_seconds": round(startup, 3), "timing": timing,
-        "seconds": round(time.perf_counter() - t_start, 3),
+        "seconds": round(time.perf_counter() - t_start, 3), "files": manifest(out, preset),
     }
     writer.atomic_write_json(complete, summary)  # the last step: marks the output complete
     return summary

@@ -29,6 +29,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sspe.provenance import read_json
+
 SCENE_FILES = ("scene_gt.json", "scene_camera.json", "scene_gt_info.json")
 SHARDS = ".shards"
 # Fast lossless settings (measured: 8-bit masks ~0.6 ms, 640 x 480 rgb ~13 ms with cv2 5.1).
@@ -77,8 +79,8 @@ def _encode(ext: str, img: np.ndarray, params=None) -> bytes:
 
 
 # --------------------------------------------------------------------------- models
-def write_ply(path: Path, vertices: np.ndarray, normals: np.ndarray, colors: np.ndarray, faces: np.ndarray,
-              comment: str = "") -> None:
+def ply_bytes(vertices: np.ndarray, normals: np.ndarray, colors: np.ndarray, faces: np.ndarray,
+              comment: str = "") -> bytes:
     """Binary little-endian PLY with float32 positions (mm) and normals, uchar RGB, int faces."""
     floats, colours = ("x", "y", "z", "nx", "ny", "nz"), ("red", "green", "blue")
     vdt = np.dtype([(c, "<f4") for c in floats] + [(c, "u1") for c in colours])
@@ -93,32 +95,55 @@ def write_ply(path: Path, vertices: np.ndarray, normals: np.ndarray, colors: np.
     header += [f"element vertex {len(v)}"] + [f"property float {c}" for c in floats]
     header += [f"property uchar {c}" for c in colours]
     header += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
-    atomic_write_bytes(path, ("\n".join(header) + "\n").encode("ascii") + v.tobytes() + f.tobytes())
+    return ("\n".join(header) + "\n").encode("ascii") + v.tobytes() + f.tobytes()
 
 
 def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(V, 3) float64 vertices (mm), (F, 3) int64 faces, (V, 3) uint8 colours of a model PLY."""
-    import trimesh
+    """(V, 3) float64 vertices (mm), (F, 3) int64 faces, (V, 3) uint8 colours of a model PLY.
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"missing model {path}")
-    mesh = trimesh.load(path, force="mesh", process=False)
+    Raises:
+        FileNotFoundError: no such file. ValueError: not a readable PLY, naming the file.
+    """
+    from sspe.data.bop import read_model_mesh
+
+    mesh = read_model_mesh(path)
     colors = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.uint8)
     return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), colors
 
 
-def write_models(out: Path, objects: list) -> None:
-    """``models/obj_XXXXXX.ply`` and ``models/models_info.json`` of the built objects."""
+def model_files(objects: list) -> dict[str, bytes]:
+    """The bytes of ``models/obj_XXXXXX.ply`` and ``models/models_info.json`` of the built objects,
+    keyed by their path relative to the output root."""
     from sspe.data.synthetic.objects import models_info_entry
 
-    info = {}
+    files, info = {}, {}
     for obj in objects:
         normals = obj.to_trimesh().vertex_normals
-        write_ply(Path(out) / "models" / f"obj_{obj.obj_id:06d}.ply", obj.vertices, normals, obj.colors,
-                  obj.faces, comment=f"procedural stand-in for LINEMOD object {obj.obj_id} ({obj.name}), mm")
+        files[f"models/obj_{obj.obj_id:06d}.ply"] = ply_bytes(
+            obj.vertices, normals, obj.colors, obj.faces,
+            comment=f"procedural stand-in for LINEMOD object {obj.obj_id} ({obj.name}), mm")
         info[obj.obj_id] = models_info_entry(obj)
-    atomic_write_json(Path(out) / "models" / "models_info.json", info, keyed=True)
+    files["models/models_info.json"] = dumps_keyed(info).encode("utf-8")
+    return files
+
+
+def write_models(out: Path, objects: list, only_differing: bool = False) -> list[str]:
+    """Write the models of the built objects (:func:`model_files`) under ``out``.
+
+    Args:
+        only_differing: write only the files whose bytes on disk differ (or are missing).
+
+    Returns:
+        The paths written, relative to ``out``.
+    """
+    written = []
+    for rel, data in model_files(objects).items():
+        path = Path(out) / rel
+        if only_differing and path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+            continue
+        atomic_write_bytes(path, data)
+        written.append(rel)
+    return written
 
 
 def write_camera(out: Path, K: np.ndarray, width: int, height: int) -> None:
@@ -174,7 +199,7 @@ def read_shards(scene_dir: Path) -> dict[int, dict]:
     out = {}
     for path in folder.glob("*.json"):
         if path.stem.isdigit():
-            out[int(path.stem)] = json.loads(path.read_text(encoding="utf-8"))
+            out[int(path.stem)] = read_json(path, f"missing shard {path}")
     return out
 
 
@@ -183,7 +208,10 @@ def read_scene(scene_dir: Path) -> dict[int, dict]:
     paths = [Path(scene_dir) / name for name in SCENE_FILES]
     if not all(p.is_file() for p in paths):
         return {}
-    gt, cam, info = (json.loads(p.read_text(encoding="utf-8")) for p in paths)
+    gt, cam, info = (read_json(p, f"missing scene file {p}") for p in paths)
+    for p, data in zip(paths, (gt, cam, info)):
+        if not isinstance(data, dict):
+            raise ValueError(f"{p}: expected an object keyed by image id, got {type(data).__name__}")
     return {int(k): {"gt": gt[k], "camera": cam[k], "info": info[k]} for k in gt if k in cam and k in info}
 
 
