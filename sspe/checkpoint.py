@@ -6,11 +6,13 @@ loads with ``torch.load(..., weights_only=True)`` (no arbitrary code runs on loa
 
 * ``format`` (:data:`FORMAT`), ``step`` (optimiser steps done), ``total_steps``, ``finished``;
 * ``variant``, ``object`` (name), ``obj_id``, ``n_keypoints``, ``kpts_3d`` ((n, 3) float64 mm,
-  the keypoints the network was trained to point at), ``config`` (:meth:`Config.to_dict`);
+  the keypoints the network was trained to point at), ``model_sha256`` (of the object's model
+  file; absent in older checkpoints), ``config`` (:meth:`Config.to_dict`);
 * ``model``, ``optimizer``, ``scheduler``: state dicts;
 * ``rng``: :func:`rng_state` (Python, NumPy's global generator and torch's, CUDA's where present);
 * ``data``: the data-order state (``seed``, ``epoch``, ``batch`` within the epoch,
-  ``steps_per_epoch``, ``world_size``).
+  ``steps_per_epoch``, ``world_size``) and the data trained on (``root`` as given, ``digest``:
+  :meth:`sspe.data.bop.BopDataset.annotation_digest`; absent in older checkpoints).
 """
 
 from __future__ import annotations

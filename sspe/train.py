@@ -18,8 +18,18 @@ and ``last.pt`` (every ``train.ckpt_every`` steps, at the end, on SIGTERM / Ctrl
 resumed run ends with exactly the weights of an uninterrupted one, because every random draw
 depends only on (seed, step) or (seed, epoch, sample) and all states are restored.
 
-Exit codes: 0 done (or stopped at ``--stop-after-steps``), 2 bad input, 3 non-finite loss (the
-last good checkpoint is kept), 128 + signal number after SIGTERM (143) or SIGINT (130).
+One run owns ``OUT`` (:func:`sspe.rundir.lock_folder`): a second process started on it exits with
+status 2, naming the first one's pid, and touches nothing; the owner first removes the
+temporaries that a killed run left. ``--resume`` refuses settings that differ from the
+checkpoint's (every config field but ``train.log_every``, ``train.num_workers`` and
+``train.ckpt_every``, and the data: :meth:`BopDataset.annotation_digest`), listing them;
+``--new-settings`` continues with the new ones (the learning rate and schedule included) and
+records the differences in ``run.json`` (``resumed_with_changes``) and on stderr. A run that
+fails ends with ``run.json`` status ``"failed"`` and the error.
+
+Exit codes: 0 done (or stopped at ``--stop-after-steps``), 2 bad input (one line naming the file
+or argument, :mod:`sspe.cli`), 3 non-finite loss (the last good checkpoint is kept), 128 + signal
+number after SIGTERM (143) or SIGINT (130).
 """
 
 from __future__ import annotations
@@ -40,20 +50,25 @@ import torch
 from tqdm import tqdm
 
 from sspe import checkpoint as ckpt_io
-from sspe import distributed
-from sspe.config import PRESETS, VARIANTS, Config, make_config
+from sspe import cli, distributed
+from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_override
 from sspe.data import linemod
 from sspe.data.bop import BopDataset
 from sspe.data.pipeline import PoseDataset, add_targets, make_loader
 from sspe.losses import total_loss
 from sspe.nn import build_model
 from sspe.provenance import atomic_write_json, provenance
+from sspe.rundir import clean_temporaries, lock_folder
 
-__all__ = ["main", "build_parser", "parse_overrides", "lr_factor", "resolve_device", "STOP_ENV"]
+__all__ = ["main", "build_parser", "parse_overrides", "lr_factor", "resolve_device", "setting_changes",
+           "STOP_ENV", "UNTRACKED_SETTINGS"]
 
 #: Environment variable equivalent to ``--stop-after-steps`` (simulates an interruption).
 STOP_ENV = "SSPE_STOP_AFTER"
 TERMS = ("total", "seg", "vector", "pose", "triplet")
+#: Config fields that do not change what a run computes (progress display, loader processes, how
+#: often checkpoints are written): ``--resume`` accepts other values of these.
+UNTRACKED_SETTINGS = ("train.log_every", "train.num_workers", "train.ckpt_every")
 
 
 class NonFiniteLoss(RuntimeError):
@@ -68,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="BOP dataset root (synthetic benchmark or lm/lmo)")
     p.add_argument("--out", required=True, help="run folder for checkpoints and logs")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
+    p.add_argument("--new-settings", action="store_true",
+                   help="with --resume: continue although settings differ from the checkpoint's (recorded)")
     p.add_argument("--seed", type=int, default=None, help="seed (default: the config's train.seed)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.batch_size=16 (JSON values)")
@@ -78,18 +95,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """``["train.lr=0.01", "train.input_size=[96, 96]"]`` -> ``{"train.lr": 0.01, ...}`` (JSON values,
-    else the raw string)."""
+    """``["train.lr=0.01", "train.input_size=[96, 96]"]`` -> ``{"train.lr": 0.01, "train.input_size":
+    (96, 96)}``, each value parsed against its field's type (:func:`sspe.config.parse_override`)."""
     out = {}
     for item in items:
         key, eq, raw = item.partition("=")
         if not eq or not key.strip():
             raise ValueError(f"expected --set KEY=VALUE (e.g. train.batch_size=16), got {item!r}")
-        try:
-            out[key.strip()] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key.strip()] = raw
+        out[key.strip()] = parse_override(key.strip(), raw)
     return out
+
+
+def setting_changes(saved: dict, current: dict) -> list[str]:
+    """The settings of ``current`` that differ from ``saved`` (two :meth:`Config.to_dict`), but for
+    :data:`UNTRACKED_SETTINGS`: ``["train.lr 0.001 (checkpoint) vs 0.5 (this run)", ...]``."""
+    def flat(config: dict) -> dict:
+        out = {"variant": config.get("variant")}
+        for section, values in config.items():
+            if isinstance(values, dict):
+                out.update({f"{section}.{key}": value for key, value in values.items()})
+        return out
+
+    before, after = flat(saved), flat(current)
+    return [f"{key} {before.get(key)!r} (checkpoint) vs {after.get(key)!r} (this run)"
+            for key in sorted(set(before) | set(after))
+            if key not in UNTRACKED_SETTINGS and before.get(key) != after.get(key)]
 
 
 def lr_factor(step: int, total_steps: int, milestones: tuple, gamma: float) -> float:
@@ -137,12 +167,35 @@ def _command(argv: list[str], info: distributed.DistInfo) -> list[str]:
 
 
 def _rewrite_log(path: Path, keep_until: int) -> None:
-    """Drop log lines past ``keep_until`` (written after the checkpoint a run resumes from)."""
+    """Drop log lines past ``keep_until`` (written after the checkpoint a run resumes from).
+
+    A torn last line (the process was killed while writing it, so after the last checkpoint) is
+    dropped too.
+
+    Raises:
+        ValueError: another line is not a JSON record with a ``step``, naming the file and line.
+    """
     if not path.is_file():
         return
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= keep_until]
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start}); expected the run's JSON lines") from None
+    kept = []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            step = json.loads(line)["step"]
+        except (json.JSONDecodeError, TypeError, KeyError):
+            if i == len(lines) - 1:
+                break  # torn by a kill mid-write
+            raise ValueError(f"{path}: line {i + 1} is not a JSON record with a 'step' ({line[:60]!r}); "
+                             "expected one record per optimiser step") from None
+        if step <= keep_until:
+            kept.append(line)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(ln + "\n" for ln in lines))
+    tmp.write_text("".join(ln + "\n" for ln in kept), encoding="utf-8")
     os.replace(tmp, path)
 
 
@@ -153,16 +206,15 @@ def main(argv: list[str] | None = None) -> int:
     stop.install()
     threads = torch.get_num_threads()
     try:
-        return _train(args, argv, stop)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"sspe.train: error: {err}", file=sys.stderr)
-        return 2
+        return cli.run("sspe.train", _train, args, argv, stop)
     finally:  # leave the calling process as it was (main() also runs in-process, e.g. in tests)
         stop.restore()
         torch.set_num_threads(threads)
 
 
 def _train(args, argv: list[str], stop: _Stop) -> int:
+    if args.new_settings and not args.resume:
+        raise ValueError("--new-settings continues a checkpoint with other settings: it needs --resume")
     overrides = parse_overrides(args.overrides)
     if args.seed is not None:
         overrides["train.seed"] = args.seed
@@ -183,12 +235,22 @@ def _train(args, argv: list[str], stop: _Stop) -> int:
 
 
 def _run(cfg, obj_id, obj_name, args, argv, out, device, info, stop, stop_after) -> int:
-    run = _Run(cfg, obj_id, obj_name, args, argv, out, device, info)
-    return run.loop(stop, stop_after)
+    run = _Run(cfg, obj_id, obj_name, args, argv, out, device, info)  # reads the data, touches no file of OUT
+    lock = lock_folder(out) if info.is_main else None  # one owner; a second process stops here
+    try:
+        run.start(args, argv)
+        return run.loop(stop, stop_after)
+    finally:
+        if lock is not None:
+            lock.release()
 
 
 class _Run:
-    """The state of one training run: data, model, optimiser, schedule, files (rank 0 writes)."""
+    """The state of one training run: data, model, optimiser, schedule, files (rank 0 writes).
+
+    Construction reads the data and builds the model; :meth:`start` (holding ``OUT``'s lock)
+    cleans, restores the checkpoint and writes the run's files.
+    """
 
     def __init__(self, cfg: Config, obj_id: int, obj_name: str, args, argv, out: Path, device, info) -> None:
         tc = self.tc = cfg.train
@@ -199,6 +261,8 @@ class _Run:
         np.random.seed(tc.seed % 2**32)
         bop = BopDataset(args.data, tc.split, obj_id=obj_id, min_visib_fract=tc.min_visib_fract)
         self.data = PoseDataset(bop, obj_id, cfg, train=True)
+        self.data_root, self.data_digest = str(args.data), bop.annotation_digest()
+        self.model_sha256 = bop.model_sha256(obj_id)
         if tc.batch_size % info.world_size:
             raise ValueError(f"expected train.batch_size divisible by the {info.world_size} processes, "
                              f"got {tc.batch_size}")
@@ -217,8 +281,17 @@ class _Run:
                                      gamma=tc.lr_gamma)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, schedule)
         self.last = out / "last.pt"
-        self.step, self.resumed_from = 0, None
-        self._restore(args.resume)
+        self.step, self.resumed_from, self.changes = 0, None, []
+
+    def start(self, args, argv) -> None:
+        """Clean ``OUT``, restore the checkpoint (``--resume``), write config.json and run.json."""
+        cfg, tc, info, out, device = self.cfg, self.tc, self.info, self.out, self.device
+        if info.is_main:
+            removed = clean_temporaries(out)
+            if removed:
+                print(f"sspe.train: removed {len(removed)} temporary file(s) of an earlier run in {out}",
+                      file=sys.stderr)
+        self._restore(args.resume, args.new_settings)
         self.last_saved = self.resumed_from
 
         self.amp_dtype = None
@@ -235,19 +308,20 @@ class _Run:
         command = _command(argv, info)
         amp = str(self.amp_dtype).replace("torch.", "") if self.amp_dtype else None
         self.run_info = {
-            "command": " ".join(command), "object": obj_name, "obj_id": obj_id, "variant": cfg.variant,
+            "command": " ".join(command), "object": self.obj_name, "obj_id": self.obj_id, "variant": cfg.variant,
             "preset": cfg.preset, "data": str(args.data), "split": tc.split, "n_train_instances": len(self.data),
             "steps_per_epoch": self.steps_per_epoch, "total_steps": self.total_steps,
             "world_size": info.world_size, "device": str(device), "amp": amp, "threads": torch.get_num_threads(),
             "resumed_from": self.resumed_from, "status": "running", "provenance": provenance(command)}
+        if self.changes:
+            self.run_info["resumed_with_changes"] = self.changes
         if info.is_main:
-            out.mkdir(parents=True, exist_ok=True)
+            _rewrite_log(out / "log.jsonl", self.step)
             atomic_write_json(out / "config.json", cfg.to_dict())
             atomic_write_json(out / "run.json", self.run_info)
-            _rewrite_log(out / "log.jsonl", self.step)
-        self.start = time.time()
+        self.started = time.time()
 
-    def _restore(self, resume: bool) -> None:
+    def _restore(self, resume: bool, new_settings: bool = False) -> None:
         if self.last.exists() and not resume:
             raise ValueError(f"{self.out} already holds a checkpoint ({self.last}); pass --resume to continue it "
                              "or choose another --out")
@@ -260,11 +334,30 @@ class _Run:
         ckpt = ckpt_io.load_checkpoint(self.last)
         ckpt_io.check_compatible(ckpt, self.cfg.variant, self.obj_id, self.cfg.model.n_keypoints,
                                  self.cfg.to_dict()["model"], str(self.last))
+        changes = setting_changes(ckpt["config"], self.cfg.to_dict())
+        saved_digest = ckpt["data"].get("digest")
+        if saved_digest is not None and saved_digest != self.data_digest:
+            changes.append(f"--data {ckpt['data'].get('root')!r} (checkpoint) vs {self.data_root!r} (this run): "
+                           "other annotations or models")
+        if changes and not new_settings:
+            raise ValueError(f"cannot resume {self.last}: this run's settings differ from the checkpoint's: "
+                             + "; ".join(changes) + f". Resume with the checkpoint's settings ({self.out / 'config.json'}),"
+                             " or add --new-settings to continue with these (recorded in run.json)")
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
         ckpt_io.set_rng_state(ckpt["rng"])
         self.step = self.resumed_from = int(ckpt["step"])
+        if changes:  # the loaded states carry the old rate: apply this run's rate and schedule
+            tc = self.tc
+            factor = lr_factor(self.step, self.total_steps, tc.lr_milestones, tc.lr_gamma)
+            self.scheduler.base_lrs = [tc.lr] * len(self.optimizer.param_groups)
+            for group in self.optimizer.param_groups:
+                group["initial_lr"], group["lr"] = tc.lr, tc.lr * factor
+            self.changes = changes
+            if self.info.is_main:
+                print(f"sspe.train: note: resuming {self.last} with new settings (--new-settings): "
+                      + "; ".join(changes), file=sys.stderr)
         before = (ckpt["data"].get("steps_per_epoch"), ckpt["data"].get("world_size"))
         if before != (self.steps_per_epoch, self.info.world_size) and self.info.is_main:
             print(f"sspe.train: note: the data order changed since the checkpoint (steps per epoch, processes: "
@@ -280,18 +373,19 @@ class _Run:
             "format": ckpt_io.FORMAT, "step": self.step, "total_steps": self.total_steps,
             "finished": self.step >= self.total_steps, "variant": self.cfg.variant, "object": self.obj_name,
             "obj_id": self.obj_id, "n_keypoints": self.cfg.model.n_keypoints,
-            "kpts_3d": torch.from_numpy(self.data.kpts_3d), "config": self.cfg.to_dict(),
+            "kpts_3d": torch.from_numpy(self.data.kpts_3d), "model_sha256": self.model_sha256,
+            "config": self.cfg.to_dict(),
             "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(), "rng": ckpt_io.rng_state(),
             "data": {"seed": self.tc.seed, "epoch": epoch, "batch": batch, "steps_per_epoch": self.steps_per_epoch,
-                     "world_size": self.info.world_size},
+                     "world_size": self.info.world_size, "root": self.data_root, "digest": self.data_digest},
         })
 
     def finish(self, status: str, **extra) -> None:
         """Record the outcome in ``run.json`` (rank 0)."""
         if self.info.is_main:
             self.run_info.update(status=status, final_step=self.step, **extra)
-            self.run_info["provenance"]["wall_time_s"] = round(time.time() - self.start, 3)
+            self.run_info["provenance"]["wall_time_s"] = round(time.time() - self.started, 3)
             atomic_write_json(self.out / "run.json", self.run_info)
 
     def train_step(self, batch: dict, generator: torch.Generator, stop: _Stop) -> tuple[dict, bool]:
@@ -342,7 +436,7 @@ class _Run:
                     if info.is_main:
                         record = {"step": self.step, "epoch": epoch, "lr": self.optimizer.param_groups[0]["lr"],
                                   **{k: round(v, 6) for k, v in terms.items()}, "images_per_s": round(ips, 2),
-                                  "time_s": round(time.time() - self.start, 3),
+                                  "time_s": round(time.time() - self.started, 3),
                                   "cpu_s": round(time.process_time() - cpu0, 3)}
                         log.write(json.dumps(record) + "\n")
                         log.flush()
@@ -372,6 +466,9 @@ class _Run:
             self.finish("failed", error=str(err))
             print(f"sspe.train: {err}; training stopped, {kept}", file=sys.stderr)
             return 3
+        except Exception as err:  # a bad file met mid-run (exit 2) or a bug: run.json says so
+            self.finish("failed", error=cli.message(err))
+            raise
         finally:
             bar.close()
             if log is not None:

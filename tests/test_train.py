@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -162,7 +163,7 @@ def test_bad_input_messages(synth_root, tmp_path, capsys):
         train.main(_args(synth_root, tmp_path / "e", "--variant", "SSPE-x"))
     assert "SSPE-ours" in capsys.readouterr().err  # argparse lists the variants
     assert train.parse_overrides(["train.input_size=[96, 96]", "model.pretrained=/w.pth"]) == {
-        "train.input_size": [96, 96], "model.pretrained": "/w.pth"}
+        "train.input_size": (96, 96), "model.pretrained": "/w.pth"}  # parsed against the field types
 
 
 def test_sigterm_saves_a_checkpoint_and_exits(synth_root, tmp_path):
@@ -245,3 +246,167 @@ def test_main_leaves_the_thread_count_as_it_was(synth_root, tmp_path):
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+# --------------------------------------------------------------------------- reliability (issue 13)
+def _unwritable(tmp_path) -> Path:
+    """An existing folder this process cannot write in (root ignores permissions: /sys then)."""
+    if os.geteuid() == 0:
+        return Path("/sys")
+    folder = tmp_path / "read_only"
+    folder.mkdir()
+    folder.chmod(0o555)
+    return folder
+
+
+def _one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.startswith("sspe.train: error: ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_a_second_run_into_the_same_folder_is_refused(synth_root, tmp_path, capsys):
+    """Item 1: two runs into one --out; the second exits 2 naming the first's pid, touching nothing."""
+    out = tmp_path / "run"
+    args = _args(synth_root, out, "--seed", "0", "--set", "train.max_steps=100000", "--set",
+                 "train.ckpt_every=100000")
+    first = subprocess.Popen([sys.executable, "-m", "sspe.train", *args], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env=_env())
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and first.poll() is None and not (
+                (out / "log.jsonl").is_file() and (out / "log.jsonl").read_text().count("\n") >= 1):
+            time.sleep(0.2)
+        assert first.poll() is None, first.stderr.read()
+        before = {p.name: p.read_bytes() for p in out.iterdir() if p.name != "log.jsonl"}
+        second = _args(synth_root, out, "--seed", "7", "--set", "train.max_steps=6")
+        assert train.main(second) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert f"in use by process {first.pid}" in line and str(out) in line
+        assert {p.name: p.read_bytes() for p in out.iterdir() if p.name != "log.jsonl"} == before
+        assert json.loads((out / "config.json").read_text())["train"]["seed"] == 0
+        first.send_signal(signal.SIGTERM)
+        first.communicate(timeout=120)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert first.returncode == 128 + signal.SIGTERM
+    step = _state(out)["step"]  # the lock died with its process: the run continues
+    assert train.main([*args, "--resume", "--stop-after-steps", str(step + 1)]) == 0
+    assert _state(out)["step"] == step + 1
+
+
+def test_resume_refuses_other_settings_and_other_data(synth_root, tmp_path, capsys):
+    """Item 2: --resume with another lr or dataset is refused, listing the differences;
+    --new-settings continues with them, honestly (the optimiser's rate) and on the record."""
+    out, extra = tmp_path / "run", ("--set", "train.max_steps=5", "--set", "train.ckpt_every=10")
+    assert train.main(_args(synth_root, out, *extra, "--stop-after-steps", "2")) == 0
+    config = (out / "config.json").read_text()
+    capsys.readouterr()
+    assert train.main(_args(synth_root, out, *extra, "--set", "train.lr=0.5", "--resume")) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "train.lr 0.001 (checkpoint) vs 0.5 (this run)" in line and "--new-settings" in line
+    assert train.main(_args(synth_root, out, "--set", "train.max_steps=20", "--resume")) == 2
+    assert "train.max_steps 5 (checkpoint) vs 20" in capsys.readouterr().err
+    assert (out / "config.json").read_text() == config  # the refusals left the record alone
+    other = Path(shutil.copytree(synth_root, tmp_path / "other"))
+    gt_path = other / "train" / "000012" / "scene_gt.json"
+    gt = json.loads(gt_path.read_text())
+    gt["0"][0]["cam_t_m2c"][2] += 5.0
+    gt_path.write_text(json.dumps(gt))
+    assert train.main(_args(other, out, *extra, "--resume")) == 2
+    assert "--data" in _one_error_line(capsys.readouterr().err)
+    assert train.main(_args(synth_root, out, *extra, "--set", "train.lr=0.5", "--new-settings")) == 2
+    assert "needs --resume" in capsys.readouterr().err
+    assert train.main(_args(synth_root, out, *extra, "--set", "train.lr=0.5", "--resume", "--new-settings")) == 0
+    assert "train.lr 0.001 (checkpoint) vs 0.5" in capsys.readouterr().err
+    run = json.loads((out / "run.json").read_text())
+    assert run["resumed_with_changes"] == ["train.lr 0.001 (checkpoint) vs 0.5 (this run)"]
+    assert json.loads((out / "config.json").read_text())["train"]["lr"] == 0.5
+    log = _log(out)
+    for r in log[2:]:  # the rate the optimiser used after the resume is the new one
+        assert r["lr"] == pytest.approx(0.5 * train.lr_factor(r["step"], 5, (0.5, 0.75, 0.9), 0.1))
+    assert _state(out)["config"]["train"]["lr"] == 0.5
+
+
+def test_resume_accepts_the_same_data_under_another_path(synth_root, tmp_path):
+    out, extra = tmp_path / "run", ("--set", "train.max_steps=3", "--set", "train.ckpt_every=10")
+    assert train.main(_args(synth_root, out, *extra, "--stop-after-steps", "1")) == 0
+    copy = Path(shutil.copytree(synth_root, tmp_path / "copy"))
+    assert train.main(_args(copy, out, *extra, "--resume", "--set", "train.log_every=5")) == 0  # untracked
+
+
+def test_a_crash_mid_training_marks_the_run_failed(synth_root, tmp_path, capsys, monkeypatch):
+    """Item 4: a mask that disappears mid-run: exit 2 naming it, run.json "failed" with the error."""
+    data = Path(shutil.copytree(synth_root, tmp_path / "data"))
+    out = tmp_path / "run"
+    real = train.BopDataset.__getitem__
+    calls = {"n": 0}
+
+    def vanishing(self, index):
+        calls["n"] += 1
+        if calls["n"] == 5:  # during the third step: the masks of the training split go away
+            for scene in (data / "train").iterdir():
+                shutil.rmtree(scene / "mask_visib", ignore_errors=True)
+        return real(self, index)
+
+    monkeypatch.setattr(train.BopDataset, "__getitem__", vanishing)
+    assert train.main(_args(data, out)) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "missing mask" in line and "mask_visib" in line
+    run = json.loads((out / "run.json").read_text())
+    assert run["status"] == "failed" and "missing mask" in run["error"] and run["final_step"] == 2
+
+
+def test_bad_set_values_and_outputs_are_one_line_exit_2(synth_root, tmp_path, capsys):
+    """Items 3 and 7: --set values are parsed against the field types before anything is written;
+    an --out that is a file or cannot be written is named."""
+    for item, expected in (("train.batch_size=true", "expected train.batch_size an int, got True"),
+                           ('train.amp="no"', "expected train.amp true or false, got 'no'"),
+                           ("train.lr=Infinity", "expected train.lr a finite number, got inf"),
+                           ("train.lr=abc", "expected train.lr a finite number, got 'abc'")):
+        out = tmp_path / item.split("=")[0]
+        assert train.main(_args(synth_root, out, "--set", item)) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert expected in line and f"--set {item}" in line
+        assert not out.exists()  # refused before the run folder exists
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    assert train.main(_args(synth_root, a_file)) == 2
+    assert f"{a_file} exists and is not a folder" in _one_error_line(capsys.readouterr().err)
+    locked = _unwritable(tmp_path)
+    assert train.main(_args(synth_root, locked)) == 2
+    assert f"cannot write in {locked}" in _one_error_line(capsys.readouterr().err)
+
+
+def test_cli_reports_a_bad_file_in_one_line(synth_root, tmp_path):
+    out = tmp_path / "run"
+    (out).mkdir()
+    (out / "last.pt").write_bytes(b"")
+    proc = subprocess.run([sys.executable, "-m", "sspe.train", *_args(synth_root, out, "--resume")],
+                          capture_output=True, text=True, env=_env(), timeout=300)
+    assert proc.returncode == 2 and "last.pt is not a readable sspe checkpoint" in _one_error_line(proc.stderr)
+
+
+def test_temporaries_of_a_killed_save_and_a_torn_log_line_are_cleaned(synth_root, tmp_path, capsys):
+    """Items 8 and 5: a SIGKILL mid-save leaves .last.pt.*.tmp, mid-log a torn last line; the
+    next start removes the one and drops the other."""
+    out, extra = tmp_path / "run", ("--set", "train.max_steps=4", "--set", "train.ckpt_every=10")
+    assert train.main(_args(synth_root, out, *extra, "--stop-after-steps", "2")) == 0
+    stale = [out / ".last.pt.k3j4_x.tmp", out / ".run.json.a1b2c3.tmp"]
+    for path in stale:
+        path.write_bytes(b"half a file")
+    with open(out / "log.jsonl", "a") as f:
+        f.write('{"step": 3, "epoch": 0, "lr": 0.00')
+    assert train.main(_args(synth_root, out, *extra, "--resume")) == 0
+    assert "removed 2 temporary file(s)" in capsys.readouterr().err
+    assert not any(p.exists() for p in stale)
+    assert [r["step"] for r in _log(out)] == [1, 2, 3, 4]
+    with open(out / "log.jsonl", "r+") as f:  # a bad line that is not the last is an error naming it
+        lines = f.read().splitlines()
+        f.seek(0)
+        f.write("\n".join([lines[0], "{oops", *lines[1:]]) + "\n")
+    (out / "last.pt").unlink()
+    assert train.main(_args(synth_root, out, *extra, "--resume")) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert f"{out / 'log.jsonl'}: line 2 is not a JSON record" in line
