@@ -29,6 +29,16 @@ synthetic benchmark), the 2D projection error at 5 px, rotation (deg) and transl
 and per-image times of the network (all passes), the head and voting + PnP. Images are taken in
 dataset order; ``--max-images N`` keeps N evenly spaced ones. The file follows
 :mod:`sspe.results`' schema.
+
+The checkpoint must fit the dataset: its keypoints (``kpts_3d``) must be the dataset's keypoints
+of the object (within :data:`KEYPOINT_TOLERANCE_MM`) and, where the checkpoint records it, the
+model file's sha256 the dataset's; otherwise the object of the dataset is not the one the network
+learned (another mesh, another scale) and the evaluation is refused, unless
+``--allow-other-model`` (recorded in the file: ``evaluation.model_check``).
+
+Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`; also
+an ``--out`` that cannot be written, found before the evaluation, or one that another process
+is writing).
 """
 
 from __future__ import annotations
@@ -44,7 +54,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from sspe import metrics
+from sspe import cli, metrics
 from sspe.checkpoint import load_checkpoint
 from sspe.config import Config
 from sspe.data import linemod
@@ -53,13 +63,17 @@ from sspe.data.pipeline import letterbox, mask_window, object_window
 from sspe.nn import build_model
 from sspe.provenance import provenance
 from sspe.results import SCHEMA, write_results
+from sspe.rundir import lock_output
 from sspe.train import resolve_device
 from sspe.voting import voting_pnp
 
-__all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset_of"]
+__all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset_of", "model_check"]
 
 ADD_THRESHOLD = 0.1
 PROJ2D_THRESHOLD_PX = 5.0
+#: Largest difference in mm between the checkpoint's keypoints and the dataset's that still counts
+#: as the same object (they are written as float64; this absorbs a JSON round trip).
+KEYPOINT_TOLERANCE_MM = 1e-6
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--dataset-name", default=None, help="label in the results (default: from the root)")
     p.add_argument("--seed", type=int, default=None, help="seed of pixel draws and RANSAC (default: the run's)")
+    p.add_argument("--allow-other-model", action="store_true",
+                   help="evaluate although the dataset's object model differs from the checkpoint's (recorded)")
     return p
 
 
@@ -87,6 +103,35 @@ def load_model(path: str | Path, device: torch.device) -> tuple[torch.nn.Module,
     except (ValueError, RuntimeError, KeyError) as err:
         raise ValueError(f"{path}: the checkpoint's config and weights do not make a model ({err})") from None
     return model.to(device).eval(), cfg, ckpt
+
+
+def model_check(ckpt: dict, ds: BopDataset, obj_id: int, allow: bool = False) -> dict:
+    """Compare the checkpoint's keypoints and model hash with the dataset's object.
+
+    Returns:
+        ``{"keypoints_max_diff_mm": float, "model_sha256_matches": bool or None (not recorded in
+        the checkpoint), "matches": bool, "allowed": allow}``.
+
+    Raises:
+        ValueError: they differ and not ``allow``; the message names both and the difference.
+    """
+    kpts_ckpt = ckpt["kpts_3d"].double().numpy()  # (n, 3) mm
+    kpts_data = ds.keypoints(obj_id, len(kpts_ckpt))  # (n, 3) mm
+    diff = float(np.abs(kpts_ckpt - kpts_data).max())
+    saved = ckpt.get("model_sha256")
+    same_model = None if saved is None else saved == ds.model_sha256(obj_id)
+    problems = []
+    if diff > KEYPOINT_TOLERANCE_MM:
+        problems.append(f"its keypoints differ from the dataset's by up to {diff:.4g} mm")
+    if same_model is False:
+        problems.append(f"its model sha256 {saved[:12]}... is not that of "
+                        f"{ds.root / 'models' / f'obj_{obj_id:06d}.ply'}")
+    if problems and not allow:
+        raise ValueError(f"the checkpoint was trained on another model of object {obj_id} than {ds.root} holds: "
+                         + "; ".join(problems) + ". Evaluate on the dataset it was trained on, or pass "
+                         "--allow-other-model (recorded in the results)")
+    return {"keypoints_max_diff_mm": diff, "model_sha256_matches": same_model, "matches": not problems,
+            "allowed": bool(allow)}
 
 
 def dataset_of(root: Path, given: str | None = None) -> str:
@@ -236,10 +281,11 @@ def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool,
 def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_source: str = "models_info",
              max_images: int | None = None, device: str = "auto", dataset_name: str | None = None,
              seed: int | None = None, command: list[str] | None = None, progress: bool = False,
-             position: int = 0) -> dict:
+             position: int = 0, allow_other_model: bool = False) -> dict:
     """Evaluate a checkpoint on a split; returns the results payload (see the module docstring).
 
-    ``progress`` shows a tqdm bar over the images (on terminal line ``position``)."""
+    ``progress`` shows a tqdm bar over the images (on terminal line ``position``);
+    ``allow_other_model`` evaluates although :func:`model_check` finds another object model."""
     start = time.time()
     dev = resolve_device(device)
     model, cfg, ckpt = load_model(checkpoint, dev)
@@ -247,6 +293,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
     if max_images is not None and max_images < 1:
         raise ValueError(f"expected --max-images a positive number, got {max_images}")
     ds = BopDataset(data, split, obj_id=obj_id)
+    checked = model_check(ckpt, ds, obj_id, allow_other_model)
     kpts_3d = ckpt["kpts_3d"].double().numpy()  # (n, 3) mm, what the network learned to point at
     points = ds.model_points(obj_id)  # (N, 3) mm
     symmetric, diameter = ds.is_symmetric(obj_id), ds.diameter(obj_id, source=diameter_source)
@@ -289,7 +336,8 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         "evaluation": {"checkpoint": str(checkpoint), "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
                        "input_policy": cfg.train.crop, "input_size": list(cfg.train.input_size),
                        "sample_test": model.config.sample_test, "symmetric": symmetric, "device": str(dev),
-                       "max_images": max_images, "n_instances_in_split": len(ds), "seed": seed},
+                       "max_images": max_images, "n_instances_in_split": len(ds), "seed": seed,
+                       "model_check": checked},
     }
 
 
@@ -298,21 +346,25 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     threads = torch.get_num_threads()
     try:
-        if args.threads is not None:
-            if args.threads < 1:
-                raise ValueError(f"expected --threads a positive number, got {args.threads}")
-            torch.set_num_threads(args.threads)
-        payload = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
-                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv])
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_results(out, payload)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"sspe.evaluate: error: {err}", file=sys.stderr)
-        return 2
+        return cli.run("sspe.evaluate", _main, args, argv)
     finally:
         torch.set_num_threads(threads)
+
+
+def _main(args, argv: list[str]) -> int:
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"expected --threads a positive number, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    with lock_output(args.out):  # an unwritable --out fails now, not after the evaluation
+        payload = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
+                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
+                           allow_other_model=args.allow_other_model)
+        write_results(Path(args.out), payload)
     ev = payload["evaluation"]
+    if not ev["model_check"]["matches"]:
+        print("sspe.evaluate: note: evaluated with another object model than the checkpoint's "
+              "(--allow-other-model)", file=sys.stderr)
     if not ev["finished"]:
         print(f"sspe.evaluate: note: the checkpoint is from step {ev['step']} of an unfinished run", file=sys.stderr)
     for name, method in payload["methods"].items():

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -193,3 +194,68 @@ def test_the_test_window_comes_from_the_first_pass_prediction(synth_root, checkp
     with torch.inference_mode():
         expected = (model.pvnet(E._network_input(view, torch.device("cpu")))["seg"][0].argmax(0) == 1).numpy()
     assert len(seen) == 1 and np.array_equal(seen[0], expected)
+
+
+# --------------------------------------------------------------------------- reliability (issue 13)
+def _error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.startswith("sspe.evaluate: error: ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_a_dataset_with_another_model_of_the_object_is_refused(synth_root, checkpoint, tmp_path, capsys):
+    """Item 10: the holepuncher mesh scaled 3x; the checkpoint's keypoints are no longer the
+    dataset's, so the evaluation is refused unless --allow-other-model, which is recorded."""
+    import trimesh
+
+    data = Path(shutil.copytree(synth_root, tmp_path / "scaled"))
+    ply = data / "models" / f"obj_{OBJ_ID:06d}.ply"
+    mesh = trimesh.load(ply, force="mesh", process=False)
+    mesh.vertices = mesh.vertices * 3.0
+    ply.write_bytes(trimesh.exchange.ply.export_ply(mesh, encoding="binary"))
+    out = tmp_path / "r.json"
+    base = ["--checkpoint", str(checkpoint), "--data", str(data), "--split", SPLIT, "--out", str(out),
+            "--max-images", "1"]
+    assert E.main(base) == 2
+    line = _error_line(capsys.readouterr().err)
+    assert "trained on another model of object 12" in line and "keypoints differ" in line and "sha256" in line
+    assert not out.exists()
+    assert E.main([*base, "--allow-other-model"]) == 0
+    check = load_results(out)["evaluation"]["model_check"]
+    assert not check["matches"] and check["allowed"] and check["model_sha256_matches"] is False
+    assert check["keypoints_max_diff_mm"] > 10
+    assert "another object model" in capsys.readouterr().err
+    same = E.evaluate(checkpoint, synth_root, SPLIT, max_images=1)["evaluation"]["model_check"]
+    assert same["matches"] and same["model_sha256_matches"] is True and same["keypoints_max_diff_mm"] == 0
+
+
+def test_an_unwritable_out_fails_before_the_evaluation(synth_root, checkpoint, tmp_path, capsys, monkeypatch):
+    """Items 1 and 3: --out a folder, under a file, not writable, or being written by another
+    process: exit 2 naming it, before any image is evaluated."""
+    from sspe.rundir import lock_output
+
+    monkeypatch.setattr(E, "evaluate", lambda *a, **k: pytest.fail("evaluated before checking --out"))
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    unwritable = Path("/sys") if os.geteuid() == 0 else tmp_path / "ro"
+    if os.geteuid() != 0:
+        unwritable.mkdir()
+        unwritable.chmod(0o555)
+    busy = tmp_path / "busy.json"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from sspe.rundir import lock_output; "
+                               f"lock = lock_output({str(busy)!r}); print('locked', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        for out, expected in ((tmp_path, f"{tmp_path} is a folder"),
+                              (a_file / "r.json", f"{a_file} exists and is not a folder"),
+                              (unwritable / "r.json", f"cannot write {unwritable / 'r.json'}"),
+                              (busy, f"{busy} is in use by process {holder.pid}")):
+            argv = ["--checkpoint", str(checkpoint), "--data", str(synth_root), "--split", SPLIT, "--out", str(out)]
+            assert E.main(argv) == 2
+            assert expected in _error_line(capsys.readouterr().err)
+    finally:
+        holder.kill()
+        holder.wait()
+    with lock_output(busy):  # the lock went with its process
+        pass
