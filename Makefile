@@ -11,7 +11,7 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-a-long bench
+.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-design results-a-long check-results bench
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
@@ -47,12 +47,16 @@ results: $(STAMP) data
 	$(PY) -m sspe.experiments all --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 	$(if $(RESULTS_FLAGS),,$(MAKE) results-a-long)
 
-results-a results-b results-c results-d: results-%: $(STAMP) data
+results-a results-b results-c results-d results-design: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 
 # Study A with 4x the head-training budget on 2 objects x 1 seed (sspe.experiments.scales "cpu-long").
 results-a-long: $(STAMP) data
 	$(PY) -m sspe.experiments a --scale cpu-long --data $(SYNTH_DIR) --out book/results --workers 2
+
+# Rerun one committed cell of each study from its recorded command and compare it exactly.
+check-results: $(STAMP) data
+	$(PY) -m sspe.experiments.check --results book/results
 
 # The model benchmark read by the speed chapter (run it on a quiet machine).
 bench: $(STAMP)

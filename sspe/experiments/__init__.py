@@ -37,11 +37,11 @@ def _run_c(ctx, workers=1, objects=None, seeds=None, variants=None):
 
 
 def _run_d(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return study_d.run(ctx, workers, objects=objects, seeds=seeds)
+    return study_d.run(ctx, workers, options=variants, objects=objects, seeds=seeds)
 
 
 def _run_design(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return head_design.run(ctx, workers, objects=objects, seeds=seeds)
+    return head_design.run(ctx, workers, options=variants, objects=objects, seeds=seeds)
 
 
 #: Study letter -> (what it shows, runner ``(ctx, workers, objects, seeds, variants) -> files``), in

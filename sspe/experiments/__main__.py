@@ -4,24 +4,57 @@ Runs the experiments of the "Experiments" issue on a BOP dataset (the synthetic 
 default) and writes :mod:`sspe.results` files under ``--out``; caches that are not results
 (instance crops, trained heads, voting results) go under ``--work``. Every study resumes: rerun the
 same command after an interruption. ``all`` runs A, B, C and D in that order (C and D reuse A's trained heads).
+
+One run at a time owns ``--out`` and ``--work`` (:func:`sspe.rundir.lock_folder`; a second one exits
+with status 2 naming the first one's pid) and first removes the temporaries a killed run left there.
+Exit status 2 on a bad argument or file, with one line naming it (:mod:`sspe.cli`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shlex
 import sys
 import time
 from pathlib import Path
 
+from sspe import cli
+from sspe.config import VARIANTS
+from sspe.data.linemod import object_name
 from sspe.experiments import STUDIES
 from sspe.experiments.common import StudyContext
 from sspe.experiments.scales import SCALES, study_scale
 from sspe.provenance import provenance
+from sspe.rundir import clean_temporaries, lock_folder
 
 
-def _list(text: str | None, cast=str):
-    return None if text is None else tuple(cast(x) for x in text.split(",") if x)
+def _list(text: str | None, cast=str, option: str = "") -> tuple | None:
+    """``"a,b"`` -> ``("a", "b")``, each item through ``cast`` (ValueError naming ``option``)."""
+    if text is None:
+        return None
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if not items:
+        raise ValueError(f"{option}: expected a comma-separated list, got {text!r}")
+    out = []
+    for item in items:
+        try:
+            out.append(cast(item))
+        except ValueError as err:
+            raise ValueError(f"{option}: {err}") from None
+    return tuple(out)
+
+
+def _seed(text: str) -> int:
+    if not text.isdigit():
+        raise ValueError(f"expected seeds as integers >= 0, got {text!r}")
+    return int(text)
+
+
+def _variant(name: str) -> str:
+    if name not in VARIANTS:
+        raise ValueError(f"unknown variant {name!r}; valid variants: {', '.join(VARIANTS)}")
+    return name
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--objects", help="comma-separated objects (default: the scale's)")
     parser.add_argument("--seeds", help="comma-separated seeds (default: the scale's)")
-    parser.add_argument("--variants", help="comma-separated variants for Studies A and B (default: the scale's)")
+    parser.add_argument("--variants", help="comma-separated variants for Studies A and B, option rows for D and design "
+                             "(default: the scale's, all rows)")
     parser.add_argument("--train-split", default="train", help="split the heads train on (default train)")
     parser.add_argument("--train-scenes", choices=("single", "all"), default="single",
                         help="'single': the synthetic benchmark's single-object scenes (default)")
@@ -46,29 +80,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.quick and args.scale not in (None, "quick"):
-        raise SystemExit(f"--quick contradicts --scale {args.scale}")
+        parser.error(f"--quick contradicts --scale {args.scale}")
     if args.workers < 1:
-        raise SystemExit(f"--workers: expected a positive integer, got {args.workers}")
+        parser.error(f"--workers: expected a positive integer, got {args.workers}")
+    return cli.run("python -m sspe.experiments", _main, args, argv)
+
+
+def _main(args, argv: list[str]) -> int:
     data = Path(args.data)
     if not data.is_dir():
-        raise SystemExit(f"--data {data} does not exist; generate the synthetic benchmark with "
-                         f"`python data_scripts/make_synthetic.py --preset {'tiny' if args.quick else 'cpu'} "
-                         f"--out {data}`")
+        raise FileNotFoundError(f"--data {data} does not exist; generate the synthetic benchmark with "
+                                f"`python data_scripts/make_synthetic.py --preset {'tiny' if args.quick else 'cpu'} "
+                                f"--out {data}`")
+    selection = {"objects": _list(args.objects, object_name, "--objects"),
+                 "seeds": _list(args.seeds, _seed, "--seeds"),
+                 "variants": _list(args.variants, _variant, "--variants")}
+    test_splits = _list(args.test_splits, str, "--test-splits")
+    missing = [s for s in (args.train_split, *test_splits) if not (data / s).is_dir()]
+    if missing:
+        raise FileNotFoundError(f"--data {data} has no split(s) {missing}; it has "
+                                f"{sorted(p.name for p in data.iterdir() if p.is_dir())}")
     scale = study_scale("quick" if args.quick else (args.scale or "cpu"))
     command = shlex.join(["python", "-m", "sspe.experiments", *argv])
-    ctx = StudyContext(data=data, out=Path(args.out), work=Path(args.work), scale=scale,
-                       command=command, started=provenance(command),
-                       train_split=args.train_split, train_scenes=args.train_scenes,
-                       test_splits=_list(args.test_splits), progress=not args.no_progress)
-    studies = list(STUDIES) if args.study == "all" else [args.study]
-    selection = {"objects": _list(args.objects), "seeds": _list(args.seeds, int),
-                 "variants": _list(args.variants)}
-    start = time.perf_counter()
-    for name in studies:
-        _, run = STUDIES[name]
-        run(ctx, args.workers, **selection)
+    with contextlib.ExitStack() as owned:
+        for folder in dict.fromkeys(Path(f).resolve() for f in (args.out, args.work)):
+            owned.enter_context(lock_folder(folder))
+            clean_temporaries(folder)
+        ctx = StudyContext(data=data, out=Path(args.out), work=Path(args.work), scale=scale,
+                           command=command, started=provenance(command),
+                           train_split=args.train_split, train_scenes=args.train_scenes,
+                           test_splits=test_splits, progress=not args.no_progress)
+        studies = list(STUDIES) if args.study == "all" else [args.study]
+        start = time.perf_counter()
+        for name in studies:
+            _, run = STUDIES[name]
+            run(ctx, args.workers, **selection)
     if ctx.progress:
         print(f"done in {time.perf_counter() - start:.1f} s")
     return 0

@@ -43,7 +43,7 @@ CHANGES = {
     "pose_unit=cm": ("pose loss in cm instead of m (lambda_p L_p 100x larger against lambda_t L_t)",
                      {"loss.pose_unit_mm": 10.0}, ("SSPE-ours",)),
     "pose_unit=mm": ("pose loss in mm instead of m", {"loss.pose_unit_mm": 1.0}, ("SSPE-ours",)),
-    "mining=random": ("triplet: random positive and negative instead of batch-hard", {"loss.mining": "random"},
+    "triplet=random": ("triplet: random positive and negative instead of batch-hard", {"loss.mining": "random"},
                       ("SSPE-ours",)),
 }
 

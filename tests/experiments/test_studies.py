@@ -36,8 +36,13 @@ def snapshot(folder):
 def test_quick_run_writes_valid_results(quick):
     _, out, _, _ = quick
     a = sorted((out / "study_a" / "quick" / "holepuncher").glob("*.json"))
-    names = sorted(f"{v}_{s}_seed0.json" for v in VARIANTS for s in ("test_lm", "test_lmo"))
+    names = sorted(f"{v}_{s}_seed0.json" for v in (*VARIANTS, "reference") for s in ("test_lm", "test_lmo"))
     assert [p.name for p in a] == names
+    refs = [load_results(p) for p in a if p.name.startswith("reference_")]
+    for r in refs:
+        assert set(r["methods"]) == {"keypoint head", "voting on the head's vectors", "PVNet"}
+        assert r["config"]["model"]["m_vectors"] == 1 and r["experiment"]["reference_of"] == "SSPE-r"
+    a = [p for p in a if not p.name.startswith("reference_")]
     for path in a:
         r = load_results(path)
         assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny-simulated"
@@ -218,3 +223,28 @@ def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
             assert getattr(getattr(cfg, section), field) == value
     dirs = {run_dir(ctx, o, v, s) for o in scale.b_objects for v in scale.b_variants for s in (0, 1)}
     assert len(dirs) == 2 * len(scale.b_objects) * len(scale.b_variants)  # one folder per model
+
+
+def test_check_reproduces_a_committed_cell_and_catches_an_edited_number(quick, tmp_path):
+    import shutil
+
+    from sspe.experiments.check import check_study, main as check_main
+
+    _, out, _, _ = quick
+    copy = tmp_path / "results"
+    shutil.copytree(out, copy)
+    lines = []
+    assert check_study(copy, "study_a", log=lines.append), lines
+    assert any("identical" in line for line in lines)
+    assert check_study(copy, "study_c", log=lines.append), lines
+    # edit one per-image error of the file that is rerun: the check must fail
+    target = sorted((copy / "study_a").rglob("*.json"))[0]
+    payload = json.loads(target.read_text())
+    method = next(iter(payload["methods"].values()))
+    record = next(r for r in method["per_image"] if r["valid"])
+    record["add_error_mm"] += 1e-6
+    target.write_text(json.dumps(payload))
+    lines = []
+    assert not check_study(copy, "study_a", log=lines.append)
+    assert any("DIFFERENT" in line and "per-image records equal" in line for line in lines)
+    assert check_main(["--results", str(copy), "--studies", "nope"]) == 2

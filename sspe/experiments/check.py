@@ -1,0 +1,162 @@
+"""Do the committed result files come from the committed code? Rerun one cell per study and compare.
+
+For each study folder under ``--results`` this picks one committed file (the first in sorted order),
+reruns its cell - the command recorded in its provenance, restricted to that file's object, seed and
+variant (or option row), into a temporary results and cache folder, so nothing is loaded from a cache
+- and compares the new file with the committed one: every per-image record and summary of every
+method exactly (evaluation files), the clustering numbers and the stored features exactly (Study C).
+It also reports the commits and dirty flags the study's files record. Exit status 1 on any
+difference, 2 on bad input.
+
+    python -m sspe.experiments.check --results book/results [--studies study_a,study_c]
+
+The rerun runs on this machine's CPU with one torch thread per job, as the studies do; results from
+another CPU or library build may differ in the last bits (then the per-image errors differ slightly
+and the check fails, by design: it checks reproduction, not closeness).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from sspe.results import load_results
+
+__all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "main"]
+
+#: study folder -> the experiments CLI's study name.
+STUDIES = {"study_a": "a", "study_c": "c", "study_d": "d", "head_design": "design"}
+_DROP = {"--out", "--work", "--objects", "--seeds", "--variants", "--workers"}
+
+
+def pick_cell(files: list[Path]) -> Path:
+    """The committed file whose cell is rerun: the first clustering or evaluation file in sorted order."""
+    candidates = sorted(p for p in files if p.suffix == ".json" and not p.name.startswith("training_"))
+    if not candidates:
+        raise ValueError("no result file to check")
+    return candidates[0]
+
+
+def rerun_command(payload: dict, study: str, out: Path, work: Path) -> list[str]:
+    """The recorded command for ``study`` (a CLI study name, in place of e.g. ``all``) restricted to
+    the payload's cell, writing under ``out`` / ``work``."""
+    argv = shlex.split(payload["provenance"]["command"])
+    if argv[:3] != ["python", "-m", "sspe.experiments"]:
+        raise ValueError(f"expected a 'python -m sspe.experiments' command, got {argv[:3]}")
+    kept, skip = [], False
+    for a in argv[3:]:
+        if skip:
+            skip = False
+            continue
+        if a in _DROP:
+            skip = True
+            continue
+        if any(a.startswith(f"{d}=") for d in _DROP):
+            continue
+        kept.append(a)
+    if not kept or kept[0].startswith("-"):
+        raise ValueError(f"expected a study name after 'python -m sspe.experiments', got {argv}")
+    kept[0] = study
+    cell = ["--seeds", str(payload["seed"])]
+    if payload["kind"] == "evaluation":
+        cell += ["--objects", payload["object"]]
+        row = payload.get("experiment", {}).get("option") or payload["variant"]
+        if row != "reference":  # the reference rows come with any variant of the cell
+            cell += ["--variants", row]
+        else:
+            cell += ["--variants", "SSPE-r"]
+    return [sys.executable, "-m", "sspe.experiments", *kept, *cell, "--out", str(out), "--work", str(work),
+            "--workers", "1", "--no-progress"]
+
+
+def _methods(payload: dict) -> dict:
+    return {m: {"summary": {k: v for k, v in r["summary"].items() if k != "time_per_image_s"},
+                "per_image": r["per_image"]} for m, r in payload["methods"].items()}
+
+
+def compare(committed: Path, rerun: Path) -> list[str]:
+    """The differences between a committed file and its rerun (empty: identical)."""
+    a, b = load_results(committed), load_results(rerun)
+    if a["kind"] == "evaluation":
+        ma, mb = _methods(a), _methods(b)
+        diffs = [f"method {m}: only in one file" for m in sorted(set(ma) ^ set(mb))]
+        for m in sorted(set(ma) & set(mb)):
+            if ma[m]["summary"] != mb[m]["summary"]:
+                diffs.append(f"method {m}: summary differs")
+            same = sum(x == y for x, y in zip(ma[m]["per_image"], mb[m]["per_image"]))
+            if same != len(ma[m]["per_image"]) or len(ma[m]["per_image"]) != len(mb[m]["per_image"]):
+                diffs.append(f"method {m}: {same} of {len(ma[m]['per_image'])} per-image records equal")
+        return diffs
+    diffs = []
+    for key in ("silhouette", "knn_purity", "cosine_separation"):
+        if a["payload"].get(key) != b["payload"].get(key):
+            diffs.append(f"{key}: {a['payload'].get(key)} vs {b['payload'].get(key)}")
+    for name in a["payload"].get("features_files", {}).values():
+        with np.load(committed.parent / name) as fa, np.load(rerun.parent / name) as fb:
+            if not np.array_equal(fa["features"], fb["features"]):
+                diffs.append(f"{name}: features differ")
+    return diffs
+
+
+def check_study(results: Path, study: str, log=print) -> bool:
+    """Rerun one cell of ``study`` (a folder under ``results``) and compare; True if identical."""
+    files = sorted((results / study).rglob("*.json"))
+    if not files:
+        raise ValueError(f"no result files under {results / study}")
+    states = Counter()
+    for p in files:
+        git = load_results(p)["provenance"].get("git") or {}
+        states[(str(git.get("commit"))[:10], git.get("dirty"))] += 1
+    log(f"{study}: {len(files)} files; commit (dirty): " +
+        ", ".join(f"{c} ({d}) x{n}" for (c, d), n in sorted(states.items())))
+    if study == "study_c":
+        files = [p for p in files if p.name.startswith("feature_clustering_") and p.parent.name != "end_to_end"]
+    cell = pick_cell(files)
+    payload = load_results(cell)
+    with tempfile.TemporaryDirectory() as tmp:
+        out, work = Path(tmp) / "results", Path(tmp) / "work"
+        cmd = rerun_command(payload, STUDIES[study], out, work)
+        log(f"  rerun {cell.relative_to(results)}: {shlex.join(cmd[1:])}")
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            log(proc.stderr[-2000:])
+            return False
+        fresh = out / cell.relative_to(results)
+        if not fresh.is_file():
+            log(f"  the rerun did not write {fresh.relative_to(out)}")
+            return False
+        diffs = compare(cell, fresh)
+    log("  identical" if not diffs else "  DIFFERENT: " + "; ".join(diffs))
+    return not diffs
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sspe.experiments.check", description=__doc__.splitlines()[0])
+    parser.add_argument("--results", default="book/results", help="results root (default book/results)")
+    parser.add_argument("--studies", default=",".join(STUDIES), help=f"comma-separated, of {list(STUDIES)}")
+    args = parser.parse_args(argv)
+    studies = [s for s in args.studies.split(",") if s]
+    bad = [s for s in studies if s not in STUDIES]
+    if bad:
+        print(f"--studies: unknown {bad}; expected some of {list(STUDIES)}", file=sys.stderr)
+        return 2
+    results = Path(args.results)
+    missing = [s for s in studies if not (results / s).is_dir()]
+    if missing:
+        print(f"--results {results}: no folder for {missing}", file=sys.stderr)
+        return 2
+    ok = [check_study(results, s) for s in studies]
+    print(f"{sum(ok)} of {len(ok)} studies reproduced exactly")
+    return 0 if all(ok) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
