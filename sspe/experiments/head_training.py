@@ -277,6 +277,9 @@ class _Run:
         self.sums: dict[str, float] = {}
         self.seconds = 0.0
         self.few = 0
+        self.curve: list[dict] = []  # loss terms averaged over windows of steps // CURVE_POINTS steps
+        self._window: dict[str, float] = {}
+        self.gradients: list[dict] = []  # the weighted terms' gradient norms on Phi_s (two-term losses)
 
     def step(self, step: int, batch: dict, kpts_3d: torch.Tensor) -> dict:
         start = time.perf_counter()
@@ -293,7 +296,10 @@ class _Run:
             valid = torch.ones_like(valid)
         self.few += int(batch["few"].sum())
         targets = {"R": batch["R"], "t": batch["t"], "kpts_3d": kpts_3d}
-        loss, terms = total_loss(dict(out, valid=valid), targets, self.loss_cfg, generator=self.generator)
+        outputs = dict(out, valid=valid)
+        if self.loss_cfg.lambda_p > 0 and self.loss_cfg.lambda_t > 0 and step in _probe_steps(steps):
+            self.gradients.append({"step": step, **self._gradient_norms(outputs, targets)})
+        loss, terms = total_loss(outputs, targets, self.loss_cfg, generator=self.generator)
         if not torch.isfinite(loss):
             bad = [k for k, v in terms.items() if not torch.isfinite(v)]
             raise FloatingPointError(f"non-finite loss term(s) {bad} at step {step} of {self.config.variant}")
@@ -303,8 +309,30 @@ class _Run:
         if step >= steps - max(1, steps // 10):
             for k, v in terms.items():
                 self.sums[k] = self.sums.get(k, 0.0) + float(v)
+        window = max(1, steps // CURVE_POINTS)
+        for k, v in terms.items():
+            self._window[k] = self._window.get(k, 0.0) + float(v)
+        if (step + 1) % window == 0 or step == steps - 1:
+            count = (step % window) + 1
+            self.curve.append({"step": step + 1, **{k: v / count for k, v in self._window.items()}})
+            self._window = {}
         self.seconds += time.perf_counter() - start
         return terms
+
+    def _gradient_norms(self, outputs: dict, targets: dict) -> dict:
+        """|d(lambda_p L_p)/d theta_s| and |d(lambda_t L_t)/d theta_s| on Phi_s's parameters (the
+        balance of Eq. 7's pose and triplet terms), without touching the training's gradients or
+        its random triplet stream."""
+        params = [q for q in self.head.phi_s.parameters()]
+        out = {}
+        for name, cfg in (("pose", dataclasses.replace(self.loss_cfg, lambda_t=0.0)),
+                          ("triplet", dataclasses.replace(self.loss_cfg, lambda_p=0.0))):
+            generator = torch.Generator().set_state(self.generator.get_state())
+            loss, _ = total_loss(outputs, targets, cfg, generator=generator)
+            grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+            out[name] = float(torch.sqrt(sum((g.square().sum() for g in grads if g is not None),
+                                              torch.tensor(0.0))))
+        return out
 
     def stats(self, sampling_s: float, n_shared: int) -> dict:
         steps, tail = self.options.steps, max(1, self.options.steps // 10)
@@ -315,7 +343,17 @@ class _Run:
                 "few_pixel_fraction": self.few / samples,
                 "final_loss": {k: v / tail for k, v in self.sums.items()},
                 "torch_threads": torch.get_num_threads(), "heads_sharing_batches": n_shared,
-                "size_prior_mm": self.size_prior_mm}
+                "size_prior_mm": self.size_prior_mm, "curve": self.curve,
+                "gradient_norms_phi_s": self.gradients}
+
+
+#: Points of the recorded learning curve (``stats["curve"]``).
+CURVE_POINTS = 20
+
+
+def _probe_steps(steps: int) -> set:
+    """The 11 steps (0, 10 %, ..., the last) at which the terms' gradient norms are recorded."""
+    return {min(steps - 1, round(f * steps / 10)) for f in range(11)}
 
 
 def train_heads(specs: list[tuple[Config, HeadOptions]], obj: ObjectModel, instances: Instances,

@@ -203,3 +203,52 @@ def test_bad_inputs(box_object):
     empty = dataclasses.replace(inst, masks=tuple(np.zeros_like(m) for m in inst.masks))
     with pytest.raises(ValueError, match="no training instance"):
         TrainingSampler(obj, empty, tiny_config(), HeadOptions(), SimulatorConfig(), 0)
+
+
+def test_size_prior_of_is_the_median_depth_times_rms_radius(box_object):
+    from sspe.experiments.head_training import size_prior_of
+
+    obj, inst = box_object
+    values = []
+    for i in range(len(inst)):
+        ys, xs = np.nonzero(inst.masks[i])
+        K = inst.K[i]
+        x = (xs + inst.boxes[i][0] - K[0, 2]) / K[0, 0]
+        y = (ys + inst.boxes[i][1] - K[1, 2]) / K[1, 1]
+        s = np.sqrt(((x - x.mean()) ** 2 + (y - y.mean()) ** 2).mean())
+        values.append(inst.t[i][2] * s)
+    assert size_prior_of(inst) == pytest.approx(float(np.median(values)))
+    # and the trained head carries it
+    head, stats = train_head(tiny_config("SSPE-r"), HeadOptions(steps=1, batch_size=2), obj, inst,
+                             SimulatorConfig(), seed=0)
+    assert float(head.size_prior_mm) == pytest.approx(size_prior_of(inst)) == stats["size_prior_mm"]
+
+
+def test_learning_curve_and_gradient_probes(box_object):
+    from sspe.experiments.head_training import CURVE_POINTS, _Run
+    from sspe.losses import total_loss
+
+    obj, inst = box_object
+    options = HeadOptions(steps=40, batch_size=2)
+    _, stats = train_head(tiny_config("SSPE-ours"), options, obj, inst, SimulatorConfig(), seed=1)
+    curve = stats["curve"]
+    assert len(curve) == CURVE_POINTS and curve[-1]["step"] == 40 and {"pose", "triplet"} <= set(curve[0])
+    assert [g["step"] for g in stats["gradient_norms_phi_s"]] == [0, 4, 8, 12, 16, 20, 24, 28, 32, 36, 39]
+    _, r_stats = train_head(tiny_config("SSPE-r"), options, obj, inst, SimulatorConfig(), seed=1)
+    assert r_stats["gradient_norms_phi_s"] == []  # one term: nothing to balance
+    # the probe equals the gradient of each weighted term computed directly
+    config = tiny_config("SSPE-ours", **{"loss.mining": "random"})
+    run = _Run(config, options, 0, 50.0)
+    batch = TrainingSampler(obj, inst, config, options, SimulatorConfig(), 0).batch(2)
+    kpts = torch.from_numpy(obj.kpts_3d).float()
+    outputs = dict(run.head(batch["u"]), valid=batch["valid"])
+    targets = {"R": batch["R"], "t": batch["t"], "kpts_3d": kpts}
+    state = run.generator.get_state()
+    got = run._gradient_norms(outputs, targets)
+    assert torch.equal(run.generator.get_state(), state)  # the training's triplet stream is untouched
+    params = list(run.head.phi_s.parameters())
+    for name, cfg in (("pose", dataclasses.replace(run.loss_cfg, lambda_t=0.0)),
+                      ("triplet", dataclasses.replace(run.loss_cfg, lambda_p=0.0))):
+        loss, _ = total_loss(outputs, targets, cfg, generator=torch.Generator().set_state(state))
+        grads = torch.autograd.grad(loss, params, retain_graph=True)
+        assert got[name] == pytest.approx(float(torch.cat([g.flatten() for g in grads]).norm()), rel=1e-5)
