@@ -7,7 +7,8 @@ frame and a translation about a fixed reference depth out - learns little at a C
 places; this study trains, in Study A's setting, the default head of SSPE-r, SSPE-lc and SSPE-ours
 beside heads that undo one change each (and all of them: ``previous``), plus two options the default
 does not take (the 6D rotation, the pair's line intersection as an input) and, for SSPE-ours, the
-unit of the pose loss (which sets lambda_p L_p against lambda_t L_t) and random triplet mining.
+unit of the pose loss (which sets lambda_p L_p against lambda_t L_t) and random triplet mining, and a
+narrower head (the cost of a head is mostly Phi_s on n x m inputs).
 
 Rows are ``<variant>/<change>``; each is compared with ``<variant>/default`` on the same object and
 seed. Output: ``<out>/head_design/<scale>/<object>/<variant>_<change>_<split>_seed<s>.json``
@@ -39,6 +40,9 @@ CHANGES = {
                     ("SSPE-r", "SSPE-lc")),
     "pair_features": ("pairs: + the lines' intersection and |sin| of their angle (beyond the paper)",
                       {"model.pair_features": True}, ("SSPE-lc",)),
+    "narrow": ("Phi_s 64-64-64 and Phi_g 256-128 instead of SSPE's 128-128-128 and 512-256 (about 4x "
+               "cheaper at m = 16)", {"model.local_widths": (64, 64, 64), "model.global_widths": (256, 128)},
+               ("SSPE-r", "SSPE-lc")),
     "previous": ("all three changes undone (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "pose_unit=cm": ("pose loss in cm instead of m (lambda_p L_p 100x larger against lambda_t L_t)",
                      {"loss.pose_unit_mm": 10.0}, ("SSPE-ours",)),
