@@ -3,6 +3,8 @@
 import json
 import math
 
+import pytest
+
 from sspe.bench import model as bench_model
 from sspe.bench.__main__ import main as bench_main
 
@@ -44,3 +46,23 @@ def test_synthetic_field_matches_its_keypoints():
         cross = v[i, 0] * to_kpt[1] - v[i, 1] * to_kpt[0]
         dot = v[i, 0] * to_kpt[0] + v[i, 1] * to_kpt[1]
         assert cross.abs().max() < 1e-3 and (dot > 0).all()
+
+
+def test_a_bad_out_fails_before_the_benchmark_and_no_suite_is_an_error(tmp_path, capsys, monkeypatch):
+    """Item 13 of issue 13: --out under a file fails at once (exit 2, one line naming it), not after
+    the whole benchmark; no suite is exit 2, -h exit 0."""
+    monkeypatch.setattr(bench_model, "run", lambda *a, **k: pytest.fail("benchmarked before checking --out"))
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    assert bench_main(["model", "--quick", "--out", str(a_file / "x.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("python -m sspe.bench model: error: ") and str(a_file) in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert bench_main(["model", "--quick", "--out", str(tmp_path)]) == 2
+    assert f"{tmp_path} is a folder" in capsys.readouterr().err
+    assert bench_main([]) == 2
+    assert "no benchmark given" in capsys.readouterr().err
+    assert bench_main(["nope"]) == 2
+    assert "unknown benchmark 'nope'" in capsys.readouterr().err
+    assert bench_main(["-h"]) == 0
+    assert "usage" in capsys.readouterr().out

@@ -15,7 +15,9 @@ import tempfile
 
 from sspe.data.synthetic.generate import generate
 from sspe.data.synthetic.presets import PRESETS, synth_preset
+from sspe import cli
 from sspe.provenance import atomic_write_json, provenance
+from sspe.rundir import check_output_file
 
 #: Minimal images per second on 2 cores, per phase of the generator.
 TARGETS = {"train/single": 25.0, "train/composite": 10.0, "test_lmo/lmo": 10.0}
@@ -54,6 +56,12 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.workers < 1 or not args.scale > 0:
         parser.error("--workers must be a positive integer and --scale a positive number")
+    return cli.run("python -m sspe.bench data", _main, args)
+
+
+def _main(args) -> int:
+    if args.out:
+        check_output_file(args.out)  # before the benchmark, not after it
     result = run(args.preset, args.scale, args.workers, args.backend, args.seed)
     result["provenance"] = provenance()
     print(f"synthetic data: preset {result['preset']}, {args.workers} worker(s), backend "

@@ -34,7 +34,9 @@ import torch
 from sspe.data.linemod import LINEMOD_K
 from sspe.geometry import project_points
 from sspe.metrics import rotation_error_deg, translation_error
+from sspe import cli
 from sspe.provenance import atomic_write_json, provenance
+from sspe.rundir import check_output_file
 from sspe.voting import PnPFailure, ransac_voting, solve_pnp
 
 FULL_SIZE = (480, 640)  # (H, W), the paper's input (Sec. 3.1)
@@ -269,10 +271,15 @@ def main(argv=None) -> int:
         parser.error(f"expected --repeats >= 1, got {args.repeats}")
     if args.threads is not None and args.threads < 1:
         parser.error(f"expected --threads >= 1, got {args.threads}")
+    return cli.run("python -m sspe.bench model", _main, args, argv)
+
+
+def _main(args, argv) -> int:
+    if args.out is not None:
+        check_output_file(args.out)  # before the benchmark, not after it
     result = run(args.quick, args.repeats, args.device, args.threads, argv)
     print(format_table(result))
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(args.out, result, indent=2)
         print(f"wrote {args.out}")
     return 0
