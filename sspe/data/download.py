@@ -6,13 +6,26 @@ BOP benchmark (https://bop.felk.cvut.cz), whose archives live on the Hugging Fac
 ``python data_scripts/download_bop.py lm|lmo --out data/ [--mirror URL] [--parts ...] [--from-dir DIR]``.
 
 What it does, per archive: a streaming download (urllib only, with connection timeouts) into
-``<name>.part``, resumed with an HTTP ``Range`` request after an interruption; a size and sha256 check
-where the table knows them (unknown values stay None: nothing is invented); an atomic rename; then a
-safe zip extraction that refuses absolute paths, ``..`` members and symlinks, into the BOP layout
-``<out>/<dataset>/``. BOP's ``*_base.zip`` holds a top folder named like the dataset and the other
-archives hold the dataset's subfolders; members under a top folder ``<dataset>/`` are therefore
-extracted into ``<out>``, all others into ``<out>/<dataset>``. Without network it fails at once with
-the list of archives to fetch by hand and the ``--from-dir`` command that extracts them.
+``<name>.part``, resumed with an HTTP ``Range`` request after an interruption; an atomic rename once
+the file has the size the server announced; then a safe zip extraction that refuses absolute paths,
+``..`` members and symlinks, into the BOP layout ``<out>/<dataset>/``. BOP's ``*_base.zip`` holds a
+top folder named like the dataset and the other archives hold the dataset's subfolders; members under
+a top folder ``<dataset>/`` are therefore extracted into ``<out>``, all others into
+``<out>/<dataset>``. Without network it fails at once with the list of archives to fetch by hand and
+the ``--from-dir`` command that extracts them.
+
+What is checked. BOP publishes no sizes or checksums of these archives, and none could be obtained
+here, so every ``size`` and ``sha256`` of :data:`ARCHIVES` is None (nothing is invented; a value
+added there is checked). Instead, a download must have the size the server announces
+(``Content-Length``, or the total of ``Content-Range`` when resumed), and extraction checks every
+member's CRC-32 (zip's own checksum) as it is read. An archive that fails the CRC check, or is no
+zip at all, is a :class:`BadArchive`: a downloaded one is deleted (so a rerun downloads it again,
+also from another ``--mirror``), one of ``--from-dir`` is left to its owner, and the half-written
+member is removed. One process at a time writes ``<out>/<dataset>`` (:func:`sspe.rundir.lock_folder`);
+it first removes what an interrupted extraction left (``.NAME.extracting``).
+
+Exit status of the command line: 0 done, 1 the host could not be reached or the transfer stayed
+incomplete (the message says what to fetch by hand), 2 a bad argument, file or archive (one line).
 """
 
 from __future__ import annotations
@@ -28,9 +41,13 @@ import sys
 import urllib.error
 import urllib.request
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
+
+from sspe import cli
 from sspe.provenance import sha256_file
+from sspe.rundir import clean_temporaries, lock_folder
 
 #: BOP's hosting on the Hugging Face hub; ``{dataset}`` is replaced by ``lm`` or ``lmo``.
 DEFAULT_BASE_URL = "https://huggingface.co/datasets/bop-benchmark/{dataset}/resolve/main"
@@ -39,7 +56,8 @@ USER_AGENT = "sspe-download/0.1"
 
 @dataclass(frozen=True)
 class Archive:
-    """One archive of a BOP dataset; ``size`` (bytes) and ``sha256`` are None where not known."""
+    """One archive of a BOP dataset; ``size`` (bytes) and ``sha256`` are None where not known (for
+    every BOP archive at present: see the module docstring for what is checked instead)."""
 
     name: str
     part: str
@@ -75,6 +93,11 @@ class _Unreachable(DownloadError):
     """The host could not be reached (no network, refused, timed out, HTTP error)."""
 
 
+class BadArchive(DownloadError, ValueError):
+    """An archive is not a zip, fails a member's CRC-32, or has another size or sha256 than known
+    (a bad file: exit 2 on the command line)."""
+
+
 def select_archives(dataset: str, parts: list[str] | None = None) -> list[Archive]:
     """Archives of ``dataset`` (``"lm"`` or ``"lmo"``): ``parts`` by name, or the required ones."""
     if dataset not in ARCHIVES:
@@ -99,11 +122,11 @@ def verify_file(path: str | os.PathLike, size: int | None = None, sha256: str | 
     path = Path(path)
     actual = path.stat().st_size
     if size is not None and actual != size:
-        raise DownloadError(f"{path}: size mismatch, expected {size} bytes, got {actual}")
+        raise BadArchive(f"{path}: size mismatch, expected {size} bytes, got {actual}")
     if sha256 is not None:
         digest = sha256_file(path)
         if digest != sha256.lower():
-            raise DownloadError(f"{path}: sha256 mismatch, expected {sha256.lower()}, got {digest}")
+            raise BadArchive(f"{path}: sha256 mismatch, expected {sha256.lower()}, got {digest}")
 
 
 def _total_from_content_range(header: str | None) -> int | None:
@@ -147,8 +170,8 @@ def download_file(
     if dest.is_file():
         try:
             verify_file(dest, size, sha256)
-        except DownloadError as err:
-            raise DownloadError(f"{err}; delete {dest} to download it again") from None
+        except BadArchive as err:
+            raise BadArchive(f"{err}; delete {dest} to download it again") from None
         return dest
     dest.parent.mkdir(parents=True, exist_ok=True)
     total = size
@@ -240,17 +263,21 @@ def safe_extract_zip(archive: str | os.PathLike, out: str | os.PathLike, dataset
     """Extract a BOP archive into ``<out>/<dataset>`` after checking every member.
 
     Nothing is written when any member is a symlink, has an absolute path or a ``..`` component, or
-    would land outside the target. Files are written to a temporary name and renamed.
+    would land outside the target. Files are written to a temporary name (``.NAME.extracting``) and
+    renamed once their CRC-32 matched; a member that fails it is removed.
 
     Returns:
         The dataset root ``<out>/<dataset>``.
+
+    Raises:
+        BadArchive: not a zip, or a member's data does not match its CRC-32 (truncated, corrupt).
+        DownloadError: an unsafe member (nothing written).
     """
     archive, out = Path(archive), Path(out)
     try:
         zf = zipfile.ZipFile(archive)
-    except zipfile.BadZipFile as err:
-        raise DownloadError(f"{archive}: not a valid zip archive ({err}); "
-                            "delete it and download it again") from None
+    except (zipfile.BadZipFile, OSError) as err:
+        raise BadArchive(f"{archive}: not a valid zip archive ({err})") from None
     with zf:
         infos = zf.infolist()
         paths = [_check_member(archive, info) for info in infos]
@@ -270,8 +297,15 @@ def safe_extract_zip(archive: str | os.PathLike, out: str | os.PathLike, dataset
                 continue
             target.parent.mkdir(parents=True, exist_ok=True)
             tmp = target.with_name(f".{target.name}.extracting")
-            with zf.open(info) as src, open(tmp, "wb") as dst:
-                shutil.copyfileobj(src, dst, 1 << 20)
+            try:
+                with zf.open(info) as src, open(tmp, "wb") as dst:
+                    shutil.copyfileobj(src, dst, 1 << 20)  # zipfile checks the CRC-32 at the member's end
+            except (zipfile.BadZipFile, zlib.error, EOFError) as err:
+                tmp.unlink(missing_ok=True)
+                raise BadArchive(f"{archive}: member {info.filename!r} is damaged ({err})") from None
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
             os.replace(tmp, target)
     return out / dataset
 
@@ -334,15 +368,27 @@ def fetch_dataset(
                 help_text = manual_instructions(dataset, archives, out, archives_dir, mirror)
                 raise DownloadError(f"{err}\n{help_text}") from None
     root = out / dataset
-    for a, path in zip(archives, paths):
-        marker = root / f".{a.name}.extracted"
-        stamp = {"archive": str(path), "bytes": path.stat().st_size}
-        if marker.is_file() and json.loads(marker.read_text()) == stamp:
-            continue  # already extracted from this very file
-        safe_extract_zip(path, out, dataset)
-        tmp = marker.with_name(marker.name + ".tmp")
-        tmp.write_text(json.dumps(stamp))
-        os.replace(tmp, marker)
+    with lock_folder(root):
+        clean_temporaries(root)  # what an interrupted extraction left
+        for a, path in zip(archives, paths):
+            marker = root / f".{a.name}.extracted"
+            stamp = {"archive": str(path), "bytes": path.stat().st_size}
+            try:
+                if marker.is_file() and json.loads(marker.read_text()) == stamp:
+                    continue  # already extracted from this very file
+            except ValueError:
+                pass  # a damaged marker: extract again
+            try:
+                safe_extract_zip(path, out, dataset)
+            except BadArchive as err:
+                if from_dir is not None:
+                    raise BadArchive(f"{err}; replace {path} with a good copy") from None
+                path.unlink(missing_ok=True)  # a bad download must not block the rerun
+                raise BadArchive(f"{err}; deleted it: a rerun downloads it again (--mirror URL for "
+                                 "another host)") from None
+            tmp = marker.with_name(marker.name + ".tmp")
+            tmp.write_text(json.dumps(stamp))
+            os.replace(tmp, marker)
     return root
 
 
@@ -368,17 +414,23 @@ def main(argv: list[str] | None = None) -> int:
         for a in ARCHIVES[args.dataset]:
             flag = "required" if a.required else "optional"
             url = archive_url(args.dataset, a.name, args.mirror)
-            print(f"{a.part:12s} {a.name:22s} {flag:8s} {url}  ({a.description})")
+            known = f"{a.size} bytes" if a.size is not None else "size from the server"
+            known += ", sha256 known" if a.sha256 is not None else ", zip CRCs (no published sha256)"
+            print(f"{a.part:12s} {a.name:22s} {flag:8s} {url}  ({a.description}; checks: {known})")
         return 0
     try:
-        root = fetch_dataset(
-            args.dataset, args.out, parts=args.parts, mirror=args.mirror, from_dir=args.from_dir,
-            archives_dir=args.archives_dir, timeout=args.timeout, retries=args.retries,
-            progress=not args.no_progress,
-        )
-    except (DownloadError, ValueError, OSError) as err:
+        return cli.run("download_bop.py", _fetch, args)
+    except DownloadError as err:  # the host, not the input: exit 1 with the manual instructions
         print(f"error: {err}", file=sys.stderr)
         return 1
+
+
+def _fetch(args) -> int:
+    root = fetch_dataset(
+        args.dataset, args.out, parts=args.parts, mirror=args.mirror, from_dir=args.from_dir,
+        archives_dir=args.archives_dir, timeout=args.timeout, retries=args.retries,
+        progress=not args.no_progress,
+    )
     print(f"{DATASET_NAMES[args.dataset]} ready in {root} (BOP layout); "
           f"read it with sspe.data.bop.BopDataset({str(root)!r}, 'test', obj_id=...)")
     return 0

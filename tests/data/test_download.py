@@ -319,3 +319,75 @@ def test_bad_dataset_and_parts():
         download.select_archives("ycbv")
     with pytest.raises(ValueError, match=r"parts: unknown \['train'\] for 'lmo'; valid parts: \['base', "):
         download.select_archives("lmo", ["base", "train"])
+
+
+# --------------------------------------------------------------------------- reliability (issue 13)
+def _crc_bad(members: dict, victim: str) -> bytes:
+    """Zip bytes (stored, uncompressed) whose member ``victim`` has one byte changed: its CRC-32 fails."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    blob = bytearray(buf.getvalue())
+    at = bytes(blob).index(members[victim]) + len(members[victim]) // 2
+    blob[at] ^= 0xFF
+    return bytes(blob)
+
+
+BIG = {"lm_base.zip": {"lm/camera.json": b'{"fx": 1}'},
+       "lm_models.zip": {"models/models_info.json": b"{}", "models/obj_000001.ply": b"ply " * 5000}}
+
+
+def test_a_crc_bad_archive_is_deleted_and_a_rerun_from_another_mirror_succeeds(server, monkeypatch, tmp_path):
+    """Items 3 and 12: a damaged member is BadArchive naming archive and member (not zipfile's
+    BadZipFile), leaves no .extracting file, and the downloaded archive is deleted, so that the rerun
+    downloads it again (here from a good mirror)."""
+    handler, url = server
+    _install_lm(monkeypatch, handler, BIG, checks=False)  # as the real table: no sizes, no sha256
+    handler.files["/bad/lm_models.zip"] = _crc_bad(BIG["lm_models.zip"], "models/obj_000001.ply")
+    handler.files["/bad/lm_base.zip"] = handler.files["/lm/lm_base.zip"]
+    monkeypatch.setitem(download.ARCHIVES, "lm", download.ARCHIVES["lm"][:2])
+    out = tmp_path / "data"
+    with pytest.raises(download.BadArchive, match=r"lm_models.zip: member 'models/obj_000001.ply' is damaged "
+                                                  r"\(Bad CRC-32.*deleted it: a rerun downloads it again"):
+        download.fetch_dataset("lm", out, mirror=f"{url}/bad", progress=False)
+    assert not (out / "archives" / "lm_models.zip").exists()
+    assert not list(out.rglob("*.extracting")) and not (out / "lm" / "models" / "obj_000001.ply").exists()
+    root = download.fetch_dataset("lm", out, mirror=f"{url}/{{dataset}}", progress=False)
+    assert (root / "models" / "obj_000001.ply").read_bytes() == BIG["lm_models.zip"]["models/obj_000001.ply"]
+
+
+def test_leftovers_of_an_interrupted_extraction_are_removed(server, monkeypatch, tmp_path):
+    handler, url = server
+    _install_lm(monkeypatch, handler, GOOD)
+    stale = tmp_path / "data" / "lm" / "models" / ".obj_000001.ply.extracting"
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(b"half")
+    download.fetch_dataset("lm", tmp_path / "data", mirror=f"{url}/{{dataset}}", progress=False)
+    assert not stale.exists()
+
+
+def test_cli_bad_archive_is_one_line_exit_2_and_from_dir_files_are_kept(monkeypatch, server, tmp_path, capsys):
+    handler, _ = server
+    _install_lm(monkeypatch, handler, BIG, checks=False)
+    monkeypatch.setitem(download.ARCHIVES, "lm", download.ARCHIVES["lm"][:2])
+    src = tmp_path / "downloads"
+    src.mkdir()
+    (src / "lm_base.zip").write_bytes(_zip(BIG["lm_base.zip"]))
+    (src / "lm_models.zip").write_bytes(_crc_bad(BIG["lm_models.zip"], "models/obj_000001.ply"))
+    assert download.main(["lm", "--out", str(tmp_path / "out"), "--from-dir", str(src)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("download_bop.py: error: ") and err.count("\n") == 1
+    assert "is damaged" in err and f"replace {src / 'lm_models.zip'}" in err
+    assert (src / "lm_models.zip").is_file()  # not ours to delete
+    assert download.main(["lm", "--parts", "nope"]) == 2
+    assert "parts: unknown ['nope']" in capsys.readouterr().err
+
+
+def test_the_documentation_says_what_is_checked(capsys):
+    """Item 12: no invented sizes or checksums; README and --list say what is checked instead."""
+    assert all(a.size is None and a.sha256 is None for archives in download.ARCHIVES.values() for a in archives)
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    assert "where known" not in readme and "No sizes or" in readme and "CRC-32" in readme
+    assert download.main(["lmo", "--list"]) == 0
+    assert "size from the server, zip CRCs (no published sha256)" in capsys.readouterr().out
