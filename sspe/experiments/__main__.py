@@ -51,10 +51,13 @@ def _seed(text: str) -> int:
     return int(text)
 
 
-def _variant(name: str) -> str:
-    if name not in VARIANTS:
-        raise ValueError(f"unknown variant {name!r}; valid variants: {', '.join(VARIANTS)}")
-    return name
+def _variant_names(studies: list[str]) -> list[str]:
+    """The names ``--variants`` may hold for these studies: Table 2's variants (Studies A, B) and the
+    rows of the option studies (D, design)."""
+    from sspe.experiments import head_design, study_d
+
+    tables = {"a": VARIANTS, "b": VARIANTS, "d": study_d.OPTIONS, "design": head_design.OPTIONS}
+    return list(dict.fromkeys(name for study in studies for name in tables.get(study, ())))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,9 +98,13 @@ def _main(args, argv: list[str]) -> int:
         raise FileNotFoundError(f"--data {data} does not exist; generate the synthetic benchmark with "
                                 f"`python data_scripts/make_synthetic.py --preset {'tiny' if args.quick else 'cpu'} "
                                 f"--out {data}`")
+    studies = list(STUDIES) if args.study == "all" else [args.study]
     selection = {"objects": _list(args.objects, object_name, "--objects"),
-                 "seeds": _list(args.seeds, _seed, "--seeds"),
-                 "variants": _list(args.variants, _variant, "--variants")}
+                 "seeds": _list(args.seeds, _seed, "--seeds"), "variants": _list(args.variants, str, "--variants")}
+    valid = _variant_names(studies)
+    unknown = [v for v in selection["variants"] or () if v not in valid]
+    if unknown:
+        raise ValueError(f"--variants: unknown {unknown} for study {args.study}; valid: {', '.join(valid) or 'none'}")
     test_splits = _list(args.test_splits, str, "--test-splits")
     missing = [s for s in (args.train_split, *test_splits) if not (data / s).is_dir()]
     if missing:
@@ -113,7 +120,6 @@ def _main(args, argv: list[str]) -> int:
                            command=command, started=provenance(command),
                            train_split=args.train_split, train_scenes=args.train_scenes,
                            test_splits=test_splits, progress=not args.no_progress)
-        studies = list(STUDIES) if args.study == "all" else [args.study]
         start = time.perf_counter()
         for name in studies:
             _, run = STUDIES[name]

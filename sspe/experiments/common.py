@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -172,8 +173,8 @@ class StudyContext:
                 head = build_head(config)
                 head.load_state_dict(saved["state_dict"])
                 out[i] = (head.eval(), json.loads(saved["stats"]), True)
-            except (OSError, RuntimeError, KeyError, ValueError, EOFError):
-                missing.append(i)  # absent, unreadable or stale: train
+            except (OSError, RuntimeError, KeyError, ValueError, EOFError, TypeError, pickle.UnpicklingError):
+                missing.append(i)  # absent, unreadable (also refused by weights-only loading) or stale: train
         if missing:
             trained = train_heads([specs[i] for i in missing], data.model, data.train, self.scale.simulator,
                                   seed, progress=self.progress, position=position,

@@ -14,6 +14,8 @@ import hashlib
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -156,8 +158,11 @@ def load_instances(root: str | os.PathLike, split: str, obj: int | str, *, scene
         key = _cache_key(root, split, oid, scene_list, float(min_visib_fract))
         cache = Path(cache_dir) / f"{object_name(oid)}_{split}_{key}.npz"
         if cache.is_file():
-            with np.load(cache) as data:
-                return _unpack(data)
+            try:
+                with np.load(cache) as data:
+                    return _unpack(data)
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error):
+                pass  # a truncated or corrupt cache: read the dataset again and rewrite it
     ds = BopDataset(root, split, obj_id=oid, scene_ids=scene_list, min_visib_fract=min_visib_fract,
                     cache_keypoints=False)
     ids, visib, Ks, Rs, ts, boxes, masks = [], [], [], [], [], [], []

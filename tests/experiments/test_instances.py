@@ -39,6 +39,19 @@ def test_cache_round_trip_without_images(tiny_bop_copy, tmp_path):
     assert oct(cache.stat().st_mode & 0o777) == "0o644"
 
 
+def test_a_truncated_cache_is_read_again(tiny_bop_copy, tmp_path):
+    """Issue 13, item 6: a truncated .npz (a full disk, a copy cut short) is recomputed, not a crash."""
+    first = load_instances(tiny_bop_copy, "test", "ape", cache_dir=tmp_path)
+    (cache,) = tmp_path.glob("*.npz")
+    whole = cache.read_bytes()
+    for cut in (len(whole) // 2, len(whole) - 30, 0):
+        cache.write_bytes(whole[:cut])
+        again = load_instances(tiny_bop_copy, "test", "ape", cache_dir=tmp_path)
+        np.testing.assert_array_equal(first.ids, again.ids)
+        assert all(np.array_equal(a, b) for a, b in zip(first.masks, again.masks))
+        assert cache.read_bytes() == whole  # rewritten
+
+
 def test_cache_follows_the_annotations(tiny_bop_copy, tmp_path):
     load_instances(tiny_bop_copy, "test", "ape", cache_dir=tmp_path)
     load_instances(tiny_bop_copy, "test", "ape", min_visib_fract=0.5, cache_dir=tmp_path)

@@ -30,7 +30,8 @@ def quick(tmp_path_factory):
 
 
 def snapshot(folder):
-    return {p: p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()}
+    """Modification times of the files under folder, but for the locks (they name the last owner)."""
+    return {p: p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file() and p.name != ".lock"}
 
 
 def test_quick_run_writes_valid_results(quick):
@@ -198,13 +199,71 @@ def test_run_jobs_in_worker_processes():
         run_jobs(jobs, workers=0)
 
 
-def test_cli_bad_inputs(tmp_path):
-    with pytest.raises(SystemExit, match="make_synthetic.py"):
-        main(["a", "--data", str(tmp_path / "missing"), "--quick"])
-    with pytest.raises(SystemExit, match="contradicts"):
-        main(["a", "--data", str(tmp_path), "--quick", "--scale", "cpu"])
-    with pytest.raises(SystemExit):
-        main(["e", "--data", str(tmp_path)])  # not a study
+def _error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.startswith("python -m sspe.experiments: error: ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_cli_bad_inputs(quick, tmp_path, capsys):
+    """Issue 13, item 3: every bad argument is exit 2 with one line naming it (no traceback)."""
+    data = quick[0]
+    assert main(["a", "--data", str(tmp_path / "missing"), "--quick"]) == 2
+    assert "make_synthetic.py" in _error_line(capsys.readouterr().err)
+    for code in (lambda: main(["a", "--data", str(tmp_path), "--quick", "--scale", "cpu"]),
+                 lambda: main(["e", "--data", str(tmp_path)])):  # a contradiction, not a study
+        with pytest.raises(SystemExit) as exit_:
+            code()
+        assert exit_.value.code == 2
+    assert "contradicts" in capsys.readouterr().err
+    base = ["a", "--data", str(data), "--out", str(tmp_path / "o"), "--work", str(tmp_path / "w"), "--quick",
+            "--no-progress"]
+    for extra, expected in ((["--objects", "banana"], "--objects: unknown object 'banana'"),
+                            (["--variants", "SSPE-foo"], "--variants: unknown ['SSPE-foo'] for study a"),
+                            (["--seeds", "x"], "--seeds: expected seeds as integers >= 0, got 'x'"),
+                            (["--test-splits", "test_nope"], "has no split(s) ['test_nope']")):
+        assert main([*base, *extra]) == 2
+        assert expected in _error_line(capsys.readouterr().err)
+    assert not (tmp_path / "o").exists()  # refused before anything was written
+
+
+def test_a_second_run_on_the_same_folders_is_refused(quick, tmp_path, capsys):
+    """Issue 13, item 1: --out (or --work) owned by a running process: exit 2 naming its pid."""
+    import subprocess
+    import sys
+
+    data, out, work, argv = quick
+    holder = subprocess.Popen([sys.executable, "-c", "import time; from sspe.rundir import lock_folder; "
+                               f"lock = lock_folder({str(work)!r}); print('locked', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = snapshot(out)
+        assert main(["a", "--data", str(data), "--out", str(tmp_path / "o"), "--work", str(work), "--quick",
+                     "--no-progress"]) == 2
+        assert f"{work} is in use by process {holder.pid}" in _error_line(capsys.readouterr().err)
+        assert snapshot(out) == before
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, capsys):
+    """Issue 13, item 6: a head file that weights-only loading refuses (UnpicklingError) is a
+    stale cache entry: trained again, not a crash."""
+    import collections
+
+    import torch
+
+    data, out, work, argv = quick
+    (head,) = (work / "heads" / "quick" / "holepuncher").glob("SSPE-lc_seed0_*.pt")
+    torch.save({"state_dict": collections.Counter(a=1), "stats": "{}"}, head)  # not weights-only loadable
+    with pytest.raises(Exception, match="Weights only load failed"):
+        torch.load(head, weights_only=True)
+    result = out / "study_a" / "quick" / "holepuncher" / "SSPE-lc_test_lm_seed0.json"
+    result.unlink()
+    assert main(["a", *argv[1:]]) == 0
+    assert "state_dict" in torch.load(head, weights_only=True) and load_results(result)["variant"] == "SSPE-lc"
 
 
 @pytest.mark.parametrize("name", ["quick", "cpu", "gpu"])
