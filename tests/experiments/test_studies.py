@@ -199,6 +199,10 @@ def test_run_jobs_in_worker_processes():
         run_jobs(jobs, workers=0)
 
 
+class NotAWeight:
+    """A class that weights-only loading refuses to build (an arbitrary global in a pickle)."""
+
+
 def _error_line(err: str) -> str:
     lines = [ln for ln in err.splitlines() if ln.startswith("python -m sspe.experiments: error: ")]
     assert len(lines) == 1 and "Traceback" not in err, err
@@ -218,7 +222,7 @@ def test_cli_bad_inputs(quick, tmp_path, capsys):
     assert "contradicts" in capsys.readouterr().err
     base = ["a", "--data", str(data), "--out", str(tmp_path / "o"), "--work", str(tmp_path / "w"), "--quick",
             "--no-progress"]
-    for extra, expected in ((["--objects", "banana"], "--objects: unknown object 'banana'"),
+    for extra, expected in ((["--objects", "banana"], "--objects: unknown LINEMOD object 'banana'"),
                             (["--variants", "SSPE-foo"], "--variants: unknown ['SSPE-foo'] for study a"),
                             (["--seeds", "x"], "--seeds: expected seeds as integers >= 0, got 'x'"),
                             (["--test-splits", "test_nope"], "has no split(s) ['test_nope']")):
@@ -251,19 +255,29 @@ def test_a_second_run_on_the_same_folders_is_refused(quick, tmp_path, capsys):
 def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, capsys):
     """Issue 13, item 6: a head file that weights-only loading refuses (UnpicklingError) is a
     stale cache entry: trained again, not a crash."""
-    import collections
-
     import torch
 
     data, out, work, argv = quick
-    (head,) = (work / "heads" / "quick" / "holepuncher").glob("SSPE-lc_seed0_*.pt")
-    torch.save({"state_dict": collections.Counter(a=1), "stats": "{}"}, head)  # not weights-only loadable
-    with pytest.raises(Exception, match="Weights only load failed"):
-        torch.load(head, weights_only=True)
+    heads = {p: p.read_bytes() for p in (work / "heads" / "quick" / "holepuncher").glob("SSPE-lc_seed0_*.pt")}
+    for head in heads:  # Study A's and the option studies' SSPE-lc heads
+        torch.save({"state_dict": NotAWeight(), "stats": "{}"}, head)  # not weights-only loadable
+        with pytest.raises(Exception, match="Weights only load failed"):
+            torch.load(head, weights_only=True)
     result = out / "study_a" / "quick" / "holepuncher" / "SSPE-lc_test_lm_seed0.json"
     result.unlink()
-    assert main(["a", *argv[1:]]) == 0
-    assert "state_dict" in torch.load(head, weights_only=True) and load_results(result)["variant"] == "SSPE-lc"
+    try:
+        assert main(["a", *argv[1:]]) == 0
+        loadable = []
+        for head in heads:
+            try:
+                loadable.append("state_dict" in torch.load(head, weights_only=True))
+            except Exception:  # noqa: BLE001 - the other studies' heads are still refused
+                pass
+        assert loadable == [True]  # Study A's SSPE-lc head was trained again and cached
+        assert load_results(result)["variant"] == "SSPE-lc"
+    finally:
+        for head, blob in heads.items():
+            head.write_bytes(blob)
 
 
 @pytest.mark.parametrize("name", ["quick", "cpu", "gpu"])
