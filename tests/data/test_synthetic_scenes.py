@@ -313,3 +313,103 @@ def test_worker_set_up_failure_is_reported(tmp_path, monkeypatch):
         generate(tmp_path / "gl", MINI, workers=1, backend="gl", progress=False, log=quiet)
     with pytest.raises(ValueError, match="backend"):
         generate(tmp_path / "bad", MINI, backend="opengl", progress=False, log=quiet)
+
+
+# --------------------------------------------------------------------------- reliability (issue 13)
+def _make_synthetic(argv) -> int:
+    script = runpy.run_path(str(REPO / "data_scripts" / "make_synthetic.py"), run_name="make_synthetic")
+    return script["main"](argv)
+
+
+def _error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.startswith("make_synthetic.py: error: ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_complete_lists_every_file_with_size_and_sha256(tiny):
+    files = json.loads((tiny / ".complete").read_text())["files"]
+    on_disk = {p.relative_to(tiny).as_posix() for p in tiny.rglob("*")
+               if p.is_file() and not p.name.startswith(".") and not p.name.startswith("keypoints_")}
+    assert set(files) == on_disk and len(files) > 100
+    for rel in ("models/obj_000005.ply", "test_lmo/000002/scene_gt.json", "train/000001/rgb/000000.jpg"):
+        assert files[rel] == [(tiny / rel).stat().st_size, hashlib.sha256((tiny / rel).read_bytes()).hexdigest()]
+
+
+def test_a_damaged_model_is_rewritten_on_resume_and_verify_repairs_a_complete_output(tiny, tmp_path):
+    """Item 9: truncate models/obj_000005.ply and delete .complete: the rerun rewrites the model
+    (byte-identical); on a complete output --verify finds a damaged image and makes it again."""
+    import shutil
+
+    out = Path(shutil.copytree(tiny, tmp_path / "copy"))
+    reference = file_hashes(tiny)
+    ply = out / "models" / "obj_000005.ply"
+    ply.write_bytes(ply.read_bytes()[:1000])
+    (out / ".complete").unlink()
+    messages = []
+    summary = generate(out, "tiny", seed=0, workers=1, progress=False, log=messages.append)
+    assert "wrote models ['models/obj_000005.ply']" in messages[0] and summary["generated_images"] == 0
+    assert file_hashes(out) == reference
+    rgb = out / "train" / "000001" / "rgb" / "000000.jpg"
+    mask = out / "test_lmo" / "000002" / "mask" / "000002_000003.png"
+    rgb.write_bytes(rgb.read_bytes()[:500])
+    mask.write_bytes(b"\0" * mask.stat().st_size)  # same size, other bytes
+    messages.clear()
+    again = generate(out, "tiny", seed=0, workers=1, progress=False, log=messages.append)
+    assert again["already_complete"] and "--verify" in messages[0]  # without --verify: untouched
+    messages.clear()
+    assert _make_synthetic(["--preset", "tiny", "--out", str(out), "--workers", "1", "--no-progress", "--verify"]) == 0
+    assert file_hashes(out) == reference
+    checked = generate(out, "tiny", seed=0, workers=1, progress=False, log=messages.append, verify=True)
+    assert checked["verified_files"] == len(checked["files"]) and "have their recorded size and sha256" in messages[0]
+
+
+def test_bad_outputs_and_damaged_bookkeeping_are_one_line_exit_2(tiny, tmp_path, capsys):
+    """Items 3 and 5: --out a file or not writable, a corrupt .complete or shard: exit 2 naming the
+    file, no traceback."""
+    import os
+    import shutil
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    argv = ["--preset", "tiny", "--workers", "1", "--no-progress", "--out"]
+    assert _make_synthetic([*argv, str(a_file)]) == 2
+    assert f"{a_file} exists and is not a folder" in _error_line(capsys.readouterr().err)
+    unwritable = Path("/sys") if os.geteuid() == 0 else tmp_path / "ro"
+    if os.geteuid() != 0:
+        unwritable.mkdir()
+        unwritable.chmod(0o555)
+    assert _make_synthetic([*argv, str(unwritable)]) == 2
+    assert f"cannot write in {unwritable}" in _error_line(capsys.readouterr().err)
+    out = Path(shutil.copytree(tiny, tmp_path / "copy"))
+    (out / ".complete").write_text('{"preset": ')
+    assert _make_synthetic([*argv, str(out)]) == 2
+    line = _error_line(capsys.readouterr().err)
+    assert f"{out / '.complete'}: not valid JSON" in line and "delete it and rerun" in line
+    (out / ".complete").write_bytes(b"\xff\xfe")
+    assert _make_synthetic([*argv, str(out)]) == 2
+    assert f"{out / '.complete'}: not UTF-8" in _error_line(capsys.readouterr().err)
+    (out / ".complete").unlink()
+    shard = out / "train" / "000001" / writer.SHARDS / "000000.json"
+    shard.parent.mkdir()
+    shard.write_text('{"gt": [')
+    assert _make_synthetic([*argv, str(out)]) == 2
+    assert f"{shard}: not valid JSON" in _error_line(capsys.readouterr().err)
+
+
+def test_a_second_generator_on_the_same_output_is_refused(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    holder = subprocess.Popen([sys.executable, "-c", "import time; from sspe.rundir import lock_folder; "
+                               f"lock = lock_folder({str(out)!r}); print('locked', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(ValueError, match=f"{out} is in use by process {holder.pid}"):
+            generate(out, MINI, progress=False, log=quiet)
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing written
+    finally:
+        holder.kill()
+        holder.wait()
