@@ -149,3 +149,59 @@ def test_input_policy_and_training_fields():
 def test_bad_training_fields(override, match):
     with pytest.raises(ValueError, match=match):
         C.make_config("SSPE-ours", "tiny", **override)
+
+
+# --------------------------------------------------------------------------- typed overrides (issue 13, item 7)
+@pytest.mark.parametrize(
+    "key, text, expected",
+    [
+        ("train.lr", "1e-3", 0.001),
+        ("train.lr", "1", 1.0),  # an int for a float field becomes a float
+        ("train.batch_size", "16", 16),
+        ("train.amp", "false", False),
+        ("train.max_steps", "null", None),
+        ("train.input_size", "[96, 128]", (96, 128)),
+        ("augment.rotate_deg", "[-20, 20]", (-20.0, 20.0)),
+        ("loss.mining", "random", "random"),  # a str field takes the bare text
+        ("loss.mining", '"random"', "random"),
+        ("train.split", "123", "123"),
+        ("model.pretrained", "/w.pth", "/w.pth"),
+        ("model.pretrained", "null", None),
+    ],
+)
+def test_parse_override_follows_the_field_types(key, text, expected):
+    value = C.parse_override(key, text)
+    assert value == expected and type(value) is type(expected)
+    assert C.make_config("SSPE-ours", "tiny", **{key: value}) == C.make_config("SSPE-ours", "tiny", **{key: expected})
+
+
+@pytest.mark.parametrize(
+    "key, text, match",
+    [
+        ("train.batch_size", "true", "expected train.batch_size an int, got True"),
+        ("train.batch_size", "4.0", "expected train.batch_size an int, got 4.0"),
+        ("train.amp", '"no"', "expected train.amp true or false, got 'no'"),
+        ("train.amp", "1", "expected train.amp true or false, got 1"),
+        ("train.lr", "Infinity", "expected train.lr a finite number, got inf"),
+        ("train.lr", "NaN", "expected train.lr a finite number, got nan"),
+        ("train.lr", "abc", "expected train.lr a finite number, got 'abc'"),
+        ("train.lr", "true", "expected train.lr a finite number, got True"),
+        ("train.input_size", "[96.5, 96]", r"expected train.input_size a list of ints, got \[96.5, 96\]"),
+        ("train.input_size", "96", "expected train.input_size a list, got 96"),
+        ("train.max_steps", "2.5", "expected train.max_steps an int or null, got 2.5"),
+        ("train.batchsize", "4", "valid fields: .*batch_size"),
+        ("optim.lr", "1", "unknown override 'optim.lr'"),
+    ],
+)
+def test_parse_override_refuses_other_types(key, text, match):
+    with pytest.raises(ValueError, match=match):
+        C.parse_override(key, text)
+
+
+def test_config_dicts_are_checked_against_the_field_types():
+    with pytest.raises(ValueError, match="expected train.batch_size an int, got True"):
+        C.make_config("SSPE-ours", "tiny", **{"train.batch_size": True})
+    with pytest.raises(ValueError, match="expected loss.margin a finite number, got inf"):
+        C.Config.from_dict({"loss": {"margin": float("inf")}})
+    cfg = C.Config.from_dict({"train": {"lr": 1, "input_size": [64, 64]}})
+    assert cfg.train.lr == 1.0 and type(cfg.train.lr) is float and cfg.train.input_size == (64, 64)

@@ -147,3 +147,31 @@ def test_read_json_names_the_missing_file_and_bad_json(tmp_path):
         prov.read_json(path, "missing")
     path.write_text('{"a": [1, 2]}')
     assert prov.read_json(path, "missing") == {"a": [1, 2]}
+
+
+def test_read_json_names_a_file_that_is_not_utf8(tmp_path):
+    path = tmp_path / "r.json"
+    path.write_bytes(b'{"a": "\xff"}')
+    with pytest.raises(ValueError, match=r"r.json: not UTF-8 text \(byte 7"):
+        prov.read_json(path, "missing")
+
+
+@needs_git
+def test_git_state_takes_no_index_lock(tmp_path):
+    """Issue 13, item 11: ``git status`` refreshes the index (taking .git/index.lock, which makes a
+    concurrent ``git commit`` fail); git_state runs it with --no-optional-locks, so the index is
+    not rewritten."""
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    _git(repo, "init", "-q")
+    (repo / "a.txt").write_text("1\n")
+    _git(repo, "add", "a.txt")
+    _git(repo, "commit", "-q", "-m", "first")
+    index = repo / ".git" / "index"
+    st = (repo / "a.txt").stat()
+    os.utime(repo / "a.txt", ns=(st.st_atime_ns, st.st_mtime_ns + 5 * 10**9))  # stale stat data
+    before = index.stat().st_mtime_ns, index.read_bytes()
+    assert prov.git_state(repo)["dirty"] is False
+    assert (index.stat().st_mtime_ns, index.read_bytes()) == before
+    subprocess.run(["git", "-C", str(repo), "status", "--porcelain"], capture_output=True, check=True)
+    assert index.read_bytes() != before[1]  # plain git status would have rewritten it

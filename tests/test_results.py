@@ -347,3 +347,11 @@ def test_a_labelled_study_size_is_its_own_setting():
     t = res.table2(base + longer)  # same objects and seeds: two settings, no clash
     ours = [c for c in t.columns if "(ours" in c]
     assert len(ours) == 10 and sum("[8000 steps]" in c for c in ours) == 5
+
+
+def test_a_results_file_that_is_not_utf8_is_named(tmp_path):
+    """Issue 13, item 5: UnicodeDecodeError named no file."""
+    path = tmp_path / "r.json"
+    path.write_bytes(b'{"schema": "\xe9"}')
+    with pytest.raises(ValueError, match=f"{path}: not UTF-8 text"):
+        res.load_results(path)

@@ -389,3 +389,46 @@ def test_malformed_targets(tiny_bop_root, tmp_path, content, pattern):
     path.write_text(content)
     with pytest.raises(ValueError, match=pattern):
         BopDataset(tiny_bop_root, "test", targets=path)
+
+
+# ---------------------------------------------------------------------------------------------- damaged files
+@pytest.mark.parametrize("damage", ["empty", "truncated", "not an image"])
+def test_a_damaged_image_is_a_value_error_naming_it(tiny_bop_copy, damage):
+    """Issue 13, items 3 and 5: PIL's OSError ("image file is truncated", "cannot identify image
+    file") becomes a ValueError that names the file (exit 2 on the command lines)."""
+    ds = BopDataset(tiny_bop_copy, "test", obj_id=1)
+    path = ds.image_path(2, 2)  # a png
+    data = path.read_bytes()
+    path.write_bytes({"empty": b"", "truncated": data[: len(data) // 2], "not an image": b"<html>"}[damage])
+    index = next(i for i, s in enumerate(ds.samples) if (s.scene_id, s.im_id) == (2, 2))
+    with pytest.raises(ValueError, match=f"{path}: not a readable image .*--verify"):
+        ds[index]
+    mask = tiny_bop_copy / "test" / "000001" / "mask_visib" / "000000_000000.png"
+    mask.write_bytes(b"")
+    with pytest.raises(ValueError, match=f"{mask}: not a readable image"):
+        ds[0]
+
+
+def test_a_truncated_model_is_a_value_error_naming_it(tiny_bop_copy):
+    ply = tiny_bop_copy / "models" / "obj_000005.ply"
+    ply.write_bytes(ply.read_bytes()[:300])
+    ds = BopDataset(tiny_bop_copy, "test")
+    with pytest.raises(ValueError, match=f"{ply}: not a readable model"):
+        ds.model_points(5)
+    ply.write_bytes(b"")
+    with pytest.raises(ValueError, match=f"{ply}: not a readable model"):
+        BopDataset(tiny_bop_copy, "test").keypoints(5)
+
+
+def test_digests_follow_annotations_and_models(tiny_bop_copy):
+    ds = BopDataset(tiny_bop_copy, "test", obj_id=1)
+    digest, model = ds.annotation_digest(), ds.model_sha256(1)
+    copy = shutil.copytree(tiny_bop_copy, tiny_bop_copy.parent / "elsewhere")
+    assert BopDataset(copy, "test", obj_id=1).annotation_digest() == digest  # the path does not count
+    gt = tiny_bop_copy / "test" / "000001" / "scene_gt.json"
+    gt.write_text(gt.read_text().replace("400.0", "401.0"))
+    assert BopDataset(tiny_bop_copy, "test", obj_id=1).annotation_digest() != digest
+    ply = copy / "models" / "obj_000001.ply"
+    ply.write_bytes(ply.read_bytes() + b"\n")
+    assert BopDataset(copy, "test", obj_id=1).annotation_digest() != digest
+    assert BopDataset(copy, "test", obj_id=1).model_sha256(1) != model
