@@ -259,3 +259,15 @@ def test_an_unwritable_out_fails_before_the_evaluation(synth_root, checkpoint, t
         holder.wait()
     with lock_output(busy):  # the lock went with its process
         pass
+
+
+def test_a_truncated_test_image_is_one_line_exit_2(synth_root, checkpoint, tmp_path, capsys):
+    """Items 3 and 5: PIL's "image file is truncated" named no file and ended in a traceback."""
+    data = Path(shutil.copytree(synth_root, tmp_path / "data"))
+    ds = BopDataset(data, SPLIT, obj_id=OBJ_ID)
+    rgb = ds.image_path(ds.samples[0].scene_id, ds.samples[0].im_id)
+    rgb.write_bytes(rgb.read_bytes()[: rgb.stat().st_size // 3])
+    argv = ["--checkpoint", str(checkpoint), "--data", str(data), "--split", SPLIT, "--out",
+            str(tmp_path / "r.json"), "--max-images", "1"]
+    assert E.main(argv) == 2
+    assert f"{rgb}: not a readable image" in _error_line(capsys.readouterr().err)
