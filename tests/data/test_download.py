@@ -360,7 +360,7 @@ def test_a_crc_bad_archive_is_deleted_and_a_rerun_from_another_mirror_succeeds(s
 def test_leftovers_of_an_interrupted_extraction_are_removed(server, monkeypatch, tmp_path):
     handler, url = server
     _install_lm(monkeypatch, handler, GOOD)
-    stale = tmp_path / "data" / "lm" / "models" / ".obj_000001.ply.extracting"
+    stale = tmp_path / "data" / "lm" / "models" / ".obj_000009.ply.extracting"  # of another archive
     stale.parent.mkdir(parents=True)
     stale.write_bytes(b"half")
     download.fetch_dataset("lm", tmp_path / "data", mirror=f"{url}/{{dataset}}", progress=False)
