@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --resume: continue although settings differ from the checkpoint's (recorded)")
     p.add_argument("--seed", type=int, default=None, help="seed (default: the config's train.seed)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config field, e.g. train.batch_size=16 (JSON values)")
+                   help="override a config field, e.g. train.batch_size=16 (JSON, parsed against the field's type)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--stop-after-steps", type=int, default=None, help=argparse.SUPPRESS)
