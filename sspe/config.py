@@ -99,7 +99,8 @@ class ModelConfig:
             objects lie 0.6-1.2 m from the camera).
         input_norm: ``"centroid"`` (pixel coordinates relative to the sampled pixels' centroid in
             units of their RMS radius, the default) or ``"none"`` (the paper's raw [x, y, dx, dy]).
-        rotation: ``"quaternion"`` (the paper's) or ``"6d"`` (Zhou et al.'s continuous representation).
+        rotation: ``"6d"`` (Zhou et al.'s continuous representation, the default) or ``"quaternion"``
+            (the paper's).
         rotation_frame: ``"allocentric"`` (relative to the viewing ray of the predicted translation,
             the default) or ``"camera"`` (the rotation itself).
         pair_features: feed each pair's line intersection and |sin| of its angle to Phi_s (beyond
@@ -125,7 +126,7 @@ class ModelConfig:
     translation: str = "size"
     depth_ref_mm: float = 1000.0
     input_norm: str = "centroid"
-    rotation: str = "quaternion"
+    rotation: str = "6d"
     rotation_frame: str = "allocentric"
     pair_features: bool = False
     size_prior_mm: float = 50.0
@@ -178,8 +179,9 @@ class LossConfig:
         vector_loss: ``"l1"`` (paper) or ``"smooth_l1"`` (the authors' and clean-pvnet's code).
         pose_points: points of Eq. (6): ``"keypoints"`` (the n 3D keypoints, paper) or ``"cube"``
             (8 unit-cube corners, the authors' code).
-        pose_unit_mm: length unit of the pose loss in mm. 1000 = metres, the unit of the poses in
-            clean-pvnet and its fork where lambda_p = 0.01 was chosen (see :func:`sspe.losses.pose_loss`).
+        pose_unit_mm: length unit of the pose loss in mm: 1 (mm, default) or e.g. 1000 (metres, the
+            unit of the poses in clean-pvnet and its fork); it sets lambda_p L_p against the other
+            terms (see :func:`sspe.losses.pose_loss`).
     """
 
     lambda_s: float = 1.0
@@ -190,7 +192,7 @@ class LossConfig:
     mining: str = "hardest"
     vector_loss: str = "l1"
     pose_points: str = "keypoints"
-    pose_unit_mm: float = 1000.0
+    pose_unit_mm: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("lambda_s", "lambda_k", "lambda_p", "lambda_t", "margin"):

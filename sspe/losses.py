@@ -98,15 +98,18 @@ def vector_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, ki
     return _masked_batch_mean(per_image, pixels > 0)
 
 
-def unit_cube_points(unit_mm: float = 1000.0, dtype=torch.float32, device=None) -> torch.Tensor:
-    """The 8 corners of a cube of side 1 (in the pose loss's unit) centred at the origin.
+def unit_cube_points(side_mm: float = 1000.0, dtype=torch.float32, device=None) -> torch.Tensor:
+    """The 8 corners of the authors' code's pose-loss cube, centred at the origin.
+
+    Their poses are in metres and the cube has side 1, i.e. 1000 mm; the side does not follow the
+    pose loss's unit (``loss.pose_unit_mm``), which only scales the loss.
 
     Returns:
-        (8, 3) corners (+-0.5 unit_mm on each axis), mm: the authors' code's pose-loss points.
+        (8, 3) corners (+-side_mm / 2 on each axis), mm.
     """
     signs = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
                          dtype=dtype, device=device)
-    return 0.5 * unit_mm * signs
+    return 0.5 * side_mm * signs
 
 
 def pose_loss(
@@ -116,14 +119,17 @@ def pose_loss(
     t: torch.Tensor,
     points: torch.Tensor,
     valid: torch.Tensor | None = None,
-    unit_mm: float = 1000.0,
+    unit_mm: float = 1.0,
 ) -> torch.Tensor:
     """Eq. (6): L_p = 1/n sum_i ||(R_hat p_i + t_hat) - (R p_i + t)||, mean over the batch.
 
     Units: translations and points come in mm; the distance is returned in units of ``unit_mm``
-    mm, by default metres. The paper's lineage (clean-pvnet and the authors' fork of it) keeps
-    poses and models in metres, so lambda_p = 0.01 was chosen for a loss in metres; a loss in mm
-    would be 1000 times larger and swamp L_s and L_k.
+    mm, by default mm. The unit sets lambda_p L_p against the other terms of Eq. (7) (the paper
+    does not state it). In mm, lambda_p = 0.01 makes a 10 mm mean keypoint error cost 0.1, the
+    order of L_s and L_k, and keeps the pose term above the triplet term (lambda_t L_t <= 0.1 alpha);
+    in metres (clean-pvnet's poses, ``unit_mm=1000``) lambda_p L_p is about 1e-4 and the triplet
+    term dominates a head's training and collapses its features (the head-design study,
+    :mod:`sspe.experiments.head_design`, measures both).
 
     Args:
         R_hat: (B, 3, 3) predicted rotations.
@@ -258,7 +264,7 @@ def total_loss(outputs: dict, batch: dict, config: LossConfig, generator: torch.
             raise ValueError(f"lambda_p or lambda_t > 0 needs pose-head outputs; missing {missing}")
     if config.lambda_p > 0:
         if config.pose_points == "cube":
-            points = unit_cube_points(config.pose_unit_mm, outputs["R"].dtype, outputs["R"].device)
+            points = unit_cube_points(dtype=outputs["R"].dtype, device=outputs["R"].device)
         else:
             if "kpts_3d" not in batch:
                 raise ValueError("pose_points='keypoints' needs batch['kpts_3d'] ((n, 3) or (B, n, 3) mm)")

@@ -104,10 +104,10 @@ def test_pose_loss_translation_only_equals_shift():
     shift = torch.tensor([3.0, 4.0, 12.0], dtype=D64)  # |shift| = 13 mm
     points = torch.randn(5, 3, dtype=D64) * 50
     loss = pose_loss(R, t + shift, R, t, points)
-    assert loss.item() == pytest.approx(13.0 / 1000.0)  # metres by default
-    assert pose_loss(R, t + shift, R, t, points, unit_mm=1.0).item() == pytest.approx(13.0)
+    assert loss.item() == pytest.approx(13.0)  # mm by default
+    assert pose_loss(R, t + shift, R, t, points, unit_mm=1000.0).item() == pytest.approx(13.0 / 1000.0)
     cube = pose_loss(R, t + shift, R, t, unit_cube_points(dtype=D64))
-    assert cube.item() == pytest.approx(0.013)  # a pure shift moves every point equally
+    assert cube.item() == pytest.approx(13.0)  # a pure shift moves every point equally
 
 
 def test_pose_loss_rotation_loop_and_cube():
@@ -116,12 +116,12 @@ def test_pose_loss_rotation_loop_and_cube():
     t = torch.tensor([[0.0, 0.0, 1000.0]], dtype=D64)
     points = torch.randn(4, 3, dtype=D64) * 100
     want = sum(math.sqrt(2) * math.hypot(p[0], p[1]) for p in points.tolist()) / 4 / 1000
-    assert pose_loss(R_hat, t, R, t, points).item() == pytest.approx(want)
+    assert pose_loss(R_hat, t, R, t, points, unit_mm=1000.0).item() == pytest.approx(want)
     cube = unit_cube_points(dtype=D64)
     assert cube.shape == (8, 3) and torch.all(cube.abs() == 500.0)
     assert len({tuple(c) for c in cube.tolist()}) == 8
     # every cube corner is at sqrt(0.5) m from the z axis: each moves sqrt(2) * sqrt(0.5) = 1 m
-    assert pose_loss(R_hat, t, R, t, cube).item() == pytest.approx(1.0)
+    assert pose_loss(R_hat, t, R, t, cube, unit_mm=1000.0).item() == pytest.approx(1.0)
 
 
 def test_pose_loss_points_batched_and_valid():
@@ -152,7 +152,7 @@ def test_losses_in_fp32_for_bf16_inputs():
     R = torch.eye(3)[None]
     t = torch.tensor([[0.0, 0.0, 1000.0]])
     loss = pose_loss(R.bfloat16(), (t + torch.tensor([[1.0, 0.0, 0.0]])).bfloat16(), R, t, torch.zeros(2, 3))
-    assert loss.dtype == torch.float32 and loss.item() == pytest.approx(0.001)
+    assert loss.dtype == torch.float32 and loss.item() == pytest.approx(1.0)
     f = torch.randn(1, 2, 3, 4)
     assert triplet_regularization(f.bfloat16()).dtype == torch.float32
     p = torch.randn(1, 1, 2, 3, 3)

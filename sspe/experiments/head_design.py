@@ -3,12 +3,13 @@
 The paper leaves open how Phi_g's outputs become a pose and in which coordinates the head reads its
 inputs. Its literal reading - absolute normalised camera coordinates in, a quaternion in the camera
 frame and a translation about a fixed reference depth out - learns little at a CPU budget
-(``book/paper_vs_code.md``). The library's default head (:mod:`sspe.nn.pose_head`) differs in three
-places; this study trains, in Study A's setting, the default head of SSPE-r, SSPE-lc and SSPE-ours
-beside heads that undo one change each (and all of them: ``previous``), plus two options the default
-does not take (the 6D rotation, the pair's line intersection as an input) and, for SSPE-ours, the
-unit of the pose loss (which sets lambda_p L_p against lambda_t L_t) and random triplet mining, and a
-narrower head (the cost of a head is mostly Phi_s on n x m inputs).
+(``book/paper_vs_code.md``). The library's default head (:mod:`sspe.nn.pose_head`) differs in four
+places (inputs, translation, rotation frame, 6D rotation) and its pose loss is in mm; this study
+trains, in Study A's setting, the default head of SSPE-r, SSPE-lc and SSPE-ours beside heads that undo
+one change each (and all of them: ``previous``), an option the default does not take (the pair's line
+intersection as an input), for SSPE-ours the unit of the pose loss (which sets lambda_p L_p against
+lambda_t L_t) and random triplet mining, and a narrower head (the cost of a head is mostly Phi_s on
+n x m inputs).
 
 Rows are ``<variant>/<change>``; each is compared with ``<variant>/default`` on the same object and
 seed. Output: ``<out>/head_design/<scale>/<object>/<variant>_<change>_<split>_seed<s>.json``
@@ -24,29 +25,32 @@ __all__ = ["STUDY", "CHANGES", "OPTIONS", "HEAD_DESIGN", "run", "table"]
 
 STUDY = "head_design"
 
-_PREVIOUS = {"model.input_norm": "none", "model.translation": "centre_logdepth", "model.rotation_frame": "camera"}
+_PREVIOUS = {"model.input_norm": "none", "model.translation": "centre_logdepth", "model.rotation_frame": "camera",
+             "model.rotation": "quaternion", "loss.pose_unit_mm": 1000.0}
 
 #: change -> (description, overrides, variants it applies to).
 CHANGES = {
     "default": ("the library's head (centroid / RMS-radius inputs, size-based translation, "
-                "allocentric rotation)", {}, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+                "allocentric 6D rotation, pose loss in mm)", {}, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "input_norm=none": ("raw normalised camera coordinates as inputs (the paper's [x, y, dx, dy])",
                         {"model.input_norm": "none"}, ("SSPE-r", "SSPE-lc")),
     "translation=centre_logdepth": ("translation: projected centre and log-depth about 1 m",
                                     {"model.translation": "centre_logdepth"}, ("SSPE-r", "SSPE-lc")),
     "rotation_frame=camera": ("rotation regressed in the camera frame", {"model.rotation_frame": "camera"},
                               ("SSPE-r", "SSPE-lc")),
-    "rotation=6d": ("6D rotation (Zhou et al. 2019) instead of the quaternion", {"model.rotation": "6d"},
-                    ("SSPE-r", "SSPE-lc")),
+    "rotation=quaternion": ("the paper's quaternion instead of the 6D rotation (Zhou et al. 2019)",
+                            {"model.rotation": "quaternion"}, ("SSPE-r", "SSPE-lc")),
     "pair_features": ("pairs: + the lines' intersection and |sin| of their angle (beyond the paper)",
                       {"model.pair_features": True}, ("SSPE-lc",)),
     "narrow": ("Phi_s 64-64-64 and Phi_g 256-128 instead of SSPE's 128-128-128 and 512-256 (about 4x "
                "cheaper at m = 16)", {"model.local_widths": (64, 64, 64), "model.global_widths": (256, 128)},
                ("SSPE-r", "SSPE-lc")),
-    "previous": ("all three changes undone (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
-    "pose_unit=cm": ("pose loss in cm instead of m (lambda_p L_p 100x larger against lambda_t L_t)",
+    "previous": ("every change undone: raw inputs, centre + log-depth, camera-frame quaternion, pose "
+                 "loss in m (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "pose_unit=m": ("pose loss in m instead of mm (lambda_p L_p 1000x smaller against lambda_t L_t)",
+                    {"loss.pose_unit_mm": 1000.0}, ("SSPE-ours",)),
+    "pose_unit=cm": ("pose loss in cm instead of mm (lambda_p L_p 10x smaller against lambda_t L_t)",
                      {"loss.pose_unit_mm": 10.0}, ("SSPE-ours",)),
-    "pose_unit=mm": ("pose loss in mm instead of m", {"loss.pose_unit_mm": 1.0}, ("SSPE-ours",)),
     "triplet=random": ("triplet: random positive and negative instead of batch-hard", {"loss.mining": "random"},
                       ("SSPE-ours",)),
 }
