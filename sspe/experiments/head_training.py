@@ -56,6 +56,7 @@ __all__ = ["HeadOptions", "build_head", "sample_indices", "erase_object", "direc
 
 POSE_UPDATES = ("exact", "pnp")
 FEW_PIXELS = ("resample", "zero_pose")
+SAMPLERS = ("batched", "numpy")
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,9 @@ class HeadOptions:
         few_pixels: masks with fewer than m pixels: ``"resample"`` (the library: sample with
             replacement) or ``"zero_pose"`` (the authors' code: a zero pose, R = 0 and t = 0, enters
             the pose loss - a defect, offered only to measure it).
+        sampler: ``"batched"`` (default: :class:`sspe.experiments.batch_sampler.BatchedSampler`, a
+            batch at a time in torch; with ``pose_update`` "pnp" the numpy sampler is used anyway)
+            or ``"numpy"`` (:class:`TrainingSampler`, one sample at a time: the reference).
     """
 
     steps: int = 100
@@ -77,6 +81,7 @@ class HeadOptions:
     pose_augment: bool = True
     pose_update: str = "exact"
     few_pixels: str = "resample"
+    sampler: str = "batched"
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size"):
@@ -87,6 +92,8 @@ class HeadOptions:
             raise ValueError(f"expected pose_update in {POSE_UPDATES}, got {self.pose_update!r}")
         if self.few_pixels not in FEW_PIXELS:
             raise ValueError(f"expected few_pixels in {FEW_PIXELS}, got {self.few_pixels!r}")
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"expected sampler in {SAMPLERS}, got {self.sampler!r}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -259,7 +266,7 @@ def _lr_factor(step: int, steps: int, milestones: tuple, gamma: float) -> float:
 def sampler_key(config: Config, options: HeadOptions) -> tuple:
     """What determines a head's stream of training samples: heads with equal keys share batches."""
     return (repr(config.augment), config.model.m_vectors, config.model.n_keypoints, options.steps,
-            options.batch_size, options.pose_augment, options.pose_update)
+            options.batch_size, options.pose_augment, options.pose_update, options.sampler)
 
 
 class _Run:
@@ -380,6 +387,8 @@ def train_heads(specs: list[tuple[Config, HeadOptions]], obj: ObjectModel, insta
         ``samples_per_s``, ``few_pixel_fraction`` (samples whose mask had fewer than m pixels),
         ``final_loss`` (mean of each term over the last 10 % of the steps), ``heads_sharing_batches``.
     """
+    from sspe.experiments.batch_sampler import make_sampler  # it imports this module
+
     groups: dict[tuple, list[int]] = {}
     for i, (config, options) in enumerate(specs):
         if not isinstance(config, Config) or not isinstance(options, HeadOptions):
@@ -391,7 +400,7 @@ def train_heads(specs: list[tuple[Config, HeadOptions]], obj: ObjectModel, insta
     k = size_prior_of(instances)
     for members in groups.values():
         config, options = specs[members[0]]
-        sampler = TrainingSampler(obj, instances, config, options, sim, seed)
+        sampler = make_sampler(obj, instances, config, options, sim, seed)
         runs = [_Run(*specs[i], seed, k) for i in members]
         bar = None
         if progress:
