@@ -1,24 +1,13 @@
-"""Sizes of the simulated-correspondence studies: ``quick`` (seconds, CI) and ``cpu`` (the book).
+"""Sizes of the simulated-correspondence studies: ``quick`` (seconds, CI), ``cpu`` (the book),
+``cpu-long`` (Study A's long subset) and ``gpu`` (Study B on one GPU).
 
-Sizing of ``cpu`` for about an hour of Study A on 2 cores (``--workers 2``), measured on the 2-core
-machine the book is built on (torch 2.13, one torch thread per worker, other jobs running):
-
-* one head alone (SSPE-ours, batch 32, m = 16 vectors per keypoint, simulation and pose
-  augmentation included): 2000 steps in 149 s, ~75 ms a step;
-* the five variants of one (object, seed) train together on two shared batch streams (SSPE-m
-  erases less, so it has its own): ~145 ms a step, 2000 steps ~4.8 min;
-* evaluation of one (object, seed): RANSAC voting + PnP on ~225 dense test fields (~0.05 s each)
-  plus the five heads: ~20 s;
-* 8 objects x 3 seeds = 24 such jobs, 12 per worker: ~62 min. Study D (2 objects x 3 seeds, five
-  new heads per job, its ``paper`` row reused from Study A) adds ~15 min, Study C under a minute.
-
-What this buys: 64k training samples per head, where SSPE's own pose network trains on 4M
-simulated samples. The heads are far from converged: on holepuncher after 2000 steps, mean rotation
-errors of 25-90 deg and translation errors of 60-160 mm, ADD(-S) recalls of 0-4 % while voting on
-the same fields scores 60-90 %. The book therefore also compares the variants by their median
-ADD(-S) error (:mod:`sspe.experiments.summary`); ``steps`` scales the budget linearly. m = 16
-instead of the paper's 200 keeps the cost per sample low (Phi_s runs on n x m vectors, the
-batch-hard triplet term on (n m / 2)^2 pairs).
+``cpu``: Study A's full grid (5 variants x 8 objects x 3 seeds, plus the reference rows) with heads
+trained for 2000 steps of batch 32 (64k samples each) at m = 16 vectors per keypoint, sized for
+about 90 minutes on 2 cores (``--workers 2``, one torch thread each); each result file records its
+training time (``experiment.training.seconds``). SSPE's own pose network trains on about 4M
+simulated samples and the paper uses m = 200: m = 16 keeps the cost per sample low (Phi_s runs on
+n x m vectors, the batch-hard triplet term on (n m / 2)^2 pairs). ``cpu-long`` trains 4x longer at
+m = 64 on two objects. ``steps`` scales the budget linearly.
 """
 
 from __future__ import annotations
@@ -105,10 +94,10 @@ SCALES: dict[str, StudyScale] = {
                         feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,), design_seeds=(0,),
                         b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2),
     "cpu": StudyScale("cpu", "cpu"),
-    # Study A with 4x the head-training budget on 2 objects x 1 seed (~25 min on 2 cores): does the
-    # ranking of the variants change when the heads are less far from converged?
-    "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0,), steps=8000,
-                           label="8000 steps"),
+    # The long subset: m = 64 vectors per keypoint and 8000 steps (256k samples per head) on 2 objects
+    # x 3 seeds: how far do the heads go with more information and more training?
+    "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0, 1, 2), steps=8000,
+                           m_vectors=64, label="m = 64, 8000 steps"),
     # Study B on one GPU in about 10 minutes (3 workers sharing it): the cpu preset's 128 x 128
     # object windows at the paper's width and batch, 4x the steps. Sized from the cpu preset's
     # cost, not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.
