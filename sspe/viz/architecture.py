@@ -140,6 +140,7 @@ def architecture_blocks(config: Config, model: SSPEModel | None = None) -> list[
     if model.head is not None:
         head = model.head
         phi_s, phi_g = mlp_widths(head.phi_s), mlp_widths(head.phi_g)
+        rotation = r"$\hat{r}$ 6D" if head.rotation == "6d" else r"$\hat{q}$"
         D = head.feature_dim
         h = m // 2 if head.pairwise else m
         if head.pairwise:
@@ -158,9 +159,13 @@ def architecture_blocks(config: Config, model: SSPEModel | None = None) -> list[
             Block("phi_s", "pose", r"shared MLP $\Phi_s$", (_arrow_widths(phi_s),), counts["phi_s"]),
             feats,
             Block("aggregator", "pose", rf"$\Lambda$ = {head.aggregator} (Eq. 4)", (rf"$g_i$: {n} x {D}",)),
-            Block("concat", "pose", r"concat $[g_1 \ldots g_n]$", (f"n D = {n * D}",)),
+            Block("concat", "pose", r"concat $[g_1 \ldots g_n]$",
+                  (f"n D = {n * D}" + (" + 3 (c, log s)" if head.input_norm == "centroid" else ""),)),
             Block("phi_g", "pose", r"MLP $\Phi_g$ (Eq. 5)", (_arrow_widths(phi_g),), counts["phi_g"]),
-            Block("pose", "pose", r"$\hat{q}$ (4), $\hat{t}$ (3)", (r"$\hat{R}$ from $\hat{q}$", "t in mm"),
+            Block("pose", "pose", rf"{rotation} ({head.rot_dim}), $\hat{{p}}$ (3)",
+                  (r"$\hat{R}$" + (" = R_ray(t) R(r)" if head.rotation_frame == "allocentric" else " = R(r)"),
+                   {"size": "t from c, s and k / s", "centre_logdepth": "t: centre, log-depth",
+                    "direct": "t in mm"}[head.translation]),
                   loss=r"$\mathcal{L}_p$"),
         ]
     blocks.append(Block("voting", "two-stage", "RANSAC voting + PnP",

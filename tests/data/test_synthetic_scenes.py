@@ -273,7 +273,7 @@ def test_presets_and_bad_inputs(tmp_path):
     assert synth_preset("cpu") is PRESETS["cpu"] and synth_preset(MINI) is MINI
     cpu = PRESETS["cpu"]
     assert 900 <= cpu.train_per_object + cpu.train_composites * 4.5 / 8 <= 1200  # ~1000 per object
-    assert cpu.test_lm_per_object * 8 == 200 and cpu.test_lmo == 200
+    assert cpu.test_lm_per_object * 8 == 800 and cpu.test_lmo == 200  # 100 per object: recall in 1 % steps
     assert PRESETS["paper"].train_composites == 10000 and PRESETS["paper"].train_per_object == 10000
     half = PRESETS["tiny"].scaled(0.5)
     assert (half.train_per_object, half.train_composites, half.test_lmo) == (3, 2, 2)

@@ -42,8 +42,9 @@ def test_labels_follow_the_config():
     assert "8 $\\rightarrow$ 16 $\\rightarrow$ 8" in text_of(blocks, "phi_s")
     assert "5 x 25 x 8" in text_of(blocks, "features")
     assert "mean" in text_of(blocks, "aggregator")
-    assert "n D = 40" in text_of(blocks, "concat")
-    assert "40 $\\rightarrow$ 32 $\\rightarrow$ 7" in text_of(blocks, "phi_g")
+    assert "n D = 40 + 3 (c, log s)" in text_of(blocks, "concat")  # the centroid and log radius
+    assert "43 $\\rightarrow$ 32 $\\rightarrow$ 9" in text_of(blocks, "phi_g")  # 6D rotation + 3
+    assert "R_ray(t)" in text_of(blocks, "pose") and "k / s" in text_of(blocks, "pose")
     assert {b.key: b for b in blocks}["features"].loss is not None  # lambda_t > 0: the triplet term
 
 
@@ -62,7 +63,7 @@ def test_parameter_counts_against_independent_formulas():
     model = build_model(cfg)
     counts = parameter_counts(model)
     assert counts["phi_s"] == (8 * 16 + 16) + (16 * 8 + 8)  # Linear: in * out weights + out biases
-    assert counts["phi_g"] == (40 * 32 + 32) + (32 * 7 + 7)
+    assert counts["phi_g"] == (43 * 32 + 32) + (32 * 9 + 9)  # n D + 3 inputs, 6 (rotation) + 3 outputs
     assert counts["backbone"] + counts["decoder"] + counts["phi_s"] + counts["phi_g"] == counts["total"]
     assert counts["total"] == sum(p.numel() for p in model.parameters())
     pvnet = parameter_counts(build_model(make_config("PVNet", preset="tiny", **SMALL)))
