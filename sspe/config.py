@@ -36,6 +36,26 @@ Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values
     about 12.5 minutes at 2 threads on idle cores (18.5 minutes at 1 thread);
   - evaluation (two passes of the network, then the head or voting + PnP), per image at 1 thread:
     network 124 ms, head 9 ms, RANSAC voting + PnP 212 ms.
+* ``cpu-e2e`` - a *candidate* recipe for end-to-end training on 2 CPU cores (issue "End to end on
+  a CPU"), to be measured, not a measured result: its learning curve (``curve.jsonl``) decides.
+  It starts from a short probe (PVNet terms only, holepuncher, one core, windows cut around the
+  true mask on 20 ``test_lm`` images), where the ``cpu`` preset stayed on the "every vector at the average keypoint" plateau (about 37 deg) and
+  64 x 64 windows at width 32, lr 1e-3 with a warm-up and no augmentation left it after 5-6k
+  images and reached 12.6 deg after 19k:
+
+  - input: 64 x 64 object windows, ResNet-18 at width 32, batch 8, Adam 1e-3 with a 100-step
+    linear warm-up (``train.warmup_steps``), then /10 at 50/75/90 %;
+  - curriculum (``train.augment_after_steps``): no augmentation and no whole-image views for the
+    first 1000 steps (8k images, past the probe's break-out), then the variant's augmentation and
+    20 % whole-image views;
+  - two phases (``train.pose_after_steps``, beyond the paper): the pose and triplet terms join at
+    step 1500 (12k images), once the fields have left the plateau;
+  - 16000 steps (128k images): the probe's 16 ms per image at 2 threads and 64 px suggests about
+    35 minutes for the network alone, so that the pose head, data and the curve fit in 60 (an
+    extrapolation);
+  - decoded training images cached in memory (``train.cache_images``, about 1.2 GB per object at
+    640 x 480), one loader worker;
+  - a learning-curve point every 500 steps on 20 ``test_lm`` images (``train.eval_every``).
 * ``tiny`` - CI: 64 x 64 windows, width 16, 4 steps of batch 2; exercises every code path.
 
 ``VARIANTS`` is the single table of the variants that the paper compares (its Table 2). Each row
@@ -290,6 +310,23 @@ class TrainConfig:
         full_view_prob: with ``crop="object"``, the fraction of training samples shown as the
             whole letterboxed image instead of a window, so that the network also learns the
             first pass's view.
+        warmup_steps: linear learning-rate warm-up: the rate of optimiser step s (1-based) is
+            multiplied by min(1, s / warmup_steps) on top of the milestones; 0 (the paper): none.
+        augment_after_steps: augmentation curriculum: the batches of the first this many optimiser
+            steps are neither augmented nor whole-image views (``full_view_prob``), later ones are
+            both as configured; 0 (the paper): the configured augmentation from the start.
+        pose_after_steps: two-phase schedule, beyond the paper: lambda_p and lambda_t are 0 in the
+            first this many optimiser steps (segmentation and vector terms only, the pose head
+            untrained), then the variant's; 0 (the paper): Eq. (7) from the start.
+        cache_images: keep each decoded training sample (image, mask) in memory after its first
+            read, so that later epochs skip PNG decoding; batches are bit-identical to reading the
+            files (about 1.2 MB per 640 x 480 instance, per loader process).
+        eval_every: optimiser steps between learning-curve points (``curve.jsonl`` of the run
+            folder, :mod:`sspe.curve`: the network through the full test pipeline on
+            ``eval_images`` images of ``eval_split``), plus one at step 0 and one at the end; 0: none.
+        eval_images: images of the learning-curve subset (evenly spaced instances of the object in
+            ``eval_split``, as ``sspe.evaluate --max-images``).
+        eval_split: the split the learning curve is measured on.
     """
 
     input_size: tuple = (480, 640)
@@ -310,6 +347,13 @@ class TrainConfig:
     crop: str = "full"
     crop_margin: float = 1.5
     full_view_prob: float = 0.2
+    warmup_steps: int = 0
+    augment_after_steps: int = 0
+    pose_after_steps: int = 0
+    cache_images: bool = False
+    eval_every: int = 0
+    eval_images: int = 20
+    eval_split: str = "test_lm"
 
     def __post_init__(self) -> None:
         size = self.input_size
@@ -338,6 +382,16 @@ class TrainConfig:
                 raise ValueError(f"expected train.{name} in [0, 1], got {value!r}")
         if not (isinstance(self.crop_margin, (int, float)) and self.crop_margin >= 1):
             raise ValueError(f"expected train.crop_margin a number >= 1, got {self.crop_margin!r}")
+        for name in ("warmup_steps", "augment_after_steps", "pose_after_steps", "eval_every"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                raise ValueError(f"expected train.{name} an int >= 0 (0: off), got {value!r}")
+        if not (isinstance(self.eval_images, int) and not isinstance(self.eval_images, bool) and self.eval_images >= 1):
+            raise ValueError(f"expected train.eval_images a positive int, got {self.eval_images!r}")
+        if not isinstance(self.cache_images, bool):
+            raise ValueError(f"expected train.cache_images a bool, got {self.cache_images!r}")
+        if not (isinstance(self.eval_split, str) and self.eval_split):
+            raise ValueError(f"expected train.eval_split a non-empty str, got {self.eval_split!r}")
 
 
 _SECTIONS = {"model": ModelConfig, "loss": LossConfig, "augment": AugmentConfig, "train": TrainConfig}
@@ -578,6 +632,14 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"input_size": (128, 128), "batch_size": 8, "epochs": 12, "max_steps": 1500, "crop": "object",
                   "num_workers": 1, "log_every": 20, "ckpt_every": 200},
     },
+    # A candidate CPU recipe for end-to-end training, to be measured (module docstring).
+    "cpu-e2e": {
+        "model": {"base_channels": 32},
+        "train": {"input_size": (64, 64), "batch_size": 8, "epochs": 128, "max_steps": 16000, "crop": "object",
+                  "lr": 1e-3, "warmup_steps": 100, "augment_after_steps": 1000, "pose_after_steps": 1500,
+                  "cache_images": True, "eval_every": 500, "eval_images": 20, "eval_split": "test_lm",
+                  "num_workers": 1, "log_every": 20, "ckpt_every": 500},
+    },
     # Section 3.1: 640 x 480, batch 32, 300 epochs, Adam 1e-3 /10 at 50/75/90 %, ResNet-18.
     "paper": {
         "model": {"base_channels": 64},
@@ -588,7 +650,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 
 
 def preset(name: str) -> Config:
-    """The SSPE-ours config at scale ``name`` (``"tiny"``, ``"cpu"`` or ``"paper"``)."""
+    """The SSPE-ours config at scale ``name`` (a key of :data:`PRESETS`: ``"tiny"``, ``"cpu"``, ...)."""
     return make_config("SSPE-ours", preset=name)
 
 
@@ -621,7 +683,7 @@ def make_config(variant: str, preset: str = "tiny", **overrides: Any) -> Config:
 
     Args:
         variant: a row of :data:`VARIANTS` (``"SSPE-ours"``, ``"PVNet"``, ...).
-        preset: ``"tiny"``, ``"cpu"`` or ``"paper"``.
+        preset: a key of :data:`PRESETS` (``"tiny"``, ``"cpu"``, ``"cpu-e2e"``, ``"paper"``).
         **overrides: dotted keys (``**{"train.batch_size": 4}``) or one dict per section
             (``train={"batch_size": 4}``), applied after the preset and the variant.
 

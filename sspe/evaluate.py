@@ -67,7 +67,8 @@ from sspe.rundir import lock_output
 from sspe.train import resolve_device
 from sspe.voting import voting_pnp
 
-__all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset_of", "model_check"]
+__all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset_of", "model_check",
+           "image_indices"]
 
 ADD_THRESHOLD = 0.1
 PROJ2D_THRESHOLD_PX = 5.0
@@ -150,6 +151,15 @@ def dataset_of(root: Path, given: str | None = None) -> str:
     return root.name
 
 
+def image_indices(n: int, max_images: int | None = None) -> list[int]:
+    """The instances ``--max-images`` keeps: all ``n``, or ``max_images`` evenly spaced ones (dataset order)."""
+    if max_images is not None and max_images < 1:
+        raise ValueError(f"expected --max-images a positive number, got {max_images}")
+    if max_images is None or max_images >= n:
+        return list(range(n))
+    return sorted(set(np.linspace(0, n - 1, max_images).round().astype(int).tolist()))
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -175,7 +185,9 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
             (otherwise only carried into ``field["mask_gt"]``).
         keep_field: also return ``field``: the network's input view and output, ``image`` (h, w, 3)
             uint8, ``K`` (3, 3) of the view, ``mask_pred`` (h, w) bool, ``vectors`` (n, 2, h, w)
-            float32 and ``mask_gt`` (h, w) bool (``oracle_mask`` in the view; all False without it).
+            float32 and ``mask_gt`` (h, w) bool (``oracle_mask`` in the view; all False without it);
+            with a non-empty predicted mask also ``kpts_2d_voted`` (n, 2) float64, the keypoints
+            RANSAC voting found in the view's pixels (NaN where none was voted).
 
     Returns:
         dict with ``methods``: ``{"head": (R, t, valid), "voting": (R, t, valid)}`` (``head`` only
@@ -235,8 +247,11 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         _sync(device)
         times["head"] = time.perf_counter() - tic
     tic = time.perf_counter()
-    R, t, valid = voting_pnp(mask, out["vectors"].float(), kpts_3d, view["K"], generator=vote_generator)
+    R, t, valid, voted = voting_pnp(mask, out["vectors"].float(), kpts_3d, view["K"], return_keypoints=True,
+                                    generator=vote_generator)
     methods["voting"] = (R[0], t[0], bool(valid[0])) if valid[0] else nan_pose
+    if keep_field:
+        field["kpts_2d_voted"] = voted[0]  # (n, 2) view pixels
     times["voting"] = time.perf_counter() - tic
     result = {"methods": methods, "times": times}
     if model.head is not None:
@@ -290,17 +305,14 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
     dev = resolve_device(device)
     model, cfg, ckpt = load_model(checkpoint, dev)
     obj_id = int(ckpt["obj_id"])
-    if max_images is not None and max_images < 1:
-        raise ValueError(f"expected --max-images a positive number, got {max_images}")
+    image_indices(1, max_images)  # checks it before reading the data
     ds = BopDataset(data, split, obj_id=obj_id)
     checked = model_check(ckpt, ds, obj_id, allow_other_model)
     kpts_3d = ckpt["kpts_3d"].double().numpy()  # (n, 3) mm, what the network learned to point at
     points = ds.model_points(obj_id)  # (N, 3) mm
     symmetric, diameter = ds.is_symmetric(obj_id), ds.diameter(obj_id, source=diameter_source)
     seed = int(cfg.train.seed if seed is None else seed)
-    indices = list(range(len(ds)))
-    if max_images is not None and max_images < len(ds):
-        indices = sorted(set(np.linspace(0, len(ds) - 1, max_images).round().astype(int).tolist()))
+    indices = image_indices(len(ds), max_images)
     names = {"head": cfg.variant, "voting": "PVNet"}
     records = {k: [] for k in (["head"] if model.head is not None else []) + ["voting"]}
     head_gen, vote_gen = torch.Generator(device=dev), torch.Generator()

@@ -10,10 +10,21 @@ of the iterations (a step-based schedule over ``epochs x steps per epoch``, or `
 the loss of Eq. (7) with the variant's weights (:func:`sspe.losses.total_loss`). Batch size is the
 total over all processes (32 for ``paper``), split evenly between them.
 
+The pose head's k (``size_prior_mm`` of the ``"size"`` translation) is estimated once, at the start
+of a new run, from the training split's visible masks and depths
+(:func:`sspe.experiments.head_training.size_prior_of`, as the head studies do), and travels with
+the weights (a buffer), in the checkpoint (``size_prior_mm``) and in ``run.json``.
+
+Recipe options of ``config.train`` beyond the paper, all off by default: a linear learning-rate
+warm-up (``warmup_steps``, :func:`lr_factor`); an augmentation curriculum (``augment_after_steps``,
+:mod:`sspe.data.pipeline`); a two-phase schedule (``pose_after_steps``: lambda_p = lambda_t = 0
+before that step, the segmentation and vector terms alone); decoded images cached in memory
+(``cache_images``); and a learning curve (``eval_every``, ``OUT/curve.jsonl``, :mod:`sspe.learning_curve`).
+
 On CUDA, bf16 autocast (fp16 with loss scaling where bf16 is unsupported) and channels-last
 (``train.amp``, ``train.channels_last``); on a CPU, float32. ``OUT`` receives ``config.json``,
-``run.json`` (command, versions, hardware, status), ``log.jsonl`` (every loss term of every step)
-and ``last.pt`` (every ``train.ckpt_every`` steps, at the end, on SIGTERM / Ctrl-C), see
+``run.json`` (command, versions, hardware, status), ``log.jsonl`` (every loss term of every step),
+``curve.jsonl`` (with ``train.eval_every``) and ``last.pt`` (every ``train.ckpt_every`` steps, at the end, on SIGTERM / Ctrl-C), see
 :mod:`sspe.checkpoint`. ``--resume`` continues from ``OUT/last.pt``; on a CPU an interrupted and
 resumed run ends with exactly the weights of an uninterrupted one, because every random draw
 depends only on (seed, step) or (seed, epoch, sample) and all states are restored.
@@ -36,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import functools
 import json
 import math
@@ -55,20 +67,23 @@ from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_override
 from sspe.data import linemod
 from sspe.data.bop import BopDataset
 from sspe.data.pipeline import PoseDataset, add_targets, make_loader
+from sspe.learning_curve import CURVE_FILE, CurveProbe, append_point
 from sspe.losses import total_loss
 from sspe.nn import build_model
 from sspe.provenance import atomic_write_json, provenance
 from sspe.rundir import clean_temporaries, lock_folder
 
-__all__ = ["main", "build_parser", "parse_overrides", "lr_factor", "resolve_device", "setting_changes",
-           "STOP_ENV", "UNTRACKED_SETTINGS"]
+__all__ = ["main", "build_parser", "parse_overrides", "lr_factor", "size_prior", "resolve_device",
+           "setting_changes", "STOP_ENV", "UNTRACKED_SETTINGS"]
 
 #: Environment variable equivalent to ``--stop-after-steps`` (simulates an interruption).
 STOP_ENV = "SSPE_STOP_AFTER"
 TERMS = ("total", "seg", "vector", "pose", "triplet")
 #: Config fields that do not change what a run computes (progress display, loader processes, how
-#: often checkpoints are written): ``--resume`` accepts other values of these.
-UNTRACKED_SETTINGS = ("train.log_every", "train.num_workers", "train.ckpt_every")
+#: often checkpoints are written, the image cache, how often the learning curve is measured):
+#: ``--resume`` accepts other values of these.
+UNTRACKED_SETTINGS = ("train.log_every", "train.num_workers", "train.ckpt_every", "train.cache_images",
+                      "train.eval_every")
 
 
 class NonFiniteLoss(RuntimeError):
@@ -122,9 +137,29 @@ def setting_changes(saved: dict, current: dict) -> list[str]:
             if key not in UNTRACKED_SETTINGS and before.get(key) != after.get(key)]
 
 
-def lr_factor(step: int, total_steps: int, milestones: tuple, gamma: float) -> float:
-    """Multiplier of the base rate at ``step``: gamma per milestone fraction of ``total_steps`` passed."""
-    return gamma ** sum(step >= round(m * total_steps) for m in milestones)
+def lr_factor(step: int, total_steps: int, milestones: tuple, gamma: float, warmup_steps: int = 0) -> float:
+    """Multiplier of the base rate after ``step`` optimiser steps (the rate of step ``step + 1``).
+
+    gamma per milestone fraction of ``total_steps`` passed, times the linear warm-up
+    min(1, (step + 1) / warmup_steps) when ``warmup_steps`` > 0 (``train.warmup_steps``).
+
+    >>> [lr_factor(s, 100, (0.5,), 0.1, warmup_steps=4) for s in (0, 1, 3, 50)]
+    [0.25, 0.5, 1.0, 0.1]
+    """
+    factor = gamma ** sum(step >= round(m * total_steps) for m in milestones)
+    if warmup_steps > 0:
+        factor *= min(1.0, (step + 1) / warmup_steps)
+    return factor
+
+
+def size_prior(root, split: str, obj_id: int, min_visib_fract: float) -> float:
+    """k (mm) of the pose head's ``"size"`` translation for ``obj_id``, from the visible masks and
+    depths of the training instances of ``split`` that a run trains on
+    (:func:`sspe.experiments.head_training.size_prior_of`)."""
+    from sspe.experiments.head_training import size_prior_of  # sspe.experiments imports sspe.evaluate, which imports this module
+    from sspe.experiments.instances import load_instances
+
+    return size_prior_of(load_instances(root, split, obj_id, min_visib_fract=min_visib_fract))
 
 
 def resolve_device(name: str, local_rank: int = 0) -> torch.device:
@@ -278,10 +313,17 @@ class _Run:
         self.model = build_model(cfg).to(device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=tc.lr)
         schedule = functools.partial(lr_factor, total_steps=self.total_steps, milestones=tc.lr_milestones,
-                                     gamma=tc.lr_gamma)
+                                     gamma=tc.lr_gamma, warmup_steps=tc.warmup_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, schedule)
+        # two phases (train.pose_after_steps): the segmentation and vector terms alone first
+        self.first_phase_loss = dataclasses.replace(cfg.loss, lambda_p=0.0, lambda_t=0.0)
+        self.probe = None
+        if tc.eval_every > 0 and info.is_main:  # read the curve's images now: a missing split fails early
+            self.probe = CurveProbe(args.data, tc.eval_split, obj_id, self.data.kpts_3d, tc.eval_images, tc.seed)
         self.last = out / "last.pt"
         self.step, self.resumed_from, self.changes = 0, None, []
+        self.size_prior_mm = None
+        self.clock = {"train_wall_s": 0.0, "train_cpu_s": 0.0}  # training time so far, evaluation excluded
 
     def start(self, args, argv) -> None:
         """Clean ``OUT``, restore the checkpoint (``--resume``), write config.json and run.json."""
@@ -293,6 +335,11 @@ class _Run:
                       file=sys.stderr)
         self._restore(args.resume, args.new_settings)
         self.last_saved = self.resumed_from
+        head = self.model.head
+        if head is not None and head.translation == "size":
+            if self.resumed_from is None:  # a new run: k of this object, from its training split
+                head.size_prior_mm.fill_(size_prior(args.data, tc.split, self.obj_id, tc.min_visib_fract))
+            self.size_prior_mm = float(head.size_prior_mm)  # a resumed run's came with the weights
 
         self.amp_dtype = None
         if self.use_cuda and tc.amp:
@@ -303,7 +350,8 @@ class _Run:
         self.net = self.model
         if info.active:
             ids = [device.index] if self.use_cuda else None
-            self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+            self.net = torch.nn.parallel.DistributedDataParallel(  # the head has no gradient in phase one
+                self.model, device_ids=ids, find_unused_parameters=tc.pose_after_steps > 0)
 
         command = _command(argv, info)
         amp = str(self.amp_dtype).replace("torch.", "") if self.amp_dtype else None
@@ -312,11 +360,17 @@ class _Run:
             "preset": cfg.preset, "data": str(args.data), "split": tc.split, "n_train_instances": len(self.data),
             "steps_per_epoch": self.steps_per_epoch, "total_steps": self.total_steps,
             "world_size": info.world_size, "device": str(device), "amp": amp, "threads": torch.get_num_threads(),
-            "resumed_from": self.resumed_from, "status": "running", "provenance": provenance(command)}
+            "resumed_from": self.resumed_from, "size_prior_mm": self.size_prior_mm, "status": "running",
+            "provenance": provenance(command)}
+        if self.probe is not None:
+            self.run_info["curve"] = {"file": CURVE_FILE, "split": self.probe.split, "every": tc.eval_every,
+                                      "instances": self.probe.ids}
         if self.changes:
             self.run_info["resumed_with_changes"] = self.changes
         if info.is_main:
             _rewrite_log(out / "log.jsonl", self.step)
+            # the points after the checkpoint are measured again; a new run measures step 0 again
+            _rewrite_log(out / CURVE_FILE, self.step if self.step > 0 else -1)
             atomic_write_json(out / "config.json", cfg.to_dict())
             atomic_write_json(out / "run.json", self.run_info)
         self.started = time.time()
@@ -348,9 +402,10 @@ class _Run:
         self.scheduler.load_state_dict(ckpt["scheduler"])
         ckpt_io.set_rng_state(ckpt["rng"])
         self.step = self.resumed_from = int(ckpt["step"])
+        self.clock.update(ckpt.get("clock", {}))
         if changes:  # the loaded states carry the old rate: apply this run's rate and schedule
             tc = self.tc
-            factor = lr_factor(self.step, self.total_steps, tc.lr_milestones, tc.lr_gamma)
+            factor = lr_factor(self.step, self.total_steps, tc.lr_milestones, tc.lr_gamma, tc.warmup_steps)
             self.scheduler.base_lrs = [tc.lr] * len(self.optimizer.param_groups)
             for group in self.optimizer.param_groups:
                 group["initial_lr"], group["lr"] = tc.lr, tc.lr * factor
@@ -374,7 +429,7 @@ class _Run:
             "finished": self.step >= self.total_steps, "variant": self.cfg.variant, "object": self.obj_name,
             "obj_id": self.obj_id, "n_keypoints": self.cfg.model.n_keypoints,
             "kpts_3d": torch.from_numpy(self.data.kpts_3d), "model_sha256": self.model_sha256,
-            "config": self.cfg.to_dict(),
+            "size_prior_mm": self.size_prior_mm, "clock": dict(self.clock), "config": self.cfg.to_dict(),
             "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(), "rng": ckpt_io.rng_state(),
             "data": {"seed": self.tc.seed, "epoch": epoch, "batch": batch, "steps_per_epoch": self.steps_per_epoch,
@@ -388,6 +443,17 @@ class _Run:
             self.run_info["provenance"]["wall_time_s"] = round(time.time() - self.started, 3)
             atomic_write_json(self.out / "run.json", self.run_info)
 
+    def curve_point(self) -> None:
+        """Measure the network now and append the point to ``OUT/curve.jsonl`` (rank 0, with a probe)."""
+        if self.probe is None:
+            return
+        point = self.probe.measure(self.model, self.cfg, self.device)
+        record = {"step": self.step, "images": self.step * self.tc.batch_size,
+                  "epoch": round(self.step / self.steps_per_epoch, 4),
+                  "lr": self.optimizer.param_groups[0]["lr"],
+                  **{k: round(v, 3) for k, v in self.clock.items()}, **point}
+        append_point(self.out / CURVE_FILE, record)
+
     def train_step(self, batch: dict, generator: torch.Generator, stop: _Stop) -> tuple[dict, bool]:
         """One optimiser step; returns the loss terms (mean over ranks) and whether a rank was signalled."""
         batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
@@ -398,7 +464,8 @@ class _Run:
             images = images.contiguous(memory_format=torch.channels_last)
         with torch.autocast("cuda", dtype=self.amp_dtype) if self.amp_dtype else contextlib.nullcontext():
             outputs = self.net(images, K=batch["K"], mask=batch["mask"], generator=generator)
-        loss, terms = total_loss(outputs, batch, self.cfg.loss, generator=generator)
+        loss_cfg = self.cfg.loss if self.step >= self.tc.pose_after_steps else self.first_phase_loss
+        loss, terms = total_loss(outputs, batch, loss_cfg, generator=generator)
         values = [terms.get(k, torch.zeros((), device=self.device)).float() for k in TERMS]
         flag = torch.tensor(float(stop.signum != 0), device=self.device)
         reduced = distributed.all_reduce(torch.stack([*values, flag]), self.info)  # sums over ranks
@@ -424,15 +491,19 @@ class _Run:
         cpu0 = time.process_time()
         self.model.train()
         try:
+            if self.step == 0 and tc.eval_every > 0:
+                self.curve_point()  # the untrained network
             while self.step < self.total_steps:
                 epoch, batch_in_epoch = divmod(self.step, self.steps_per_epoch)
                 self.sampler.set_epoch(epoch, batch_in_epoch * self.per_rank)
-                tic = time.perf_counter()
+                tic, cpu_tic = time.perf_counter(), time.process_time()
                 for batch in self.loader:
                     generator.manual_seed((tc.seed * 1_000_003 + self.step) * 1009 + info.rank)  # pixels, mining
                     terms, signalled = self.train_step(batch, generator, stop)
-                    toc = time.perf_counter()
-                    ips, tic = tc.batch_size / max(toc - tic, 1e-9), toc
+                    toc, cpu_toc = time.perf_counter(), time.process_time()
+                    self.clock["train_wall_s"] += toc - tic
+                    self.clock["train_cpu_s"] += cpu_toc - cpu_tic
+                    ips, tic, cpu_tic = tc.batch_size / max(toc - tic, 1e-9), toc, cpu_toc
                     if info.is_main:
                         record = {"step": self.step, "epoch": epoch, "lr": self.optimizer.param_groups[0]["lr"],
                                   **{k: round(v, 6) for k, v in terms.items()}, "images_per_s": round(ips, 2),
@@ -445,6 +516,9 @@ class _Run:
                             bar.set_postfix(shown, refresh=False)
                         bar.update(1)
                     at_end = self.step >= self.total_steps
+                    if tc.eval_every > 0 and (self.step % tc.eval_every == 0 or at_end):
+                        self.curve_point()  # before the checkpoint of this step: a resumed run keeps it
+                        tic, cpu_tic = time.perf_counter(), time.process_time()  # evaluation is not training time
                     if self.step % tc.ckpt_every == 0 or at_end or signalled or self.step == stop_after:
                         self.save()
                     if signalled:

@@ -28,7 +28,17 @@ One model is trained per object (as PVNet, SSPE and the paper): :class:`PoseData
 Determinism: every random draw of sample ``index`` in epoch ``epoch`` comes from
 ``numpy.random.default_rng([seed, epoch, index])``, so a batch does not depend on the number of
 loader workers, on which worker made it, or on an interruption; :class:`EpochSampler` hands the
-dataset ``(index, epoch)`` keys and can start an epoch part-way (resuming a run).
+dataset ``(index, epoch)`` keys - ``(index, epoch, step)`` when it knows the batch size - and can
+start an epoch part-way (resuming a run).
+
+Recipe options (``config.train``, all off by default):
+
+* ``augment_after_steps`` (a curriculum): a sample of a batch whose 0-based step (optimiser steps
+  taken before it) is below it is neither augmented nor a whole-image view; keys without a step
+  (``ds[i]``, ``ds[i, epoch]``) get the configured augmentation.
+* ``cache_images``: the dataset's decoded sample (image, mask, pose) is kept in memory after its
+  first read; image and mask are stored read-only and every later view is computed from them as
+  from the files, so batches are bit-identical with and without the cache.
 """
 
 from __future__ import annotations
@@ -148,8 +158,9 @@ class PoseDataset(Dataset):
             view of the input policy, with the window from the ground-truth mask).
         seed: seed of the per-sample generators; default ``config.train.seed``.
 
-    ``ds[key]`` takes an index or an ``(index, epoch)`` pair (what :class:`EpochSampler` yields)
-    and returns :func:`to_tensors`' dict plus ``index`` and ``epoch``.
+    ``ds[key]`` takes an index, an ``(index, epoch)`` pair or an ``(index, epoch, step)`` triple
+    (what :class:`EpochSampler` yields; ``step`` drives ``train.augment_after_steps``) and returns
+    :func:`to_tensors`' dict plus ``index`` and ``epoch``.
     """
 
     def __init__(self, dataset, obj_id, config: Config, train: bool = True, seed: int | None = None) -> None:
@@ -164,24 +175,40 @@ class PoseDataset(Dataset):
         self.train = bool(train)
         self.seed = int(config.train.seed if seed is None else seed)
         self.kpts_3d = dataset.keypoints(self.obj_id, n=config.model.n_keypoints)  # (n, 3) mm
+        self._cache: dict[int, dict] | None = {} if config.train.cache_images else None
 
     def __len__(self) -> int:
         return len(self.indices)
 
-    def _key(self, key) -> tuple[int, int]:
-        index, epoch = (key, 0) if not isinstance(key, (tuple, list)) else key
-        index, epoch = int(index), int(epoch)
+    def _key(self, key) -> tuple[int, int, int | None]:
+        parts = tuple(key) if isinstance(key, (tuple, list)) else (key, 0)
+        if len(parts) not in (2, 3):
+            raise ValueError(f"expected an index, (index, epoch) or (index, epoch, step), got {key!r}")
+        index, epoch = int(parts[0]), int(parts[1])
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} samples")
-        return index, epoch
+        return index, epoch, int(parts[2]) if len(parts) == 3 else None
+
+    def _read(self, index: int) -> dict:
+        """The dataset's sample ``index`` (from the in-memory cache with ``train.cache_images``)."""
+        if self._cache is None:
+            return dict(self.dataset[self.indices[index]])
+        cached = self._cache.get(index)
+        if cached is None:
+            cached = dict(self.dataset[self.indices[index]])
+            for key in ("image", "mask"):  # shared by every later view: a write would raise
+                cached[key].setflags(write=False)
+            self._cache[index] = cached
+        return {k: v.copy() if isinstance(v, np.ndarray) and v.flags.writeable else v for k, v in cached.items()}
 
     def __getitem__(self, key) -> dict[str, Any]:
-        index, epoch = self._key(key)
+        index, epoch, step = self._key(key)
         rng = np.random.default_rng([self.seed, epoch, index])
-        sample = dict(self.dataset[self.indices[index]])
+        sample = self._read(index)
         sample["kpts_3d"] = self.kpts_3d
         cfg = self.config.train
-        whole = cfg.crop == "full" or (self.train and rng.random() < cfg.full_view_prob)
+        augment = self.train and (step is None or step >= cfg.augment_after_steps)  # the curriculum
+        whole = cfg.crop == "full" or (self.train and rng.random() < cfg.full_view_prob and augment)
         window = None if whole else mask_window(sample["mask"], cfg.crop_margin)
         if window is None and not whole:  # no visible pixel: frame the projected keypoints instead
             kpts = project_points(self.kpts_3d, sample["K"], sample["R"], sample["t"])
@@ -191,7 +218,7 @@ class PoseDataset(Dataset):
             sample = letterbox(sample, cfg.input_size)
         else:
             sample = object_window(sample, cfg.input_size, *window)
-        if self.train:
+        if augment:
             sample = augment_from_config(sample, rng, self.config.augment)
         sample.update(index=index, epoch=epoch)
         return to_tensors(sample)
@@ -240,11 +267,19 @@ class EpochSampler(DistributedSampler):
     shared by all ranks, each rank taking every ``num_replicas``-th index), so one process
     (``num_replicas=1``) and several agree on the data of an epoch. :meth:`set_epoch` can skip the
     first samples of this rank's share (``start``), which is how a resumed run continues an epoch.
+
+    With ``batch_size`` (per process, full batches) the keys are ``(index, epoch, step)``, ``step``
+    the 0-based optimiser step of the sample's batch: ``epoch * (num_samples // batch_size) +
+    position // batch_size``, the position counted from the start of this rank's share.
     """
 
-    def __init__(self, dataset, num_replicas: int = 1, rank: int = 0, shuffle: bool = True, seed: int = 0):
+    def __init__(self, dataset, num_replicas: int = 1, rank: int = 0, shuffle: bool = True, seed: int = 0,
+                 batch_size: int | None = None):
         super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed,
                          drop_last=False)
+        if batch_size is not None and not (isinstance(batch_size, int) and batch_size >= 1):
+            raise ValueError(f"expected batch_size None or a positive int, got {batch_size!r}")
+        self.batch_size = batch_size
         self.start = 0
 
     def set_epoch(self, epoch: int, start: int = 0) -> None:
@@ -256,7 +291,10 @@ class EpochSampler(DistributedSampler):
 
     def __iter__(self):
         indices = list(super().__iter__())[self.start:]
-        return iter([(i, self.epoch) for i in indices])
+        if self.batch_size is None:
+            return iter([(i, self.epoch) for i in indices])
+        first = self.epoch * (self.num_samples // self.batch_size)  # step of this epoch's first batch
+        return iter([(i, self.epoch, first + (self.start + p) // self.batch_size) for p, i in enumerate(indices)])
 
     def __len__(self) -> int:
         return self.num_samples - self.start
@@ -278,12 +316,14 @@ def make_loader(dataset: PoseDataset, batch_size: int, num_workers: int = 0, ran
 
     Batches are full (the incomplete last batch of an epoch is dropped). Workers are persistent and
     start by ``forkserver`` (``spawn`` where there is none), not ``fork``: a forked child of a
-    process that has used OpenCV's thread pool can deadlock in its first OpenCV call. Returns
-    (loader, sampler); call ``sampler.set_epoch(epoch, start)`` before iterating an epoch.
+    process that has used OpenCV's thread pool can deadlock in its first OpenCV call. The sampler
+    yields ``(index, epoch, step)`` keys (``train.augment_after_steps``). Returns (loader,
+    sampler); call ``sampler.set_epoch(epoch, start)`` before iterating an epoch.
     """
     if not (isinstance(batch_size, int) and batch_size >= 1):
         raise ValueError(f"expected a positive batch_size, got {batch_size!r}")
-    sampler = EpochSampler(dataset, num_replicas=world_size, rank=rank, shuffle=True, seed=dataset.seed)
+    sampler = EpochSampler(dataset, num_replicas=world_size, rank=rank, shuffle=True, seed=dataset.seed,
+                           batch_size=batch_size)
     context = None
     if num_workers > 0:  # not fork: a forked child of a process that used OpenCV's threads can hang
         methods = multiprocessing.get_all_start_methods()
