@@ -144,11 +144,43 @@ def test_input_policy_and_training_fields():
         ({"train.seed": 1.5}, "train.seed"),
         ({"train.split": ""}, "train.split"),
         ({"train.ckpt_every": 0}, "train.ckpt_every"),
+        ({"train.warmup_steps": -1}, "expected train.warmup_steps an int >= 0"),
+        ({"train.warmup_steps": 2.5}, "expected train.warmup_steps an int, got 2.5"),
+        ({"train.augment_after_steps": -5}, "expected train.augment_after_steps an int >= 0"),
+        ({"train.pose_after_steps": True}, "expected train.pose_after_steps an int, got True"),
+        ({"train.eval_every": -1}, "expected train.eval_every an int >= 0"),
+        ({"train.eval_images": 0}, "expected train.eval_images a positive int, got 0"),
+        ({"train.cache_images": 1}, "expected train.cache_images true or false, got 1"),
+        ({"train.eval_split": ""}, "expected train.eval_split a non-empty str"),
     ],
 )
 def test_bad_training_fields(override, match):
     with pytest.raises(ValueError, match=match):
         C.make_config("SSPE-ours", "tiny", **override)
+
+
+def test_direct_construction_checks_the_recipe_fields():
+    with pytest.raises(ValueError, match="expected train.cache_images a bool, got 1"):
+        C.TrainConfig(cache_images=1)
+    with pytest.raises(ValueError, match="expected train.warmup_steps an int >= 0"):
+        C.TrainConfig(warmup_steps=True)
+
+
+def test_recipe_options_are_off_in_the_paper_tiny_and_cpu_presets():
+    for name in ("paper", "tiny", "cpu"):
+        tc = C.preset(name).train
+        assert (tc.warmup_steps, tc.augment_after_steps, tc.pose_after_steps, tc.eval_every) == (0, 0, 0, 0)
+        assert tc.cache_images is False
+
+
+def test_cpu_e2e_preset_is_the_candidate_recipe():
+    cfg = C.preset("cpu-e2e")
+    tc = cfg.train
+    assert tc.input_size == (64, 64) and cfg.model.base_channels == 32 and tc.crop == "object"
+    assert tc.lr == 1e-3 and tc.warmup_steps > 0 and tc.augment_after_steps > 0 and tc.cache_images
+    assert tc.pose_after_steps >= tc.augment_after_steps and tc.eval_every > 0 and tc.eval_split == "test_lm"
+    assert cfg.loss == C.preset("paper").loss and cfg.augment == C.preset("paper").augment  # the variant's
+    assert "candidate" in C.__doc__.split("* ``cpu-e2e``")[1].split("* ``tiny``")[0]
 
 
 # --------------------------------------------------------------------------- typed overrides (issue 13, item 7)

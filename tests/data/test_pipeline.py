@@ -170,3 +170,85 @@ def test_bad_inputs(bop):
         collate([])
     with pytest.raises(ValueError, match="positive batch_size"):
         make_loader(ds, 0)
+
+
+# --------------------------------------------------------------------------- recipe options (train.*)
+
+
+def test_sampler_with_a_batch_size_yields_the_step_of_each_sample(bop):
+    ds = PoseDataset(bop, 1, _config(), train=True)
+    n = EpochSampler(ds, seed=3).num_samples
+    plain = EpochSampler(ds, seed=3)
+    plain.set_epoch(2)
+    stepped = EpochSampler(ds, seed=3, batch_size=2)
+    stepped.set_epoch(2)
+    keys = list(stepped)
+    per_epoch = n // 2
+    assert [(i, e) for i, e, _ in keys] == list(plain)
+    assert [s for _, _, s in keys] == [2 * per_epoch + p // 2 for p in range(n)]  # hand-computed
+    part = EpochSampler(ds, seed=3, batch_size=2)
+    part.set_epoch(2, start=2)  # a resumed run: the skipped samples keep counting
+    assert list(part) == keys[2:]
+    with pytest.raises(ValueError, match="batch_size None or a positive int"):
+        EpochSampler(ds, batch_size=0)
+
+
+def _curriculum_config(after):
+    # every sample is changed by the augmentation (erasing always on), so augmented != plain view
+    return _config(**{"train.augment_after_steps": after, "train.full_view_prob": 0.5, "augment.erase_prob": 1.0})
+
+
+def test_curriculum_first_steps_are_unaugmented_and_have_no_whole_views(bop):
+    cfg = _curriculum_config(2)
+    ds = PoseDataset(bop, 1, cfg, train=True)
+    plain = PoseDataset(bop, 1, cfg, train=False)  # the window from the true mask, no augmentation
+    configured = PoseDataset(bop, 1, _curriculum_config(0), train=True)
+    loader, sampler = make_loader(ds, batch_size=2)
+    steps_per_epoch = len(sampler) // 2
+    seen_before = seen_after = 0
+    for epoch in range(3):
+        sampler.set_epoch(epoch)
+        for b, batch in enumerate(loader):
+            step = epoch * steps_per_epoch + b
+            for j, index in enumerate(batch["index"].tolist()):
+                if step < 2:
+                    expected, seen_before = plain[index], seen_before + 1
+                else:
+                    expected, seen_after = configured[(index, epoch)], seen_after + 1
+                    assert not torch.equal(batch["image"][j], plain[index]["image"])
+                assert torch.equal(batch["image"][j], expected["image"]), (step, index)
+                assert torch.equal(batch["kpts_2d"][j], expected["kpts_2d"])
+    assert seen_before == 4 and seen_after > 0
+    assert torch.equal(ds[(0, 1, 1)]["image"], plain[0]["image"])  # an explicit early step
+    assert torch.equal(ds[(0, 1, 2)]["image"], ds[(0, 1)]["image"])  # no step: as configured
+
+
+class _CountingReads:
+    """A BopDataset wrapper that counts the samples read from the files."""
+
+    def __init__(self, bop):
+        self.bop, self.reads = bop, 0
+        self.samples = bop.samples
+
+    def keypoints(self, *args, **kwargs):
+        return self.bop.keypoints(*args, **kwargs)
+
+    def __getitem__(self, i):
+        self.reads += 1
+        return self.bop[i]
+
+
+@pytest.mark.parametrize("crop", ["object", "full"])
+def test_image_cache_gives_identical_batches_and_reads_each_file_once(bop, crop):
+    base = {"train.crop": crop, "train.full_view_prob": 0.5}
+    uncached = PoseDataset(bop, 1, _config(**base), train=True)
+    counting = _CountingReads(bop)
+    cached = PoseDataset(counting, 1, _config(**base, **{"train.cache_images": True}), train=True)
+    a, b = _batches(uncached, 0, epochs=3), _batches(cached, 0, epochs=3)
+    assert len(a) == len(b) > 0
+    for x, y in zip(a, b):
+        assert set(x) == set(y)
+        for key in x:
+            assert torch.equal(x[key], y[key]), key
+    assert counting.reads == len(cached)  # every later epoch came from memory
+    assert not cached._cache[0]["image"].flags.writeable  # a view cannot change the stored image
