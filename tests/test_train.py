@@ -11,11 +11,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from sspe import train
 from sspe.config import make_config
+from sspe.data.bop import BopDataset
+from sspe.nn import build_model
 from sspe.data.synthetic import generate
 
 OBJECT = "holepuncher"
@@ -66,11 +69,57 @@ def test_cli_tiny_run(synth_root, tmp_path):
     ckpt = _state(out)
     assert ckpt["step"] == 4 and ckpt["finished"] and ckpt["object"] == OBJECT and ckpt["obj_id"] == 12
     assert ckpt["kpts_3d"].shape == (9, 3) and "triplet" not in proc.stdout  # the bar goes to stderr
+    # k of the "size" translation: the training split's median of t_z x RMS radius of the visible
+    # pixels in normalised camera coordinates, computed here from the files
+    bop = BopDataset(synth_root, "train", obj_id=12, min_visib_fract=cfg.train.min_visib_fract)
+    values = []
+    for i in range(len(bop)):
+        s = bop[i]
+        ys, xs = np.nonzero(s["mask"])
+        if len(xs) < 2:
+            continue
+        K = s["K"]
+        p = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1]], axis=1)
+        values.append(s["t"][2] * np.sqrt(((p - p.mean(0)) ** 2).sum(1).mean()))
+    k = float(np.median(values))
+    assert k != pytest.approx(cfg.model.size_prior_mm)  # not the config's placeholder
+    assert ckpt["size_prior_mm"] == pytest.approx(k, rel=1e-6) and run["size_prior_mm"] == ckpt["size_prior_mm"]
+    assert float(ckpt["model"]["head.size_prior_mm"]) == pytest.approx(k, rel=1e-6)  # with the weights
 
 
 def test_lr_factor_milestones():
     factors = [train.lr_factor(s, 100, (0.5, 0.75, 0.9), 0.1) for s in (0, 49, 50, 74, 75, 89, 90, 99)]
     assert factors == pytest.approx([1, 1, 0.1, 0.1, 0.01, 0.01, 0.001, 0.001])
+
+
+def test_lr_factor_warm_up():
+    # the rate of step s + 1: min(1, (s + 1) / 4) times the milestones (0.5 of 10 steps: step 5)
+    factors = [train.lr_factor(s, 10, (0.5,), 0.1, warmup_steps=4) for s in range(7)]
+    assert factors == pytest.approx([0.25, 0.5, 0.75, 1.0, 1.0, 0.1, 0.1])
+    assert [train.lr_factor(s, 10, (0.5,), 0.1, warmup_steps=0) for s in (0, 4, 5)] == [1.0, 1.0, 0.1]
+
+
+def test_warm_up_and_two_phases_in_a_run(synth_root, tmp_path):
+    out = tmp_path / "run"
+    extra = ("--set", "train.warmup_steps=3", "--set", "train.pose_after_steps=2", "--set", "train.ckpt_every=10")
+    assert train.main(_args(synth_root, out, *extra, "--stop-after-steps", "2")) == 0
+    torch.manual_seed(0)  # the run's initial weights (train.seed 0)
+    initial = build_model(make_config("SSPE-ours", "tiny")).state_dict()
+    after_phase_one = _state(out)["model"]
+    head = [k for k in initial if k.startswith("head.phi")]
+    assert head and all(torch.equal(after_phase_one[k], initial[k]) for k in head)  # no pose gradient yet
+    assert not torch.equal(after_phase_one["pvnet.backbone.conv1.weight"], initial["pvnet.backbone.conv1.weight"])
+    assert train.main(_args(synth_root, out, *extra, "--resume")) == 0
+    final = _state(out)["model"]
+    assert any(not torch.equal(final[k], initial[k]) for k in head)  # the pose terms joined
+    log = _log(out)
+    assert [r["step"] for r in log] == [1, 2, 3, 4]
+    # the rate after step s (that of step s + 1): min(1, (s + 1) / 3) x 0.1 per milestone (steps 2, 3, 4)
+    assert [r["lr"] for r in log] == pytest.approx([1e-3 * 2 / 3, 1e-4, 1e-5, 1e-6])
+    for r in log[:2]:
+        assert "pose" not in r and "triplet" not in r and r["total"] == pytest.approx(r["seg"] + r["vector"], rel=1e-5)
+    for r in log[2:]:
+        assert r["total"] == pytest.approx(r["seg"] + r["vector"] + 0.01 * r["pose"] + 0.1 * r["triplet"], rel=1e-4)
 
 
 def test_resume_gives_the_same_weights(synth_root, tmp_path):
@@ -410,3 +459,66 @@ def test_temporaries_of_a_killed_save_and_a_torn_log_line_are_cleaned(synth_root
     assert train.main(_args(synth_root, out, *extra, "--resume")) == 2
     line = _one_error_line(capsys.readouterr().err)
     assert f"{out / 'log.jsonl'}: line 2 is not a JSON record" in line
+
+
+CLOCKS = ("train_wall_s", "train_cpu_s", "eval_s")
+
+
+def test_learning_curve_points_resume_and_weights(synth_root, tmp_path, capsys):
+    from sspe.learning_curve import read_curve
+
+    base = ("--set", "train.max_steps=5", "--set", "train.ckpt_every=2")
+    curve = ("--set", "train.eval_every=2", "--set", "train.eval_images=2")
+    whole, parts, plain = tmp_path / "whole", tmp_path / "parts", tmp_path / "plain"
+    assert train.main(_args(synth_root, whole, *base, *curve)) == 0
+    points = read_curve(whole)
+    assert [p["step"] for p in points] == [0, 2, 4, 5]  # step 0, every 2 steps, the last step
+    assert [p["images"] for p in points] == [0, 4, 8, 10]  # batch 2
+    for p in points:
+        assert p["n_images"] == 2 and p["split"] == "test_lm" and p["metric"] in ("ADD", "ADD-S")
+        assert 0 <= p["mask_iou"] <= 1 and 0 <= p["add_recall"] <= 100 and 0 <= p["head_add_recall"] <= 100
+        assert p["angle_deg"] is None or 0 <= p["angle_deg"] <= 180
+        assert len(p["angle_deg_per_keypoint"]) == len(p["kpt_err_px_per_keypoint"]) == 9
+    assert [p["train_wall_s"] for p in points] == sorted(p["train_wall_s"] for p in points)
+    assert points[0]["train_wall_s"] == 0 and points[-1]["train_cpu_s"] > 0
+    run = json.loads((whole / "run.json").read_text())
+    assert run["curve"]["file"] == "curve.jsonl" and len(run["curve"]["instances"]) == 2
+
+    # interrupted after step 3 (checkpoint at 3); then, as if killed later, a point past the
+    # checkpoint and a torn line: the resumed run drops both and measures them again
+    assert train.main(_args(synth_root, parts, *base, *curve, "--stop-after-steps", "3")) == 0
+    assert [p["step"] for p in read_curve(parts)] == [0, 2]
+    with open(parts / "curve.jsonl", "a") as f:
+        f.write(json.dumps({"step": 4, "angle_deg": -1.0}) + "\n" + '{"step": 5, "ang')
+    assert train.main(_args(synth_root, parts, *base, *curve, "--resume")) == 0
+    resumed = read_curve(parts)
+    assert [p["step"] for p in resumed] == [0, 2, 4, 5]
+    for a, b in zip(points, resumed):
+        assert {k: v for k, v in a.items() if k not in CLOCKS} == {k: v for k, v in b.items() if k not in CLOCKS}
+    assert resumed[2]["train_wall_s"] >= resumed[1]["train_wall_s"]  # the clock came with the checkpoint
+
+    # measuring the curve changes nothing the run computes
+    assert train.main(_args(synth_root, plain, *base)) == 0
+    assert not (plain / "curve.jsonl").exists()
+    for other in (parts, plain):
+        a, b = _state(whole)["model"], _state(other)["model"]
+        assert all(torch.equal(a[k], b[k]) for k in a), other
+
+    capsys.readouterr()
+    assert train.main(_args(synth_root, tmp_path / "bad", *base, *curve, "--set", "train.eval_split=test_none")) == 2
+    assert "test_none" in capsys.readouterr().err
+
+
+def test_read_curve_refuses_a_damaged_line(tmp_path):
+    from sspe.learning_curve import append_point, read_curve
+
+    path = tmp_path / "curve.jsonl"
+    with pytest.raises(ValueError, match="no learning curve"):
+        read_curve(tmp_path)
+    append_point(path, {"step": 2, "angle_deg": 40.0})
+    append_point(path, {"step": 0, "angle_deg": 50.0})
+    assert [p["step"] for p in read_curve(tmp_path)] == [0, 2]  # in step order
+    with open(path, "a") as f:
+        f.write("not json\n" + json.dumps({"step": 4}) + "\n")
+    with pytest.raises(ValueError, match="line 3 is not a JSON record"):
+        read_curve(path)
