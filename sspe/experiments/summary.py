@@ -20,7 +20,7 @@ import numpy as np
 from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, validate_results,
                           verdict)
 
-__all__ = ["median_error_pct", "error_table", "error_claims"]
+__all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table"]
 
 
 def median_error_pct(method: dict) -> float:
@@ -123,3 +123,55 @@ def error_claims(results) -> Table:
              "over objects x seeds, ± sample std [95 % t-interval]; 'reproduced' needs the interval above 0."]
     return Table("Claims on the median ADD(-S) error", ["claim", "comparison", "setting", "effect (points)",
                                                          "pairs", "verdict"], rows, notes, show_ci=True)
+
+
+#: The rows of :func:`gap_table`, in order: the variants, the two reference rows, voting on all pixels.
+GAP_ROWS = ("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours", "keypoint head",
+            "voting on the head's vectors", "PVNet")
+
+
+def gap_table(results, split: str = "test_lm", rows: tuple = GAP_ROWS) -> Table:
+    """Where the heads lose against voting: each variant beside Study A's reference rows, one split.
+
+    Columns: ADD(-S) 0.1d recall and median ADD(-S) error (% of the diameter), each the object
+    average per seed, mean ± std [95 % t-interval] over seeds; the objects and seeds every row has.
+    ``"keypoint head"`` is Phi_g given the true keypoints (+1 px noise), ``"voting on the head's
+    vectors"`` RANSAC voting + PnP on the m vectors a head reads, ``"PVNet"`` voting on every pixel
+    (:mod:`sspe.experiments.references`).
+
+    Args:
+        results: result payloads or a folder of result files (one setting: one dataset and scale).
+        split: the test split.
+        rows: which rows, in order.
+    """
+    per: dict = defaultdict(lambda: defaultdict(dict))  # row -> (object, seed) -> (recall, median)
+    settings = set()
+    for r in _load(results):
+        if r["split"] != split:
+            continue
+        for method, m in r["methods"].items():
+            name = method if (method == r["variant"] or r["variant"] == "reference") else None
+            if name is None or name not in rows:
+                continue
+            settings.add((r["dataset"], preset_label(r)))
+            per[name][(r["object"], r["seed"])] = (m["summary"]["add_recall"], median_error_pct(m))
+    if len(settings) > 1:
+        raise ValueError(f"expected the results of one setting, got {sorted(settings)}")
+    present = [name for name in rows if name in per]
+    common = set.intersection(*(set(per[n]) for n in present)) if present else set()
+    objects = sorted({o for o, _ in common})
+    seeds = sorted({s for o, s in common if all((o2, s) in common for o2 in objects)})
+    table_rows = []
+    for name in present:
+        recall = [np.mean([per[name][(o, s)][0] for o in objects]) for s in seeds]
+        median = [np.mean([per[name][(o, s)][1] for o in objects]) for s in seeds]
+        table_rows.append([name, Estimate.of(recall) if seeds else None, _finite_estimate(median)])
+    setting = "/".join(next(iter(settings))) if settings else "no data"
+    notes = [f"{setting}, {split}: object average over {len(objects)} objects per seed, mean ± std over "
+             f"{len(seeds)} seeds [95 % t-interval]; median error in % of the diameter (lower is better).",
+             "keypoint head: Phi_g on the true 2D keypoints + 1 px noise (perfect keypoints); voting on the "
+             "head's vectors: RANSAC + PnP on the m vectors per keypoint a head reads; PVNet: voting on "
+             "every mask pixel."]
+    return Table(f"Heads against the references ({split})", ["method", "ADD(-S) recall (%)",
+                                                              "median error (% d)"], table_rows, notes,
+                 show_ci=True)

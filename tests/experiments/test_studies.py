@@ -321,3 +321,23 @@ def test_check_reproduces_a_committed_cell_and_catches_an_edited_number(quick, t
     assert not check_study(copy, "study_a", log=lines.append)
     assert any("DIFFERENT" in line and "per-image records equal" in line for line in lines)
     assert check_main(["--results", str(copy), "--studies", "nope"]) == 2
+
+
+def test_gap_table_recounts_the_files(quick):
+    from sspe.experiments.summary import GAP_ROWS, gap_table, median_error_pct
+
+    _, out, _, _ = quick
+    table = gap_table(out / "study_a", "test_lmo")
+    assert [r[0] for r in table.rows] == list(GAP_ROWS)
+    files = {p.name: load_results(p) for p in (out / "study_a" / "quick" / "holepuncher").glob("*_test_lmo_seed0.json")}
+    ref = files["reference_test_lmo_seed0.json"]["methods"]
+    want = {"SSPE-lc": files["SSPE-lc_test_lmo_seed0.json"]["methods"]["SSPE-lc"],
+            "keypoint head": ref["keypoint head"], "PVNet": ref["PVNet"]}
+    rows = {r[0]: r for r in table.rows}
+    for name, method in want.items():
+        assert rows[name][1].mean == pytest.approx(method["summary"]["add_recall"])
+        median = median_error_pct(method)
+        assert (rows[name][2] is None) if not np.isfinite(median) else rows[name][2].mean == pytest.approx(median)
+    other = dict(files["SSPE-lc_test_lmo_seed0.json"], dataset="other-simulated")
+    with pytest.raises(ValueError, match="one setting"):
+        gap_table([*load_results_dir(out / "study_a"), other], "test_lmo")
