@@ -9,7 +9,8 @@ pass the mask and vectors, from test-time information only - the pipeline of ``s
 
 * ``angle_deg``: the median over images of the median angle between the predicted vectors and the
   true directions on the *true* mask's pixels of the second-pass view, all keypoints together
-  (:func:`sspe.simulate.angular_errors_deg`); ``angle_deg_per_keypoint``: per keypoint.
+  (:func:`sspe.simulate.angular_errors_deg`; a pixel where a direction is zero is left out);
+  ``angle_deg_per_keypoint``: per keypoint.
 * ``mask_iou``: the mean over images of the IoU of the predicted and the true mask in that view.
 * ``kpt_err_px``: the median over images of the median over keypoints of the distance between
   the RANSAC-voted keypoints and the projected true ones, in the view's pixels;
@@ -66,6 +67,12 @@ def mask_iou(pred: np.ndarray, true: np.ndarray) -> float:
 def _median(values) -> float:
     values = np.asarray(values, dtype=np.float64)
     return float(np.median(values)) if values.size else math.nan
+
+
+def _median_or_inf(values: np.ndarray) -> float:
+    """The median of the values that are not NaN; inf when there is none (an empty true mask)."""
+    values = values[~np.isnan(values)]
+    return float(np.median(values)) if values.size else math.inf
 
 
 def _finite(x: float) -> float | None:
@@ -138,9 +145,8 @@ class CurveProbe:
                 else:
                     kpts_view = project_points(self.kpts_3d, field["K"], s["R"], s["t"])  # (n, 2) view px
                     errors = angular_errors_deg(field["vectors"], field["mask_gt"], kpts_view)  # (n, P)
-                    finite = np.where(np.isnan(errors), np.inf, errors)
-                    angles.append(_median(finite) if finite.size else math.inf)
-                    angles_kp.append(np.median(finite, axis=1) if finite.shape[1] else np.full(n, math.inf))
+                    angles.append(_median_or_inf(errors))  # NaN: a zero direction, left out
+                    angles_kp.append(np.array([_median_or_inf(e) for e in errors]))
                     ious.append(mask_iou(field["mask_pred"], field["mask_gt"]))
                     voted = field.get("kpts_2d_voted", np.full((n, 2), np.nan))
                     dist = np.linalg.norm(voted - kpts_view, axis=1)  # (n,)
