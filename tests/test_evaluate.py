@@ -271,3 +271,29 @@ def test_a_truncated_test_image_is_one_line_exit_2(synth_root, checkpoint, tmp_p
             str(tmp_path / "r.json"), "--max-images", "1"]
     assert E.main(argv) == 2
     assert f"{rgb}: not a readable image" in _error_line(capsys.readouterr().err)
+
+
+# --------------------------------------------------------------------------- what the learning curve reads
+
+
+def test_image_indices_are_evenly_spaced():
+    assert E.image_indices(5) == [0, 1, 2, 3, 4] and E.image_indices(5, 9) == [0, 1, 2, 3, 4]
+    assert E.image_indices(10, 3) == [0, 4, 9] and E.image_indices(10, 1) == [0]
+    with pytest.raises(ValueError, match="positive number, got 0"):
+        E.image_indices(10, 0)
+
+
+def test_the_kept_field_holds_the_voted_keypoints(synth_root, checkpoint, monkeypatch):
+    model, cfg, ckpt = E.load_model(checkpoint, torch.device("cpu"))
+    s = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID)[0]
+    seen = []
+    real = E.voting_pnp
+    monkeypatch.setattr(E, "voting_pnp", lambda *a, **k: seen.append(real(*a, **k)) or seen[-1])
+    kpts_3d = ckpt["kpts_3d"].double().numpy()
+    pred = E.predict(model, cfg, s["image"], s["K"], kpts_3d, torch.device("cpu"), keep_field=True)
+    if "kpts_2d_voted" not in pred["field"]:  # an untrained network may find no object in the window
+        assert not pred["field"]["mask_pred"].any()
+        pytest.skip("the tiny network's mask is empty on this image")
+    assert len(seen) == 1 and np.array_equal(pred["field"]["kpts_2d_voted"], seen[0][3][0], equal_nan=True)
+    R, t, valid = seen[0][:3]
+    assert np.array_equal(pred["methods"]["voting"][0], R[0] if valid[0] else np.full((3, 3), np.nan), equal_nan=True)
