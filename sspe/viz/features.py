@@ -25,13 +25,13 @@ from threadpoolctl import threadpool_limits
 
 from sspe.experiments.scales import SCALES
 from sspe.experiments.study_c import END_TO_END, VARIANTS, balanced_subsample, clustering_metrics, load_features
-from sspe.features import tsne_embedding
+from sspe.features import cosine_separation, tsne_embedding
 from sspe.results import Estimate, Table, load_results
 from sspe.viz.constraints import keypoint_colours
 
 __all__ = ["COMMANDS", "CLAIM", "METRICS", "TsneSettings", "TSNE_SETTINGS", "tsne_settings", "FeatureStudy",
            "load_study", "recompute_metrics", "differences", "chance_purity", "keypoint_similarity",
-           "metrics_table", "summary_table", "sources_table", "claim_rows", "verdict_of", "reading", "embed",
+           "metrics_table", "summary_table", "collapse_table", "sources_table", "claim_rows", "verdict_of", "reading", "embed",
            "plot_embedding", "plot_tsne", "plot_similarity", "plot_metrics"]
 
 #: The commands (run from the repository root) that write the head-only and end-to-end files.
@@ -236,6 +236,24 @@ def summary_table(studies: Mapping[str, FeatureStudy]) -> Table:
                     + [Estimate.of(differences(st, m), digits=3) for m in METRICS])
     return Table("Clustering by keypoint, over seeds", ["features of", "model", "seeds", *METRICS.values()], rows,
                  ["mean ± sample std over seeds (the value alone for one seed); file values"])
+
+
+def collapse_table(studies: Mapping[str, FeatureStudy]) -> Table:
+    """The collapse measure per model: within- minus between-keypoint mean cosine
+    (:func:`sspe.features.cosine_separation`) as stored in the file ('–' in files written before it
+    was recorded) and recomputed from the npz features. 0 means collapsed (or no structure)."""
+    rows = []
+    for label, st in _studies(studies).items():
+        for s in st.seeds:
+            for v in VARIANTS:
+                f = st.features[s][v]
+                stored = st.results[s]["payload"].get("cosine_separation", {}).get(v)
+                again = cosine_separation(np.asarray(f["features"], np.float32), f["labels"].astype(np.int64))
+                rows.append([label, f"{v}, seed {s}", stored, again])
+    return Table("Collapse: within- minus between-keypoint mean cosine of the features",
+                 ["features of", "model", "file", "npz"], rows,
+                 ["0: the features of different keypoints are as similar as those of one keypoint "
+                  "(collapsed, or no structure by keypoint); larger is better separated."], digits=3)
 
 
 def sources_table(studies: Mapping[str, FeatureStudy]) -> Table:

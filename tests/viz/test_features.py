@@ -281,3 +281,19 @@ def test_plot_metrics(studies):
     assert len(ax.lines) == seeds + 2 * len(study_c.VARIANTS) + 2  # seed lines, mean bars, chance lines
     with pytest.raises(ValueError, match="FeatureStudy"):
         vf.plot_metrics({"x": object()})
+
+
+def test_collapse_table_reads_the_file_and_recomputes_from_the_npz(studies):
+    from sspe.features import cosine_separation
+
+    table = vf.collapse_table(studies)
+    assert len(table.rows) == (3 + 1) * len(study_c.VARIANTS)
+    for label, model, stored, again in table.rows:
+        st = studies[label]
+        v, seed = model.split(", seed ")
+        f = st.features[int(seed)][v]
+        assert again == pytest.approx(cosine_separation(f["features"].astype(np.float64), f["labels"].astype(int)),
+                                      abs=1e-5)
+        assert stored == pytest.approx(again, abs=1e-6)  # the file holds what its features give
+    heads = {r[1]: r[3] for r in table.rows if r[0] == "heads"}
+    assert heads["SSPE-ours, seed 0"] > heads["SSPE-r, seed 0"]  # spread 0.1 separates better than 1.0
