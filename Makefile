@@ -17,7 +17,8 @@ help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
-	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -a-long: one study)"
+	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -a-long: one study)"
+	@echo "make check-results - rerun one committed cell of each study and compare it exactly"
 
 $(STAMP): environment.txt pyproject.toml
 	bash scripts/setup_system.sh
@@ -50,7 +51,7 @@ results: $(STAMP) data
 results-a results-b results-c results-d results-design: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 
-# Study A with 4x the head-training budget on 2 objects x 1 seed (sspe.experiments.scales "cpu-long").
+# Study A's long subset: m = 64 and 4x the steps on 2 objects x 3 seeds (sspe.experiments.scales "cpu-long").
 results-a-long: $(STAMP) data
 	$(PY) -m sspe.experiments a --scale cpu-long --data $(SYNTH_DIR) --out book/results --workers 2
 
