@@ -24,11 +24,21 @@ every time it is used:
 4. their vectors simulated there by :func:`sspe.simulate.simulate_at`, and u = [x_n, y_n, dx, dy]
    built as :func:`sspe.nn.sampling.gather_direction_vectors` does (normalised camera coordinates).
 
-Random streams: a numpy generator seeded by (seed, object) draws instances and steps 1-4; each head
-has its own torch generator for the random triplets; ``torch.manual_seed(seed)`` initialises it. All
-variants at one seed thus see the same sequence of instances, erasures (erasing consumes the same
-draws whatever the fraction) and noise: paired comparisons. :func:`train_heads` trains the heads of
-one stream together on shared batches (the simulation is then paid once), with results identical to
+:class:`TrainingSampler` draws these samples one at a time in numpy (the reference path,
+``HeadOptions.sampler = "numpy"``, and the only one for ``pose_update="pnp"``);
+:class:`sspe.experiments.batch_sampler.BatchedSampler`, the default, draws a whole batch at once in
+torch with the same distribution (:func:`sspe.experiments.batch_sampler.make_sampler` picks one).
+
+Each head's ``size_prior_mm`` (k of the ``"size"`` translation) is set from the object's training
+instances (:func:`size_prior_of`). The training statistics hold a learning curve (the loss terms over
+20 windows) and, for SSPE-ours, the norms of the gradients of lambda_p L_p and lambda_t L_t on Phi_s
+at 11 steps: the balance of the two terms of Eq. (7).
+
+Random streams: a generator seeded by (seed, object) draws instances and steps 1-4; each head has its
+own torch generator for the random triplets; ``torch.manual_seed(seed)`` initialises it. All variants
+at one seed thus see the same sequence of instances, erasures (erasing consumes the same draws
+whatever the fraction) and noise: paired comparisons. :func:`train_heads` trains the heads of one
+stream together on shared batches (the simulation is then paid once), with results identical to
 training each alone.
 """
 
