@@ -5,7 +5,8 @@ on the ray from (x, y) along (dx, dy); two vectors pointing at the same keypoint
 intersection of their lines. :func:`synthetic_scenes` makes exact direction vectors on random
 elliptic masks with the library's own target and sampling code, :func:`plot_vector_field` and
 :func:`plot_line_constraint` draw them, and :func:`keypoint_probe` measures how well a linear read-out
-of frozen Phi_s features recovers the keypoint from a single vector versus a pair (Eq. 1).
+of frozen Phi_s features recovers the keypoint from a single vector versus a pair (Eq. 1), in the
+coordinates Phi_s reads (:func:`head_frame_keypoints`).
 
 Global constraint (Sec. 2.2). :func:`fit_triplet` minimises the triplet regularisation of Eq. (2)
 (cosine similarity, Eq. 3; :func:`sspe.losses.triplet_regularization`) alone, for free features or
@@ -30,11 +31,12 @@ from matplotlib.axes import Axes
 from sspe.data.targets import vector_field_targets
 from sspe.losses import triplet_regularization
 from sspe.nn import PoseHead, gather_direction_vectors, sample_pixels
+from sspe.nn.pose_head import normalise_inputs
 from sspe.voting import line_intersections
 
 __all__ = [
     "DemoSettings", "DEMO_SETTINGS", "demo_settings", "camera_matrix", "synthetic_scenes", "ridge_probe",
-    "keypoint_probe", "fit_triplet", "keypoint_colours", "plot_vector_field",
+    "head_frame_keypoints", "keypoint_probe", "fit_triplet", "keypoint_colours", "plot_vector_field",
     "plot_line_constraint", "plot_feature_geometry", "plot_similarity_matrix",
 ]
 
@@ -53,6 +55,8 @@ class DemoSettings:
         triplet_steps, triplet_lr: Adam steps and learning rate of the free-feature demo.
         mlp_scenes: scenes of the Phi_s triplet demo; mlp_vectors: vectors per keypoint there (even);
             mlp_steps, mlp_lr: its Adam schedule.
+        outlier_points: outlier fractions tried (evenly from 0 to the simulator's largest) in the
+            demo of batch-hard mining on features with outlier pairs.
     """
 
     image_size: tuple = (64, 64)
@@ -67,12 +71,13 @@ class DemoSettings:
     mlp_vectors: int = 40
     mlp_steps: int = 150
     mlp_lr: float = 1e-3
+    outlier_points: int = 7
 
 
 #: Demo sizes per scale (:func:`sspe.scale.scale_name`): ``tiny`` for CI, ``cpu`` for the book.
 DEMO_SETTINGS: dict[str, DemoSettings] = {
     "tiny": DemoSettings(probe_scenes=60, probe_width_factors=(0.25, 1.0, 4.0), triplet_steps=150,
-                         mlp_scenes=2, mlp_steps=60),
+                         mlp_scenes=2, mlp_steps=60, outlier_points=4),
     "cpu": DemoSettings(),
 }
 
@@ -187,11 +192,44 @@ def ridge_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
     return torch.linalg.vector_norm(Xt @ w - test_y.double(), dim=1)
 
 
+def _check_scenes(scenes) -> dict:
+    if not isinstance(scenes, dict) or "u" not in scenes or "kpts_norm" not in scenes or "K" not in scenes:
+        raise ValueError("expected scenes from synthetic_scenes (a dict with 'u', 'kpts_norm' and 'K')")
+    return scenes
+
+
+def head_frame_keypoints(head: PoseHead, scenes: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """The scenes' keypoints in the coordinates that ``head``'s Phi_s reads, and pixels per unit there.
+
+    With ``input_norm="centroid"`` Phi_s sees x' = (x - c) / s (step 0, :func:`sspe.nn.pose_head.normalise_inputs`,
+    c and s of each scene's n*m sampled pixels), so a keypoint there is (kpt - c) / s and one unit is
+    s * f pixels; with ``input_norm="none"`` it is the keypoint in normalised camera coordinates and
+    one unit is f pixels (f = K[0, 0]).
+
+    Args:
+        head: the pose head. scenes: from :func:`synthetic_scenes`.
+
+    Returns:
+        (kpts (S, n, 2), pixels_per_unit (S,)).
+    """
+    if not isinstance(head, PoseHead):
+        raise ValueError(f"expected a PoseHead, got {type(head).__name__}")
+    scenes = _check_scenes(scenes)
+    kpts, f = scenes["kpts_norm"], float(scenes["K"][0, 0])
+    if head.input_norm == "none":
+        return kpts, torch.full(kpts.shape[:1], f, dtype=kpts.dtype)
+    _, c, s = normalise_inputs(scenes["u"])  # c (S, 2), s (S,)
+    return (kpts - c[:, None]) / s[:, None, None], f * s  # (S, n, 2), (S,)
+
+
 def keypoint_probe(head: PoseHead, train: dict, test: dict, ridge: float = 1e-6) -> torch.Tensor:
     """How well a linear read-out of ``head``'s local features locates their keypoint.
 
     Every local feature (f_ik of one vector, or f_ih of one pair, Eq. 1) is a row; its target is the
-    keypoint it belongs to. Phi_s stays frozen; only the linear probe is fitted (:func:`ridge_probe`).
+    keypoint it belongs to, in the coordinates Phi_s reads (:func:`head_frame_keypoints`: relative to
+    the sampled pixels' centroid in units of their RMS radius for the default head), since a feature
+    of those inputs cannot know where the centroid is. Phi_s stays frozen; only the linear probe is
+    fitted (:func:`ridge_probe`).
 
     Args:
         head: the pose head whose Phi_s makes the features (single vectors or pairs).
@@ -199,20 +237,20 @@ def keypoint_probe(head: PoseHead, train: dict, test: dict, ridge: float = 1e-6)
         ridge: the probe's penalty.
 
     Returns:
-        (rows,) test errors in pixels (normalised coordinates times the focal length).
+        (rows,) test errors in pixels (in the head's units times their size in pixels).
     """
     if not isinstance(head, PoseHead):
         raise ValueError(f"expected a PoseHead, got {type(head).__name__}")
     rows = []
     for scenes in (train, test):
-        if not isinstance(scenes, dict) or "u" not in scenes or "kpts_norm" not in scenes:
-            raise ValueError("expected scenes from synthetic_scenes (a dict with 'u' and 'kpts_norm')")
+        kpts, pixels_per_unit = head_frame_keypoints(head, scenes)  # (S, n, 2), (S,)
         with torch.no_grad():
             f = head(scenes["u"])["features"]  # (S, n, h, D)
-        y = scenes["kpts_norm"][:, :, None, :].expand(*f.shape[:3], 2)  # (S, n, h, 2)
-        rows.append((f.reshape(-1, f.shape[-1]), y.reshape(-1, 2)))
+        y = kpts[:, :, None, :].expand(*f.shape[:3], 2)  # (S, n, h, 2)
+        scale = pixels_per_unit[:, None, None].expand(f.shape[:3])  # (S, n, h)
+        rows.append((f.reshape(-1, f.shape[-1]), y.reshape(-1, 2), scale.reshape(-1)))
     errors = ridge_probe(rows[0][0], rows[0][1], rows[1][0], rows[1][1], ridge)
-    return errors * float(test["K"][0, 0])
+    return errors * rows[1][2].double()
 
 
 # --------------------------------------------------------------------------- triplet regularisation

@@ -126,6 +126,50 @@ def test_keypoint_probe_pairs_beat_single_vectors():
         C.keypoint_probe(PoseHead(3, 10), {"u": train["u"]}, test)
 
 
+def test_head_frame_keypoints_recounted_with_a_loop():
+    s = scenes(S=3, n=4, m=6, size=(32, 40), seed=3)
+    f = s["K"][0, 0].item()
+    centroid, raw = PoseHead(4, 6, local_widths=(8,), global_widths=(8,)), PoseHead(4, 6, input_norm="none")
+    kpts, px = C.head_frame_keypoints(centroid, s)
+    assert kpts.shape == (3, 4, 2) and px.shape == (3,)
+    for b in range(3):  # c and s of the scene's n*m sampled pixels, by hand
+        xy = s["u"][b, :, :, :2].reshape(-1, 2).double()
+        c = xy.mean(0)
+        radius = math.sqrt(((xy - c) ** 2).sum(1).mean().item())
+        assert px[b].item() == pytest.approx(f * radius, rel=1e-5)
+        for i in range(4):
+            expected = (s["kpts_norm"][b, i].double() - c) / radius
+            torch.testing.assert_close(kpts[b, i].double(), expected, rtol=1e-4, atol=1e-5)
+    kpts_raw, px_raw = C.head_frame_keypoints(raw, s)
+    torch.testing.assert_close(kpts_raw, s["kpts_norm"])
+    assert torch.all(px_raw == f)
+    with pytest.raises(ValueError, match="PoseHead"):
+        C.head_frame_keypoints(torch.nn.Linear(4, 4), s)
+
+
+def test_keypoint_probe_of_the_default_head_follows_a_shift_and_zoom_of_each_scene():
+    # Shifting and zooming each scene by its own amount (x -> a x + b in normalised coordinates) leaves
+    # the default head's inputs, hence its features and the probe's fit, unchanged; one unit of the
+    # head's coordinates grows by a pixels, so each error does. A probe of absolute positions would
+    # have to guess each scene's b and a, and fail this.
+    train, test = scenes(S=20, n=3, m=10, size=(48, 48), seed=1), scenes(S=20, n=3, m=10, size=(48, 48), seed=2)
+    g = torch.Generator().manual_seed(5)
+
+    def moved(s):
+        S = s["u"].shape[0]
+        a, b = 0.5 + torch.rand(S, generator=g), torch.randn(S, 2, generator=g)
+        u = s["u"].clone()
+        u[..., :2] = u[..., :2] * a[:, None, None, None] + b[:, None, None]
+        return {**s, "u": u, "kpts_norm": s["kpts_norm"] * a[:, None, None] + b[:, None]}, a
+
+    torch.manual_seed(0)
+    head = PoseHead(3, 10, pairwise=True, local_widths=(32, 32), global_widths=(8,))
+    (train_m, _), (test_m, a) = moved(train), moved(test)
+    plain, big = C.keypoint_probe(head, train, test), C.keypoint_probe(head, train_m, test_m)
+    per_row = a[:, None, None].expand(20, 3, 5).reshape(-1).double()  # (S n h,): each row's scene zoom
+    torch.testing.assert_close(big, per_row * plain, rtol=2e-3, atol=1e-3)
+
+
 # --------------------------------------------------------------------------- triplet
 
 
