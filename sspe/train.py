@@ -322,7 +322,10 @@ class _Run:
             self.probe = CurveProbe(args.data, tc.eval_split, obj_id, self.data.kpts_3d, tc.eval_images, tc.seed)
         self.last = out / "last.pt"
         self.step, self.resumed_from, self.changes = 0, None, []
-        self.size_prior_mm = None
+        self.size_prior_mm = None  # k of the "size" translation: a new run's estimate, a resumed run's own
+        head = self.model.head
+        if head is not None and head.translation == "size" and not (args.resume and self.last.exists()):
+            self.size_prior_mm = size_prior(args.data, tc.split, obj_id, tc.min_visib_fract)
         self.clock = {"train_wall_s": 0.0, "train_cpu_s": 0.0}  # training time so far, evaluation excluded
 
     def start(self, args, argv) -> None:
@@ -338,7 +341,7 @@ class _Run:
         head = self.model.head
         if head is not None and head.translation == "size":
             if self.resumed_from is None:  # a new run: k of this object, from its training split
-                head.size_prior_mm.fill_(size_prior(args.data, tc.split, self.obj_id, tc.min_visib_fract))
+                head.size_prior_mm.fill_(self.size_prior_mm)
             self.size_prior_mm = float(head.size_prior_mm)  # a resumed run's came with the weights
 
         self.amp_dtype = None

@@ -400,6 +400,7 @@ def test_a_crash_mid_training_marks_the_run_failed(synth_root, tmp_path, capsys,
         return real(self, index)
 
     monkeypatch.setattr(train.BopDataset, "__getitem__", vanishing)
+    monkeypatch.setattr(train, "size_prior", lambda *args: 40.0)  # its reads would move the count
     assert train.main(_args(data, out)) == 2
     line = _one_error_line(capsys.readouterr().err)
     assert "missing mask" in line and "mask_visib" in line
