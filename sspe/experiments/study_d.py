@@ -69,7 +69,7 @@ class Option:
 
 #: The options, the paper's choices first.
 OPTIONS: dict[str, Option] = {
-    "paper": Option("the paper's choices (library defaults)", baseline=None),
+    "paper": Option("the library's defaults (the paper's choices where it states them)", baseline=None),
     "mining=random": Option("triplet: random positive and negative (code) vs batch-hard",
                             {"loss.mining": "random"}),
     "pose_points=cube": Option("pose loss on unit-cube corners (code) vs keypoints (paper)",

@@ -37,7 +37,8 @@ __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls"
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
-                  "study_d": "make results-d", "study_a/cpu-long": "make results-a-long"}
+                  "study_d": "make results-d", "study_a/cpu-long": "make results-a-long",
+                  "head_design": "make results-design"}
 VOTING = "PVNet"
 
 

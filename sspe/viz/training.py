@@ -148,7 +148,7 @@ def weighted_terms(log: Mapping[str, np.ndarray], loss: LossConfig) -> dict[str,
 
 
 _TERM_LABEL = {"total": r"$\mathcal{L}$ (total)", "seg": r"$\mathcal{L}_s$ (seg)",
-               "vector": r"$\mathcal{L}_k$ (vector)", "pose": r"$\mathcal{L}_p$ (pose, m)",
+               "vector": r"$\mathcal{L}_k$ (vector)", "pose": r"$\mathcal{L}_p$ (pose)",
                "triplet": r"$\mathcal{L}_t$ (triplet)"}
 _TERM_COLOUR = {"total": "black", "seg": "tab:blue", "vector": "tab:orange", "pose": "tab:green",
                 "triplet": "tab:red"}
