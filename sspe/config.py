@@ -39,9 +39,9 @@ Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values
 * ``cpu-e2e`` - a *candidate* recipe for end-to-end training on 2 CPU cores (issue "End to end on
   a CPU"), to be measured, not a measured result: its learning curve (``curve.jsonl``) decides.
   It starts from a short probe (PVNet terms only, holepuncher, one core, windows cut around the
-  true mask on 20 ``test_lm`` images), where the ``cpu`` preset stayed on the "every vector at the average keypoint" plateau (about 37 deg) and
-  64 x 64 windows at width 32, lr 1e-3 with a warm-up and no augmentation left it after 5-6k
-  images and reached 12.6 deg after 19k:
+  true mask on 20 ``test_lm`` images), where the ``cpu`` preset stayed on the "every vector at the
+  average keypoint" plateau (about 37 deg) and 64 x 64 windows at width 32, lr 1e-3 with a warm-up
+  and no augmentation left it after 5-6k images and reached 12.6 deg after 19k:
 
   - input: 64 x 64 object windows, ResNet-18 at width 32, batch 8, Adam 1e-3 with a 100-step
     linear warm-up (``train.warmup_steps``), then /10 at 50/75/90 %;
@@ -56,6 +56,11 @@ Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values
   - decoded training images cached in memory (``train.cache_images``, about 1.2 GB per object at
     640 x 480), one loader worker;
   - a learning-curve point every 500 steps on 20 ``test_lm`` images (``train.eval_every``).
+
+  Cost measured so far (a 40-step run at 1 thread, no loader worker, first epoch, while other
+  jobs shared the 2 cores): 36 ms per image of training (SSPE-ours), 1.3-1.6 s per curve point;
+  the estimate of k read the 1014 training instances in 7.5 s; a 64 px sample takes 11 ms from the
+  files and 3.5 ms from the cache.
 * ``tiny`` - CI: 64 x 64 windows, width 16, 4 steps of batch 2; exercises every code path.
 
 ``VARIANTS`` is the single table of the variants that the paper compares (its Table 2). Each row

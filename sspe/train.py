@@ -24,7 +24,8 @@ before that step, the segmentation and vector terms alone); decoded images cache
 On CUDA, bf16 autocast (fp16 with loss scaling where bf16 is unsupported) and channels-last
 (``train.amp``, ``train.channels_last``); on a CPU, float32. ``OUT`` receives ``config.json``,
 ``run.json`` (command, versions, hardware, status), ``log.jsonl`` (every loss term of every step),
-``curve.jsonl`` (with ``train.eval_every``) and ``last.pt`` (every ``train.ckpt_every`` steps, at the end, on SIGTERM / Ctrl-C), see
+``curve.jsonl`` (with ``train.eval_every``) and ``last.pt`` (every ``train.ckpt_every`` steps, at the
+end, on SIGTERM / Ctrl-C), see
 :mod:`sspe.checkpoint`. ``--resume`` continues from ``OUT/last.pt``; on a CPU an interrupted and
 resumed run ends with exactly the weights of an uninterrupted one, because every random draw
 depends only on (seed, step) or (seed, epoch, sample) and all states are restored.
@@ -156,7 +157,8 @@ def size_prior(root, split: str, obj_id: int, min_visib_fract: float) -> float:
     """k (mm) of the pose head's ``"size"`` translation for ``obj_id``, from the visible masks and
     depths of the training instances of ``split`` that a run trains on
     (:func:`sspe.experiments.head_training.size_prior_of`)."""
-    from sspe.experiments.head_training import size_prior_of  # sspe.experiments imports sspe.evaluate, which imports this module
+    # here, not at the top: sspe.experiments imports sspe.evaluate, which imports this module
+    from sspe.experiments.head_training import size_prior_of
     from sspe.experiments.instances import load_instances
 
     return size_prior_of(load_instances(root, split, obj_id, min_visib_fract=min_visib_fract))
