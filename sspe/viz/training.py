@@ -226,7 +226,8 @@ def lr_curve(train: TrainConfig, steps_per_epoch: int) -> tuple[np.ndarray, np.n
         raise ValueError(f"expected steps_per_epoch a positive int, got {steps_per_epoch!r}")
     total = _total_steps(train, steps_per_epoch)
     steps = np.arange(total)
-    lr = np.array([train.lr * lr_factor(int(s), total, train.lr_milestones, train.lr_gamma) for s in steps])
+    lr = np.array([train.lr * lr_factor(int(s), total, train.lr_milestones, train.lr_gamma,
+                                         warmup_steps=train.warmup_steps) for s in steps])
     return steps, lr
 
 

@@ -167,3 +167,9 @@ def test_documented_cost():
     assert "`sspe.data.pipeline`" in md
     with pytest.raises(ValueError, match="preset"):
         T.documented_cost("huge")
+
+
+def test_lr_curve_follows_the_warm_up():
+    train = make_config("SSPE-ours", preset="paper", **{"train.epochs": 10, "train.warmup_steps": 4}).train
+    steps, lr = T.lr_curve(train, steps_per_epoch=20)
+    np.testing.assert_allclose(lr[:5] / train.lr, [0.25, 0.5, 0.75, 1.0, 1.0])
