@@ -181,12 +181,12 @@ class StudyContext:
                                   desc=f"{data.model.name} seed {seed}")
             for i, (head, stats) in zip(missing, trained):
                 config, options = specs[i]
-                self._save_head(self.head_path(config, options, data, seed), head, config, options, stats)
+                self.save_head(self.head_path(config, options, data, seed), head, config, options, stats)
                 out[i] = (head, stats, False)
         return out
 
     @staticmethod
-    def _save_head(path: Path, head, config: Config, options: HeadOptions, stats: dict) -> None:
+    def save_head(path: Path, head, config: Config, options: HeadOptions, stats: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         os.close(fd)

@@ -34,7 +34,7 @@ from sspe.voting import voting_pnp
 
 from sspe.experiments.instances import Instances, ObjectModel
 
-__all__ = ["field_rng", "SimulatedField", "simulated_fields", "head_inputs", "evaluate_heads",
+__all__ = ["field_rng", "instance_generator", "image_record", "SimulatedField", "simulated_fields", "head_inputs", "evaluate_heads",
            "sampled_field", "evaluate_voting", "method_result"]
 
 ADD_THRESHOLD = 0.1
@@ -47,7 +47,8 @@ def field_rng(seed: int, split: str, ids) -> np.random.Generator:
     return np.random.default_rng([int(seed), zlib.crc32(split.encode()), scene, im, gt])
 
 
-def _torch_generator(seed: int, split: str, ids) -> torch.Generator:
+def instance_generator(seed: int, split: str, ids) -> torch.Generator:
+    """The torch generator of one test instance's pixel draw: seeded by (seed, split, scene, image, gt)."""
     scene, im, gt = (int(v) for v in ids)
     key = zlib.crc32(f"{seed}/{split}/{scene}/{im}/{gt}".encode())
     return torch.Generator().manual_seed(key)
@@ -89,7 +90,7 @@ def simulated_fields(obj: ObjectModel, inst: Instances, seed: int, sim: Simulato
         yield SimulatedField(i, mask, vectors, K_crop, (seed, inst.split, ids))
 
 
-def _errors(obj: ObjectModel, inst: Instances, i: int, R_est, t_est) -> dict:
+def image_record(obj: ObjectModel, inst: Instances, i: int, R_est, t_est) -> dict:
     """Per-image record of :mod:`sspe.results` (errors None when invalid)."""
     scene, im, gt = (int(v) for v in inst.ids[i])
     visib = float(inst.visib_fract[i])
@@ -146,7 +147,7 @@ def head_inputs(fields: list[SimulatedField], n: int, m: int) -> torch.Tensor:
         vectors[b, :, :, :h, :w] = torch.from_numpy(f.vectors)
         pad = torch.zeros(1, H, W, dtype=torch.bool)
         pad[0, :h, :w] = torch.from_numpy(f.mask)
-        pixels[b] = sample_pixels(pad, n, m, _torch_generator(*f.generator_key))[0][0]
+        pixels[b] = sample_pixels(pad, n, m, instance_generator(*f.generator_key))[0][0]
     K = torch.from_numpy(np.stack([f.K_crop for f in fields])).float()
     return gather_direction_vectors(vectors, pixels, K)
 
@@ -186,12 +187,12 @@ def evaluate_heads(heads: dict[str, PoseHead], obj: ObjectModel, inst: Instances
             j = 0
             for f in batch:
                 if f.mask is None:
-                    records[name].append(_errors(obj, inst, f.index, None, None))
+                    records[name].append(image_record(obj, inst, f.index, None, None))
                     continue
                 out = outs[name]
                 R = out["R"][j].double().numpy()
                 t = out["translation"][j].double().numpy()
-                records[name].append(_errors(obj, inst, f.index, R, t))
+                records[name].append(image_record(obj, inst, f.index, R, t))
                 if features:
                     feats[name].append((f.index, out["features"][j].float().numpy()))
                 j += 1
@@ -243,15 +244,15 @@ def evaluate_voting(obj: ObjectModel, inst: Instances, seed: int, sim: Simulator
     records, seconds = [], 0.0
     for f in simulated_fields(obj, inst, seed, sim, indices):
         if f.mask is None:
-            records.append(_errors(obj, inst, f.index, None, None))
+            records.append(image_record(obj, inst, f.index, None, None))
             continue
         start = time.perf_counter()
         mask, vectors = torch.from_numpy(f.mask), torch.from_numpy(f.vectors)
-        generator = _torch_generator(*f.generator_key)
+        generator = instance_generator(*f.generator_key)
         if sampled_m is not None:
             mask, vectors = sampled_field(mask, vectors, int(sampled_m), generator)
         R, t, valid = voting_pnp(mask[None], vectors[None], obj.kpts_3d, f.K_crop, generator=generator,
                                  **voting_kwargs)
         seconds += time.perf_counter() - start
-        records.append(_errors(obj, inst, f.index, R[0] if valid[0] else None, t[0] if valid[0] else None))
+        records.append(image_record(obj, inst, f.index, R[0] if valid[0] else None, t[0] if valid[0] else None))
     return method_result(obj, records, seconds)

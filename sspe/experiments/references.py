@@ -27,7 +27,7 @@ import torch
 from sspe.config import Config
 from sspe.nn.pose_head import PoseHead, estimate_size_prior
 
-from sspe.experiments.evaluation import (_errors, _torch_generator, evaluate_voting, method_result,
+from sspe.experiments.evaluation import (evaluate_voting, image_record, instance_generator, method_result,
                                          simulated_fields)
 from sspe.experiments.batch_sampler import make_sampler
 from sspe.experiments.head_training import HeadOptions, _Run
@@ -96,17 +96,17 @@ def evaluate_keypoint_head(head: PoseHead, obj, inst, seed: int, sim, indices) -
     kpts_3d = torch.from_numpy(obj.kpts_3d).float()
     for f in simulated_fields(obj, inst, seed, sim, indices):
         if f.mask is None:
-            records.append(_errors(obj, inst, f.index, None, None))
+            records.append(image_record(obj, inst, f.index, None, None))
             continue
         start = time.perf_counter()
         i = f.index
         R, t = torch.from_numpy(inst.R[i][None]).float(), torch.from_numpy(inst.t[i][None]).float()
         noise = torch.tensor([[NOISE_PX / inst.K[i][0, 0], NOISE_PX / inst.K[i][1, 1]]], dtype=torch.float32)
-        u = keypoint_inputs(R, t, kpts_3d, noise, _torch_generator(*f.generator_key))
+        u = keypoint_inputs(R, t, kpts_3d, noise, instance_generator(*f.generator_key))
         with torch.no_grad():
             out = head(u)
         seconds += time.perf_counter() - start
-        records.append(_errors(obj, inst, i, out["R"][0].double().numpy(), out["translation"][0].double().numpy()))
+        records.append(image_record(obj, inst, i, out["R"][0].double().numpy(), out["translation"][0].double().numpy()))
     return method_result(obj, records, seconds)
 
 
@@ -122,7 +122,7 @@ def keypoint_head(ctx, config: Config, options: HeadOptions, data, seed: int):
     except (OSError, RuntimeError, KeyError, ValueError, EOFError, pickle.UnpicklingError):
         pass  # absent, unreadable or stale: train
     head, stats = train_keypoint_head(config, options, data.model, data.train, ctx.scale.simulator, seed)
-    ctx._save_head(path, head, kp_config, options, stats)
+    ctx.save_head(path, head, kp_config, options, stats)
     return head, stats
 
 

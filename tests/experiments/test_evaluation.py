@@ -123,7 +123,7 @@ def test_method_result_fits_the_schema(ape):
 
 
 def test_sampled_field_holds_exactly_the_pixels_and_vectors_the_heads_read(ape):
-    from sspe.experiments.evaluation import _torch_generator, sampled_field
+    from sspe.experiments.evaluation import instance_generator, sampled_field
 
     obj, inst = ape
     n, m = len(obj.kpts_3d), 8
@@ -131,7 +131,7 @@ def test_sampled_field_holds_exactly_the_pixels_and_vectors_the_heads_read(ape):
     u = head_inputs(fields, n, m)  # (B, n, m, 4): what the heads see (crops padded to one size)
     for b, f in enumerate(fields):
         mask, sparse = sampled_field(torch.from_numpy(f.mask), torch.from_numpy(f.vectors), m,
-                                     _torch_generator(*f.generator_key))
+                                     instance_generator(*f.generator_key))
         K = f.K_crop
         for i in range(n):
             xs = np.rint(u[b, i, :, 0].numpy() * K[0, 0] + K[0, 2]).astype(int)
