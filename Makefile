@@ -11,13 +11,13 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-design results-a-long check-results bench
+.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long check-results bench
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
-	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -a-long: one study)"
+	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long: one study)"
 	@echo "make check-results - rerun one committed cell of each study and compare it exactly"
 
 $(STAMP): environment.txt pyproject.toml
@@ -48,7 +48,7 @@ results: $(STAMP) data
 	$(PY) -m sspe.experiments all --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 	$(if $(RESULTS_FLAGS),,$(MAKE) results-a-long)
 
-results-a results-b results-c results-d results-design: results-%: $(STAMP) data
+results-a results-b results-c results-d results-design results-triplet: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 
 # Study A's long subset: m = 64 and 4x the steps on 2 objects x 3 seeds (sspe.experiments.scales "cpu-long").

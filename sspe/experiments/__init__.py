@@ -9,12 +9,13 @@
 * Study C (:mod:`~sspe.experiments.study_c`): Figure 2 quantified - how well SSPE-r's local and
   SSPE-ours' pairwise features cluster by keypoint.
 * Study D (:mod:`~sspe.experiments.study_d`): the paper's choices against its authors' code's.
-* Head design (:mod:`~sspe.experiments.head_design`): each change of the pose head, one at a time.
+* Head design (:mod:`~sspe.experiments.head_design`): each change of the pose head, one at a time;
+  and the triplet study (same module): the triplet term's balance and the collapse of the features.
 
 Shared pieces: :mod:`~sspe.experiments.scales` (sizes), :mod:`~sspe.experiments.instances` (data),
 :mod:`~sspe.experiments.head_training`, :mod:`~sspe.experiments.evaluation`,
 :mod:`~sspe.experiments.common` (paths and caches), :mod:`~sspe.experiments.runner` (workers).
-The command line is ``python -m sspe.experiments {a,b,c,d,design,all} --data ROOT --out book/results``.
+The command line is ``python -m sspe.experiments {a,b,c,d,design,triplet,all} --data ROOT --out book/results``.
 """
 
 from __future__ import annotations
@@ -44,6 +45,10 @@ def _run_design(ctx, workers=1, objects=None, seeds=None, variants=None):
     return head_design.run(ctx, workers, options=variants, objects=objects, seeds=seeds)
 
 
+def _run_triplet(ctx, workers=1, objects=None, seeds=None, variants=None):
+    return head_design.run_triplet(ctx, workers, options=variants, objects=objects, seeds=seeds)
+
+
 #: Study letter -> (what it shows, runner ``(ctx, workers, objects, seeds, variants) -> files``), in
 #: the order ``all`` runs them.
 STUDIES = {
@@ -52,4 +57,5 @@ STUDIES = {
     "c": ("feature clustering by keypoint (Figure 2)", _run_c),
     "d": ("paper vs authors' code options (SSPE-ours)", _run_d),
     "design": ("the pose head's design, one change at a time", _run_design),
+    "triplet": ("the triplet term's balance against the pose loss, and the feature collapse", _run_triplet),
 }

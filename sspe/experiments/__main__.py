@@ -1,4 +1,4 @@
-"""``python -m sspe.experiments {a,b,c,d,all} --data ROOT --out book/results/ [--quick] [--workers N]``.
+"""``python -m sspe.experiments {a,b,c,d,design,triplet,all} --data ROOT --out book/results/ [--quick] [--workers N]``.
 
 Runs the experiments of the "Experiments" issue on a BOP dataset (the synthetic benchmark by
 default) and writes :mod:`sspe.results` files under ``--out``; caches that are not results
@@ -53,10 +53,11 @@ def _seed(text: str) -> int:
 
 def _variant_names(studies: list[str]) -> list[str]:
     """The names ``--variants`` may hold for these studies: Table 2's variants (Studies A, B) and the
-    rows of the option studies (D, design)."""
+    rows of the option studies (D, design, triplet)."""
     from sspe.experiments import head_design, study_d
 
-    tables = {"a": VARIANTS, "b": VARIANTS, "d": study_d.OPTIONS, "design": head_design.OPTIONS}
+    tables = {"a": VARIANTS, "b": VARIANTS, "d": study_d.OPTIONS, "design": head_design.OPTIONS,
+              "triplet": head_design.TRIPLET_OPTIONS}
     return list(dict.fromkeys(name for study in studies for name in tables.get(study, ())))
 
 

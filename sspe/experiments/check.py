@@ -33,7 +33,7 @@ from sspe.results import load_results
 __all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "main"]
 
 #: study folder -> the experiments CLI's study name.
-STUDIES = {"study_a": "a", "study_c": "c", "study_d": "d", "head_design": "design"}
+STUDIES = {"study_a": "a", "study_c": "c", "study_d": "d", "head_design": "design", "triplet": "triplet"}
 _DROP = {"--out", "--work", "--objects", "--seeds", "--variants", "--workers"}
 
 

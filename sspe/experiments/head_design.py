@@ -21,7 +21,8 @@ from __future__ import annotations
 from sspe.experiments import study_d
 from sspe.experiments.study_d import Option, OptionStudy
 
-__all__ = ["STUDY", "CHANGES", "OPTIONS", "HEAD_DESIGN", "run", "table"]
+__all__ = ["STUDY", "CHANGES", "OPTIONS", "HEAD_DESIGN", "run", "table", "TRIPLET_STUDY", "TRIPLET_CHANGES",
+           "TRIPLET_OPTIONS", "TRIPLET", "run_triplet"]
 
 STUDY = "head_design"
 
@@ -76,3 +77,38 @@ def run(ctx, workers: int = 1, options=None, objects=None, seeds=None) -> list[s
 def table(results, split: str = "test_lm", metric: str = "add_recall"):
     """The study's summary table (:func:`sspe.experiments.study_d.study_d_table`)."""
     return study_d.study_d_table(results, split, metric, study=HEAD_DESIGN)
+
+
+TRIPLET_STUDY = "triplet"
+
+#: change -> (description, overrides) of SSPE-ours in the triplet study. The weights are the paper's
+#: (lambda_p = 0.01, lambda_t = 0.1) unless the row changes them; the pose loss is in mm unless it
+#: says m. Every file of ``test_lm`` records how the features cluster (``feature_clustering``).
+TRIPLET_CHANGES = {
+    "default": ("the library's SSPE-ours: batch-hard mining, lambda_t = 0.1, pose loss in mm", {}),
+    "lambda_t=0": ("no triplet term (the pose loss alone shapes the pairwise features)", {"loss.lambda_t": 0.0}),
+    "mining=random": ("random positive and negative (the authors' code)", {"loss.mining": "random"}),
+    "lambda_t=1": ("lambda_t = 1 (10x), batch-hard", {"loss.lambda_t": 1.0}),
+    "lambda_t=10": ("lambda_t = 10 (100x), batch-hard", {"loss.lambda_t": 10.0}),
+    "lambda_t=10,random": ("lambda_t = 10 (100x), random mining", {"loss.lambda_t": 10.0, "loss.mining": "random"}),
+    "pose_unit=m": ("pose loss in m (the authors' unit), batch-hard", {"loss.pose_unit_mm": 1000.0}),
+    "pose_unit=m,random": ("pose loss in m and random mining (the authors' code's balance)",
+                           {"loss.pose_unit_mm": 1000.0, "loss.mining": "random"}),
+}
+
+TRIPLET_OPTIONS: dict[str, Option] = {
+    f"SSPE-ours/{change}": Option(description, overrides, variant="SSPE-ours",
+                                  baseline=None if change == "default" else "SSPE-ours/default")
+    for change, (description, overrides) in TRIPLET_CHANGES.items()
+}
+
+#: What sets the collapse of SSPE-ours' pairwise features: the weight of the triplet term against the
+#: pose loss (lambda_t, the pose loss's unit) and the mining, one change at a time.
+TRIPLET = OptionStudy(TRIPLET_STUDY, "Triplet term", TRIPLET_OPTIONS, objects_field="design_objects",
+                      seeds_field="design_seeds", what="SSPE-ours with one change of the triplet term's balance",
+                      baseline_word="default", labels=("change better", "default better"), feature_split="test_lm")
+
+
+def run_triplet(ctx, workers: int = 1, options=None, objects=None, seeds=None) -> list[str]:
+    """Run the triplet study (resumable) and return the files written."""
+    return study_d.run(ctx, workers, options, objects, seeds, study=TRIPLET)

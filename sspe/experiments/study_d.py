@@ -34,12 +34,15 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from sspe.results import Estimate, Table, load_results_dir, validate_results, write_results
 
 from sspe.experiments.common import StudyContext, result_is_valid
 from sspe.experiments.evaluation import evaluate_heads
 from sspe.experiments.runner import run_jobs
 from sspe.experiments.study_a import evaluation_payload, method_seconds
+from sspe.experiments.study_c import balanced_subsample, clustering_metrics, head_source
 
 __all__ = ["STUDY", "BASE_VARIANT", "Option", "OPTIONS", "OptionStudy", "PAPER_VS_CODE", "method_name",
            "run_object_seed", "jobs", "run", "study_d_table"]
@@ -98,6 +101,11 @@ class OptionStudy:
         name: the results folder (``<out>/<name>/<scale>``) and ``experiment.study`` of its files.
         title: for the tables. options: the rows. objects_field, seeds_field: the
             :class:`~sspe.experiments.scales.StudyScale` fields with its grid.
+        feature_split: where set, each file of this split also records, under
+            ``experiment.feature_clustering``, how the head's local features cluster by keypoint on
+            its test fields (:func:`sspe.experiments.study_c.clustering_metrics` of a balanced sample
+            of ``feature_per_keypoint`` features per keypoint from ``feature_images`` instances, as
+            Study C).
     """
 
     name: str
@@ -108,6 +116,7 @@ class OptionStudy:
     what: str = "SSPE-ours with one paper-vs-code difference changed at a time"
     baseline_word: str = "paper"
     labels: tuple = ("code better", "paper better")
+    feature_split: str | None = None
 
 
 PAPER_VS_CODE = OptionStudy(STUDY, "Study D: paper vs authors' code", OPTIONS)
@@ -152,17 +161,34 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, options: tuple, posi
         inst = data.tests[split]
         results = evaluate_heads({names[o]: heads[names[o]] for o in split_options}, data.model, inst, seed,
                                  ctx.scale.simulator, ctx.test_indices(inst), ctx.scale.eval_batch)
+        clustering = (_feature_clustering(ctx, {o: heads[names[o]] for o in split_options}, data, split, seed)
+                      if split == study.feature_split else {})
         for o in split_options:
             result = results[names[o]]
             wall = stats[o]["seconds"] + method_seconds(result)
+            extra = {"option": o, "description": table[o].description}
+            if o in clustering:
+                extra["feature_clustering"] = clustering[o]
             payload = evaluation_payload(ctx, study.name, names[o], configs[o], opts[o], data, split, seed,
-                                         {names[o]: result}, stats[o], wall,
-                                         {"option": o, "description": table[o].description})
+                                         {names[o]: result}, stats[o], wall, extra)
             path = result_path(ctx, o, obj, split, seed, study)
             path.parent.mkdir(parents=True, exist_ok=True)
             write_results(path, payload)
             written.append(str(path))
     return written
+
+
+def _feature_clustering(ctx: StudyContext, heads: dict, data, split: str, seed: int) -> dict:
+    """{option: Study C's clustering metrics (and the sample size) of the head's local features}."""
+    indices = data.tests[split].nonempty()[:ctx.scale.feature_images]
+    out = {}
+    for option, head in heads.items():
+        features, labels, _ = head_source(head, data, split, seed, ctx.scale.simulator, indices)()
+        keep = balanced_subsample(labels, ctx.scale.feature_per_keypoint, np.random.default_rng([int(seed), 7]))
+        metrics = clustering_metrics(features[keep].astype(np.float16), labels[keep], ctx.scale.knn_k)
+        out[option] = {**{k: float(v) for k, v in metrics.items()}, "k": ctx.scale.knn_k,
+                       "n_features": int(len(keep)), "images": int(len(indices))}
+    return out
 
 
 def jobs(ctx: StudyContext, options=None, objects=None, seeds=None, study: OptionStudy = PAPER_VS_CODE) -> list:

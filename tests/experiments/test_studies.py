@@ -169,6 +169,26 @@ def test_tables_and_claims_build_from_quick_results(quick):
     assert {r[0] for r in error_claims(out / "study_a").rows} >= {"pairs beat single vectors"}
 
 
+def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
+    from sspe.experiments.head_design import TRIPLET_OPTIONS
+
+    _, out, _, _ = quick
+    folder = out / "triplet" / "quick" / "holepuncher"
+    names = sorted(f"{o.replace('/', '_')}_{s}_seed0.json" for o in TRIPLET_OPTIONS for s in ("test_lm", "test_lmo"))
+    assert sorted(p.name for p in folder.glob("*.json")) == names
+    for path in folder.glob("*.json"):
+        r = load_results(path)
+        assert ("feature_clustering" in r["experiment"]) == (r["split"] == "test_lm"), path.name
+    # the default row is Study C's SSPE-ours head on the same fields: the same metrics, computed apart
+    default = load_results(folder / "SSPE-ours_default_test_lm_seed0.json")["experiment"]["feature_clustering"]
+    (c,) = [r for r in load_results_dir(out / "study_c" / "quick") if r["dataset"].endswith("-simulated")]
+    for metric in ("silhouette", "knn_purity", "cosine_separation"):
+        assert default[metric] == pytest.approx(c["payload"][metric]["SSPE-ours"], abs=1e-12), metric
+    assert default["n_features"] == c["payload"]["n_features"]["SSPE-ours"]
+    lam0 = load_results(folder / "SSPE-ours_lambda_t=0_test_lm_seed0.json")
+    assert lam0["config"]["loss"]["lambda_t"] == 0.0 and lam0["variant"] == "SSPE-ours [lambda_t=0]"
+
+
 @pytest.mark.parametrize("sub", ["", "end_to_end"])
 def test_feature_files_reproduce_the_metrics(quick, sub):
     _, out, _, _ = quick
