@@ -276,6 +276,17 @@ def curve_path(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
     return ctx.study_dir(STUDY) / obj / f"training_{variant}_seed{seed}.json"
 
 
+def _bin_means(values: np.ndarray, starts: np.ndarray) -> list:
+    """Means of ``values`` over the bins that begin at ``starts``, leaving out NaN (steps that did not
+    compute the term); None for a bin without a value."""
+    ends = np.append(starts[1:], len(values))
+    out = []
+    for a, b in zip(starts, ends):
+        v = values[a:b][~np.isnan(values[a:b])]
+        out.append(round(float(v.mean()), 6) if len(v) else None)
+    return out
+
+
 def training_curve(ctx: StudyContext, obj: str, variant: str, seed: int) -> list[str]:
     """Store a finished run's loss curves (``log.jsonl``, every term averaged over
     :data:`CURVE_EVERY` steps) as a :mod:`sspe.results` study file (``study`` =
@@ -292,7 +303,7 @@ def training_curve(ctx: StudyContext, obj: str, variant: str, seed: int) -> list
     counts = np.diff(np.append(starts, len(log["step"])))
     keys = [k for k in ("lr", "total", "seg", "vector", "pose", "triplet") if k in log]
     payload = {"every": CURVE_EVERY, "step": log["step"][starts + counts - 1].astype(int).tolist()}
-    payload |= {k: (np.add.reduceat(log[k], starts) / counts).round(6).tolist() for k in keys}
+    payload |= {k: _bin_means(log[k], starts) for k in keys}
     info = json.loads((folder / "run.json").read_text(encoding="utf-8"))
     write_results(path, {
         "schema": SCHEMA, "kind": "study", "study": "training_curve", "variant": variant, "object": obj,

@@ -101,9 +101,11 @@ def read_log(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a run's ``log.jsonl`` (one JSON record per optimiser step, :mod:`sspe.train`).
 
     Returns:
-        {key: (S,) float64 array} for every key in all records (``step``, ``lr``, the loss terms
-        ``total``, ``seg``, ``vector``, ``pose``, ``triplet`` that the variant computes, ``time_s``,
-        ``cpu_s``, ...), in step order.
+        {key: (S,) float64 array} for every numeric key of any record (``step``, ``lr``, the loss
+        terms ``total``, ``seg``, ``vector``, ``pose``, ``triplet`` that the variant computes,
+        ``time_s``, ``cpu_s``, ...), in step order; NaN at the steps whose record lacks the key (a
+        two-phase run, ``train.pose_after_steps``, logs ``pose`` and ``triplet`` only from its
+        second phase on).
 
     Raises:
         FileNotFoundError: no such file. ValueError: empty, not JSON lines, or steps not increasing.
@@ -124,8 +126,9 @@ def read_log(path: str | os.PathLike) -> dict[str, np.ndarray]:
         records.append(record)
     if not records:
         raise ValueError(f"{path}: expected at least one record, got an empty log")
-    keys = [k for k in records[0] if all(k in r for r in records)]
-    out = {k: np.array([float(r[k]) for r in records]) for k in keys}
+    keys = list(dict.fromkeys(k for r in records for k, v in r.items()
+                              if isinstance(v, (int, float)) and not isinstance(v, bool)))
+    out = {k: np.array([float(r[k]) if k in r else np.nan for r in records]) for k in keys}
     if np.any(np.diff(out["step"]) <= 0):
         raise ValueError(f"{path}: expected increasing steps, got {out['step'].astype(int).tolist()[:20]}")
     return out
@@ -139,11 +142,13 @@ def weighted_terms(log: Mapping[str, np.ndarray], loss: LossConfig) -> dict[str,
         loss: the run's loss config (its lambdas).
 
     Returns:
-        {term: (S,) weighted values} for the terms in the log whose weight is positive.
+        {term: (S,) weighted values} for the terms in the log whose weight is positive; 0 at the
+        steps where the term was not computed (NaN in :func:`read_log`: the first phase of a
+        two-phase run), which added nothing to that step's total.
     """
     if not isinstance(loss, LossConfig):
         raise ValueError(f"expected a LossConfig, got {type(loss).__name__}")
-    return {t: getattr(loss, w) * np.asarray(log[t], dtype=np.float64)
+    return {t: getattr(loss, w) * np.nan_to_num(np.asarray(log[t], dtype=np.float64), nan=0.0)
             for t, w in WEIGHTS.items() if t in log and getattr(loss, w) > 0}
 
 

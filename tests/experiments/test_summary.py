@@ -78,3 +78,15 @@ def test_error_claims(results):
     assert pairs[3].std == pytest.approx(0.0) and pairs[5] == "reproduced"  # the interval is [5, 5]
     assert rows["the triplet term helps"][5] == "no data"  # SSPE-ours' medians are infinite
     assert rows["stronger masking helps"][5] == "no data"
+
+
+def test_training_curve_bins_leave_out_the_steps_without_a_term():
+    from sspe.experiments.study_b import _bin_means
+
+    values = np.array([np.nan, np.nan, np.nan, 1.0, 3.0, 5.0, 7.0])
+    starts = np.arange(0, len(values), 3)
+    expected = []
+    for a in starts:  # plain loop
+        v = [x for x in values[a:a + 3] if x == x]
+        expected.append(round(sum(v) / len(v), 6) if v else None)
+    assert _bin_means(values, starts) == expected == [None, 3.0, 7.0]

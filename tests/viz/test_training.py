@@ -84,6 +84,20 @@ def test_weighted_terms_skip_zero_weights_and_missing_terms(tmp_path):
         T.weighted_terms(log, {"lambda_s": 1})
 
 
+def test_read_log_keeps_the_terms_of_a_two_phase_run(tmp_path):
+    # train.pose_after_steps: the pose and triplet terms are logged from step 4 on
+    recs = [{k: v for k, v in r.items() if r["step"] >= 4 or k not in ("pose", "triplet")} for r in records(6)]
+    for r in recs:
+        r["total"] = sum(getattr(LossConfig(), T.WEIGHTS[k]) * r[k] for k in T.WEIGHTS if k in r)
+    log = T.read_log(write_log(tmp_path / "log.jsonl", recs))
+    assert np.isnan(log["pose"][:3]).all() and log["pose"][3:].tolist() == [0.3] * 3
+    weighted = T.weighted_terms(log, LossConfig())
+    assert weighted["triplet"][:3].tolist() == [0.0] * 3  # nothing added to the first phase's totals
+    for s, r in enumerate(recs):  # plain loop over the records
+        assert sum(w[s] for w in weighted.values()) == pytest.approx(r["total"], rel=1e-12)
+    T.plot_loss_curves(log, LossConfig())  # draws with the gap
+
+
 def test_read_log_bad_input(tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         T.read_log(tmp_path / "missing.jsonl")
