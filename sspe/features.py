@@ -86,18 +86,37 @@ def silhouette_cosine(features, labels, chunk: int = 2048) -> float:
     return float(scores.mean())
 
 
-def cosine_separation(features, labels) -> float:
+def cosine_separation(features, labels, groups=None) -> float:
     """Within-keypoint minus between-keypoint mean cosine similarity (the collapse measure).
 
     Means over unordered pairs of distinct features: W = mean cos(f_a, f_b) over pairs with the same
     label, B = mean over pairs with different labels; returns W - B. Computed from per-label sums of
     unit vectors, ||sum_a u_a||^2 = N + 2 sum_{a<b} cos(u_a, u_b), in O(N D).
 
+    With ``groups`` (e.g. the image each feature comes from), W - B is computed within each group
+    and averaged over the groups where it is defined: the separation that the triplet term of
+    Eq. (2) asks for, whose positives and negatives come from the same image. Without, features of
+    different images are compared too (what a picture of all the features shows).
+
     Args:
         features: (N, D) non-zero features. labels: (N,) integer labels, at least two labels and a
-            label with two features.
+            label with two features (within at least one group, with ``groups``).
+        groups: optional (N,) integer group of each feature.
     """
     f, y = _check(features, labels)
+    if groups is not None:
+        g = np.asarray(groups)
+        if g.shape != y.shape or not np.issubdtype(g.dtype, np.integer):
+            raise ValueError(f"expected integer groups of shape {y.shape}, got {g.shape} {g.dtype}")
+        values = []
+        for group in np.unique(g):
+            yi = y[g == group]
+            counts = np.unique(yi, return_counts=True)[1]
+            if len(counts) >= 2 and counts.max() >= 2:
+                values.append(cosine_separation(f[g == group], yi))
+        if not values:
+            raise ValueError("expected a group with >= 2 labels and a label with >= 2 features")
+        return float(np.mean(values))
     u = _unit(f)
     labels_, inverse = np.unique(y, return_inverse=True)
     counts = np.bincount(inverse)

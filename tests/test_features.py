@@ -124,6 +124,32 @@ def test_cosine_separation_matches_a_loop_over_pairs(clustered):
     assert cosine_separation(f, y) == pytest.approx(np.mean(within) - np.mean(between), abs=1e-10)
 
 
+def test_cosine_separation_per_group_matches_a_loop_over_pairs_of_each_group(clustered):
+    f, y = clustered
+    groups = np.arange(len(f)) % 3
+    per_group = []
+    for g in range(3):  # plain loop over the pairs of each group
+        within, between = [], []
+        idx = np.flatnonzero(groups == g)
+        for i, a in enumerate(idx):
+            for b in idx[i + 1:]:
+                (within if y[a] == y[b] else between).append(1.0 - cosine_distance(f[a], f[b]))
+        per_group.append(np.mean(within) - np.mean(between))
+    assert cosine_separation(f, y, groups=groups) == pytest.approx(np.mean(per_group), abs=1e-10)
+
+
+def test_cosine_separation_per_group_sees_what_pooling_hides():
+    # each image separates its keypoints, but keypoint 0 of one image looks like keypoint 1 of the other
+    f = np.array([[1.0, 0], [1.0, 0.01], [0, 1.0], [0.01, 1.0]] * 2)
+    y = np.array([0, 0, 1, 1, 1, 1, 0, 0])
+    images = np.repeat([0, 1], 4)
+    assert cosine_separation(f, y, groups=images) > 0.9 and cosine_separation(f, y) < 0
+    with pytest.raises(ValueError, match="integer groups"):
+        cosine_separation(f, y, groups=np.zeros(3, int))
+    with pytest.raises(ValueError, match="a group with"):
+        cosine_separation(f, y, groups=np.arange(8))  # one feature per group
+
+
 def test_cosine_separation_is_zero_for_collapsed_features_and_two_for_opposite_clusters():
     y = np.array([0, 0, 0, 1, 1, 1])
     collapsed = np.ones((6, 4)) + 1e-9 * np.arange(24).reshape(6, 4)

@@ -96,7 +96,7 @@ def compare(committed: Path, rerun: Path) -> list[str]:
                 diffs.append(f"method {m}: {same} of {len(ma[m]['per_image'])} per-image records equal")
         return diffs
     diffs = []
-    for key in ("silhouette", "knn_purity", "cosine_separation"):
+    for key in ("silhouette", "knn_purity", "cosine_separation", "cosine_separation_per_image"):
         if a["payload"].get(key) != b["payload"].get(key):
             diffs.append(f"{key}: {a['payload'].get(key)} vs {b['payload'].get(key)}")
     for name in a["payload"].get("features_files", {}).values():

@@ -17,8 +17,8 @@ Output under ``<out>/study_c/<scale>/``, per seed: ``features_<object>_<variant>
 ``feature_clustering_<object>_seed<s>.json``, a :mod:`sspe.results` study file (``study`` =
 ``"feature_clustering"``, ``payload["silhouette"]`` = {variant: score}, read by
 :func:`sspe.results.claims`; also ``knn_purity``, ``cosine_separation`` (the collapse measure:
-within- minus between-keypoint mean cosine, :func:`sspe.features.cosine_separation`), ``k``, the
-feature files). The metrics are computed
+within- minus between-keypoint mean cosine, :func:`sspe.features.cosine_separation`),
+``cosine_separation_per_image`` (the same within each image, averaged), ``k``, the feature files). The metrics are computed
 on exactly the stored (float16) features, so the book reproduces them from the npz files.
 """
 
@@ -74,12 +74,17 @@ def balanced_subsample(labels: np.ndarray, per_label: int, rng: np.random.Genera
     return np.sort(np.concatenate(keep))
 
 
-def clustering_metrics(features: np.ndarray, labels: np.ndarray, k: int) -> dict:
+def clustering_metrics(features: np.ndarray, labels: np.ndarray, k: int, images: np.ndarray | None = None) -> dict:
     """``{"silhouette", "knn_purity", "cosine_separation"}`` of features grouped by label (the last is
-    the collapse measure: within- minus between-keypoint mean cosine)."""
+    the collapse measure: within- minus between-keypoint mean cosine, features of every image
+    together); with ``images`` (the image of each feature) also ``"cosine_separation_per_image"``,
+    the same within each image, averaged (what the triplet term asks for)."""
     f = np.asarray(features, dtype=np.float32)
-    return {"silhouette": silhouette_cosine(f, labels), "knn_purity": knn_purity(f, labels, k=k),
-            "cosine_separation": cosine_separation(f, labels)}
+    out = {"silhouette": silhouette_cosine(f, labels), "knn_purity": knn_purity(f, labels, k=k),
+           "cosine_separation": cosine_separation(f, labels)}
+    if images is not None:
+        out["cosine_separation_per_image"] = cosine_separation(f, labels, groups=np.asarray(images, dtype=np.int64))
+    return out
 
 
 def _save_npz(path: Path, **arrays) -> None:
@@ -140,7 +145,7 @@ def clustering_study(ctx: StudyContext, obj: str, obj_id: int, ids: np.ndarray, 
         rng = np.random.default_rng([int(seed), 7])
         keep = balanced_subsample(labels, ctx.scale.feature_per_keypoint, rng)
         f16 = features[keep].astype(np.float16)
-        metrics[variant] = clustering_metrics(f16, labels[keep], ctx.scale.knn_k)
+        metrics[variant] = clustering_metrics(f16, labels[keep], ctx.scale.knn_k, images[keep])
         used = np.unique(images)
         path = feature_path(ctx, obj, variant, seed, subdir)
         _save_npz(path, features=f16, labels=labels[keep].astype(np.int8),
@@ -154,6 +159,7 @@ def clustering_study(ctx: StudyContext, obj: str, obj_id: int, ids: np.ndarray, 
         "payload": {"silhouette": {v: m["silhouette"] for v, m in metrics.items()},
                     "knn_purity": {v: m["knn_purity"] for v, m in metrics.items()},
                     "cosine_separation": {v: m["cosine_separation"] for v, m in metrics.items()},
+                    "cosine_separation_per_image": {v: m["cosine_separation_per_image"] for v, m in metrics.items()},
                     "k": ctx.scale.knn_k,
                     "metric": "cosine", "n_features": counts, "features_files": files,
                     "source": source_label},

@@ -183,9 +183,9 @@ def _feature_clustering(ctx: StudyContext, heads: dict, data, split: str, seed: 
     indices = data.tests[split].nonempty()[:ctx.scale.feature_images]
     out = {}
     for option, head in heads.items():
-        features, labels, _ = head_source(head, data, split, seed, ctx.scale.simulator, indices)()
+        features, labels, images = head_source(head, data, split, seed, ctx.scale.simulator, indices)()
         keep = balanced_subsample(labels, ctx.scale.feature_per_keypoint, np.random.default_rng([int(seed), 7]))
-        metrics = clustering_metrics(features[keep].astype(np.float16), labels[keep], ctx.scale.knn_k)
+        metrics = clustering_metrics(features[keep].astype(np.float16), labels[keep], ctx.scale.knn_k, images[keep])
         out[option] = {**{k: float(v) for k, v in metrics.items()}, "k": ctx.scale.knn_k,
                        "n_features": int(len(keep)), "images": int(len(indices))}
     return out

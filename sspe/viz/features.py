@@ -240,20 +240,26 @@ def summary_table(studies: Mapping[str, FeatureStudy]) -> Table:
 
 def collapse_table(studies: Mapping[str, FeatureStudy]) -> Table:
     """The collapse measure per model: within- minus between-keypoint mean cosine
-    (:func:`sspe.features.cosine_separation`) as stored in the file ('–' in files written before it
-    was recorded) and recomputed from the npz features. 0 means collapsed (or no structure)."""
+    (:func:`sspe.features.cosine_separation`) over the features of all images and within each image
+    (averaged), as stored in the file ('–' in files written before it was recorded) and recomputed
+    from the npz features. 0 means collapsed (or no structure)."""
     rows = []
     for label, st in _studies(studies).items():
         for s in st.seeds:
             for v in VARIANTS:
                 f = st.features[s][v]
-                stored = st.results[s]["payload"].get("cosine_separation", {}).get(v)
-                again = cosine_separation(np.asarray(f["features"], np.float32), f["labels"].astype(np.int64))
-                rows.append([label, f"{v}, seed {s}", stored, again])
+                payload = st.results[s]["payload"]
+                feats, labels = np.asarray(f["features"], np.float32), f["labels"].astype(np.int64)
+                row = [label, f"{v}, seed {s}"]
+                for key, groups in (("cosine_separation", None),
+                                    ("cosine_separation_per_image", f["images"].astype(np.int64))):
+                    row += [payload.get(key, {}).get(v), cosine_separation(feats, labels, groups=groups)]
+                rows.append(row)
     return Table("Collapse: within- minus between-keypoint mean cosine of the features",
-                 ["features of", "model", "file", "npz"], rows,
+                 ["features of", "model", "all images: file", "npz", "per image: file", "npz"], rows,
                  ["0: the features of different keypoints are as similar as those of one keypoint "
-                  "(collapsed, or no structure by keypoint); larger is better separated."], digits=3)
+                  "(collapsed, or no structure by keypoint); larger is better separated. 'per image' "
+                  "compares features of the same image only, as the triplet term of Eq. (2) does."], digits=3)
 
 
 def sources_table(studies: Mapping[str, FeatureStudy]) -> Table:

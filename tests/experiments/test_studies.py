@@ -182,7 +182,7 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
     # the default row is Study C's SSPE-ours head on the same fields: the same metrics, computed apart
     default = load_results(folder / "SSPE-ours_default_test_lm_seed0.json")["experiment"]["feature_clustering"]
     (c,) = [r for r in load_results_dir(out / "study_c" / "quick") if r["dataset"].endswith("-simulated")]
-    for metric in ("silhouette", "knn_purity", "cosine_separation"):
+    for metric in ("silhouette", "knn_purity", "cosine_separation", "cosine_separation_per_image"):
         assert default[metric] == pytest.approx(c["payload"][metric]["SSPE-ours"], abs=1e-12), metric
     assert default["n_features"] == c["payload"]["n_features"]["SSPE-ours"]
     lam0 = load_results(folder / "SSPE-ours_lambda_t=0_test_lm_seed0.json")
@@ -201,8 +201,10 @@ def test_feature_files_reproduce_the_metrics(quick, sub):
         assert len(f["features"]) == payload["n_features"][variant] == len(f["labels"]) == len(f["images"])
         assert np.bincount(f["labels"]).tolist() == [8] * 9  # balanced: feature_per_keypoint each
         assert f["ids"].shape == (f["images"].max() + 1, 3)
-        m = clustering_metrics(f["features"], f["labels"].astype(np.int64), payload["k"])
+        m = clustering_metrics(f["features"], f["labels"].astype(np.int64), payload["k"], f["images"])
         assert m["silhouette"] == pytest.approx(payload["silhouette"][variant], abs=1e-12)
+        for key in ("cosine_separation", "cosine_separation_per_image"):
+            assert m[key] == pytest.approx(payload[key][variant], abs=1e-12), key
         assert m["knn_purity"] == pytest.approx(payload["knn_purity"][variant], abs=1e-12)
         assert (folder / name).stat().st_size < 2_000_000
 

@@ -288,12 +288,14 @@ def test_collapse_table_reads_the_file_and_recomputes_from_the_npz(studies):
 
     table = vf.collapse_table(studies)
     assert len(table.rows) == (3 + 1) * len(study_c.VARIANTS)
-    for label, model, stored, again in table.rows:
+    for label, model, stored, again, stored_img, again_img in table.rows:
         st = studies[label]
         v, seed = model.split(", seed ")
         f = st.features[int(seed)][v]
-        assert again == pytest.approx(cosine_separation(f["features"].astype(np.float64), f["labels"].astype(int)),
-                                      abs=1e-5)
+        feats, labels = f["features"].astype(np.float64), f["labels"].astype(int)
+        assert again == pytest.approx(cosine_separation(feats, labels), abs=1e-5)
+        assert again_img == pytest.approx(cosine_separation(feats, labels, groups=f["images"].astype(int)), abs=1e-5)
         assert stored == pytest.approx(again, abs=1e-6)  # the file holds what its features give
+        assert stored_img == pytest.approx(again_img, abs=1e-6)
     heads = {r[1]: r[3] for r in table.rows if r[0] == "heads"}
     assert heads["SSPE-ours, seed 0"] > heads["SSPE-r, seed 0"]  # spread 0.1 separates better than 1.0
