@@ -199,8 +199,10 @@ class LossConfig:
         lambda_p: weight of the pose loss, Eq. (6); 0 turns the pose estimator's loss off.
         lambda_t: weight of the triplet regularisation, Eq. (2); 0 in variants without it.
         margin: alpha of Eq. (2).
-        mining: ``"hardest"`` (batch-hard reading of "online", default) or ``"random"``
-            (the authors' code: one random positive and negative per anchor).
+        mining: ``"random"`` (default, the authors' code: one random positive and negative per
+            anchor) or ``"hardest"`` (batch-hard, another reading of the paper's "online"; with
+            outlier pairs it collapses the features, the triplet study of
+            :mod:`sspe.experiments.head_design`).
         vector_loss: ``"l1"`` (paper) or ``"smooth_l1"`` (the authors' and clean-pvnet's code).
         pose_points: points of Eq. (6): ``"keypoints"`` (the n 3D keypoints, paper) or ``"cube"``
             (8 unit-cube corners, the authors' code).
@@ -214,7 +216,7 @@ class LossConfig:
     lambda_p: float = 0.01
     lambda_t: float = 0.1
     margin: float = 0.1
-    mining: str = "hardest"
+    mining: str = "random"
     vector_loss: str = "l1"
     pose_points: str = "keypoints"
     pose_unit_mm: float = 1.0

@@ -327,12 +327,13 @@ def fake_outputs_and_batch(B=2, n=3, H=4, W=5):
 def test_total_loss_is_eq_7():
     outputs, batch = fake_outputs_and_batch()
     cfg = make_config("SSPE-ours", "tiny", loss={"lambda_s": 0.5, "lambda_k": 2.0})
-    total, terms = total_loss(outputs, batch, cfg.loss)
+    assert cfg.loss.mining == "random"  # the default: the authors' code's mining
+    total, terms = total_loss(outputs, batch, cfg.loss, generator=torch.Generator().manual_seed(3))
     assert set(terms) == {"seg", "vector", "pose", "triplet", "total"}
     want = (0.5 * segmentation_loss(outputs["seg"], batch["mask"])
             + 2.0 * vector_loss(outputs["vectors"], batch["vectors"], batch["mask"])
             + 0.01 * pose_loss(outputs["R"], outputs["translation"], batch["R"], batch["t"], batch["kpts_3d"])
-            + 0.1 * triplet_regularization(outputs["features"]))
+            + 0.1 * triplet_regularization(outputs["features"], 0.1, "random", torch.Generator().manual_seed(3)))
     torch.testing.assert_close(total, want)
     torch.testing.assert_close(terms["total"], want)
 

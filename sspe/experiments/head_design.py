@@ -8,7 +8,7 @@ places (inputs, translation, rotation frame, 6D rotation) and its pose loss is i
 trains, in Study A's setting, the default head of SSPE-r, SSPE-lc and SSPE-ours beside heads that undo
 one change each (and all of them: ``previous``), an option the default does not take (the pair's line
 intersection as an input), for SSPE-ours the unit of the pose loss (which sets lambda_p L_p against
-lambda_t L_t) and random triplet mining, and a narrower head (the cost of a head is mostly Phi_s on
+lambda_t L_t) and batch-hard triplet mining, and a narrower head (the cost of a head is mostly Phi_s on
 n x m inputs).
 
 Rows are ``<variant>/<change>``; each is compared with ``<variant>/default`` on the same object and
@@ -18,11 +18,14 @@ seed. Output: ``<out>/head_design/<scale>/<object>/<variant>_<change>_<split>_se
 
 from __future__ import annotations
 
+from collections import defaultdict
+
+from sspe.results import Estimate, Table
 from sspe.experiments import study_d
 from sspe.experiments.study_d import Option, OptionStudy
 
 __all__ = ["STUDY", "CHANGES", "OPTIONS", "HEAD_DESIGN", "run", "table", "TRIPLET_STUDY", "TRIPLET_CHANGES",
-           "TRIPLET_OPTIONS", "TRIPLET", "run_triplet"]
+           "TRIPLET_OPTIONS", "TRIPLET", "run_triplet", "triplet_table"]
 
 STUDY = "head_design"
 
@@ -52,7 +55,7 @@ CHANGES = {
                     {"loss.pose_unit_mm": 1000.0}, ("SSPE-ours",)),
     "pose_unit=cm": ("pose loss in cm instead of mm (lambda_p L_p 10x smaller against lambda_t L_t)",
                      {"loss.pose_unit_mm": 10.0}, ("SSPE-ours",)),
-    "triplet=random": ("triplet: random positive and negative instead of batch-hard", {"loss.mining": "random"},
+    "triplet=hardest": ("triplet: batch-hard instead of a random positive and negative", {"loss.mining": "hardest"},
                       ("SSPE-ours",)),
 }
 
@@ -85,15 +88,14 @@ TRIPLET_STUDY = "triplet"
 #: (lambda_p = 0.01, lambda_t = 0.1) unless the row changes them; the pose loss is in mm unless it
 #: says m. Every file of ``test_lm`` records how the features cluster (``feature_clustering``).
 TRIPLET_CHANGES = {
-    "default": ("the library's SSPE-ours: batch-hard mining, lambda_t = 0.1, pose loss in mm", {}),
+    "default": ("the library's SSPE-ours: random mining, lambda_t = 0.1, pose loss in mm", {}),
     "lambda_t=0": ("no triplet term (the pose loss alone shapes the pairwise features)", {"loss.lambda_t": 0.0}),
-    "mining=random": ("random positive and negative (the authors' code)", {"loss.mining": "random"}),
-    "lambda_t=1": ("lambda_t = 1 (10x), batch-hard", {"loss.lambda_t": 1.0}),
-    "lambda_t=10": ("lambda_t = 10 (100x), batch-hard", {"loss.lambda_t": 10.0}),
-    "lambda_t=10,random": ("lambda_t = 10 (100x), random mining", {"loss.lambda_t": 10.0, "loss.mining": "random"}),
-    "pose_unit=m": ("pose loss in m (the authors' unit), batch-hard", {"loss.pose_unit_mm": 1000.0}),
-    "pose_unit=m,random": ("pose loss in m and random mining (the authors' code's balance)",
-                           {"loss.pose_unit_mm": 1000.0, "loss.mining": "random"}),
+    "lambda_t=10": ("lambda_t = 10 (100x), random mining", {"loss.lambda_t": 10.0}),
+    "pose_unit=m": ("pose loss in m and random mining (the authors' code's balance)", {"loss.pose_unit_mm": 1000.0}),
+    "mining=hardest": ("batch-hard mining", {"loss.mining": "hardest"}),
+    "lambda_t=1,hardest": ("lambda_t = 1 (10x), batch-hard", {"loss.lambda_t": 1.0, "loss.mining": "hardest"}),
+    "lambda_t=10,hardest": ("lambda_t = 10 (100x), batch-hard", {"loss.lambda_t": 10.0, "loss.mining": "hardest"}),
+    "pose_unit=m,hardest": ("pose loss in m, batch-hard", {"loss.pose_unit_mm": 1000.0, "loss.mining": "hardest"}),
 }
 
 TRIPLET_OPTIONS: dict[str, Option] = {
@@ -112,3 +114,51 @@ TRIPLET = OptionStudy(TRIPLET_STUDY, "Triplet term", TRIPLET_OPTIONS, objects_fi
 def run_triplet(ctx, workers: int = 1, options=None, objects=None, seeds=None) -> list[str]:
     """Run the triplet study (resumable) and return the files written."""
     return study_d.run(ctx, workers, options, objects, seeds, study=TRIPLET)
+
+
+_TRIPLET_METRICS = {"cosine_separation": "separation, all images", "cosine_separation_per_image": "separation, per image"}
+
+
+def triplet_table(results) -> Table:
+    """The triplet study per row, mean ± sample std over seeds: ADD(-S) recall on both test splits,
+    the collapse measure of the head's ``test_lm`` features over all images and within each image
+    (:func:`sspe.features.cosine_separation`), and the final triplet term over its margin (1: at
+    the margin, the hinge of every anchor active; the value of a collapsed head).
+
+    Args:
+        results: the study's evaluation files (:func:`sspe.results.load_results_dir`).
+    """
+    cells = defaultdict(lambda: defaultdict(list))  # option -> column -> values over seeds
+    for r in results:
+        option = r.get("experiment", {}).get("option")
+        if r.get("experiment", {}).get("study") != TRIPLET_STUDY or option not in TRIPLET_OPTIONS:
+            continue
+        cells[option][r["split"]].append(r["methods"][r["variant"]]["summary"]["add_recall"])
+        clustering = r["experiment"].get("feature_clustering")
+        if clustering:
+            for key in _TRIPLET_METRICS:
+                if key in clustering:
+                    cells[option][key].append(clustering[key])
+            final = r["experiment"]["training"]["final_loss"].get("triplet")
+            if final is not None:
+                cells[option]["triplet"].append(final / r["config"]["loss"]["margin"])
+    if not cells:
+        raise ValueError("expected files of the triplet study (python -m sspe.experiments triplet)")
+
+    def est(values, digits):
+        return Estimate.of(values, digits=digits) if values else None
+
+    rows = []
+    for option in TRIPLET_OPTIONS:
+        if option in cells:
+            c = cells[option]
+            seeds = max(len(v) for v in c.values())
+            rows.append([option.partition("/")[2], TRIPLET_OPTIONS[option].description, seeds,
+                         est(c["test_lm"], 1), est(c["test_lmo"], 1),
+                         *(est(c[k], 3) for k in _TRIPLET_METRICS), est(c["triplet"], 2)])
+    return Table("SSPE-ours: the triplet term's balance and the collapse of its features",
+                 ["row", "what", "seeds", "ADD(-S) test_lm %", "ADD(-S) test_lmo %", *_TRIPLET_METRICS.values(),
+                  "final L_t / alpha"], rows,
+                 ["mean ± sample std over seeds; separation: mean cosine of two features of one keypoint minus "
+                  "that of two keypoints' features, on the test_lm fields (0: collapsed); 'per image' compares "
+                  "features of the same image only, as Eq. (2) does."])

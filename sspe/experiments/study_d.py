@@ -4,8 +4,9 @@ FACTS.md lists the differences between the paper and the authors' public code. T
 head trained on simulated correspondences exercises are options of SSPE-ours here, each changed
 alone from the paper's choices (the library's defaults):
 
-* ``mining=random``: the triplet term's positive and negative drawn at random (code) instead of
-  batch-hard mining (the common reading of the paper's "online");
+* ``mining=hardest``: batch-hard mining (another reading of the paper's "online") instead of a
+  random positive and negative per anchor (the authors' code, which the library follows since the
+  paper leaves it open and batch-hard mining collapses the features);
 * ``pose_points=cube``: the pose loss on the 8 corners of a unit cube (code) instead of the n
   keypoints (paper, Eq. 6);
 * ``schedule=code``: the committed config's schedule, 240 epochs with the rate halved every 20, i.e.
@@ -73,8 +74,8 @@ class Option:
 #: The options, the paper's choices first.
 OPTIONS: dict[str, Option] = {
     "paper": Option("the library's defaults (the paper's choices where it states them)", baseline=None),
-    "mining=random": Option("triplet: random positive and negative (code) vs batch-hard",
-                            {"loss.mining": "random"}),
+    "mining=hardest": Option("triplet: batch-hard (a reading of the paper) vs random (code, default)",
+                             {"loss.mining": "hardest"}),
     "pose_points=cube": Option("pose loss on unit-cube corners (code) vs keypoints (paper)",
                                {"loss.pose_points": "cube"}),
     "schedule=code": Option("lr x0.5 every 1/12 of the steps (code) vs /10 at 50/75/90 % (paper)",

@@ -187,6 +187,22 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
     assert default["n_features"] == c["payload"]["n_features"]["SSPE-ours"]
     lam0 = load_results(folder / "SSPE-ours_lambda_t=0_test_lm_seed0.json")
     assert lam0["config"]["loss"]["lambda_t"] == 0.0 and lam0["variant"] == "SSPE-ours [lambda_t=0]"
+    # the table recounts the files
+    from sspe.experiments.head_design import triplet_table
+
+    table = triplet_table(load_results_dir(folder.parent))
+    assert len(table.rows) == len(TRIPLET_OPTIONS)
+    row = table.row("lambda_t=0")
+    lm = load_results(folder / "SSPE-ours_lambda_t=0_test_lm_seed0.json")
+    lmo = load_results(folder / "SSPE-ours_lambda_t=0_test_lmo_seed0.json")
+    assert row["ADD(-S) test_lm %"].mean == lm["methods"]["SSPE-ours [lambda_t=0]"]["summary"]["add_recall"]
+    assert row["ADD(-S) test_lmo %"].mean == lmo["methods"]["SSPE-ours [lambda_t=0]"]["summary"]["add_recall"]
+    assert row["separation, per image"].mean == lm["experiment"]["feature_clustering"]["cosine_separation_per_image"]
+    assert row["final L_t / alpha"] is None  # no triplet term
+    final = load_results(folder / "SSPE-ours_default_test_lm_seed0.json")["experiment"]["training"]["final_loss"]
+    assert table.row("default")["final L_t / alpha"].mean == pytest.approx(final["triplet"] / 0.1)
+    with pytest.raises(ValueError, match="triplet study"):
+        triplet_table([])
 
 
 @pytest.mark.parametrize("sub", ["", "end_to_end"])
