@@ -1,12 +1,13 @@
 """Do the committed result files come from the committed code? Rerun one cell per study and compare.
 
-For each study folder under ``--results`` this picks one committed file (the first in sorted order),
-reruns its cell - the command recorded in its provenance, restricted to that file's object, seed and
+For each study folder under ``--results`` and each commit its files record, this picks one committed
+file of that commit (the first in sorted order), reruns its cell with the code checked out now - the command recorded in its provenance, restricted to that file's object, seed and
 variant (or option row), into a temporary results and cache folder, so nothing is loaded from a cache
 - and compares the new file with the committed one: every per-image record and summary of every
 method exactly (evaluation files), the clustering numbers and the stored features exactly (Study C).
-It also reports the commits and dirty flags the study's files record. Exit status 1 on any
-difference, 2 on bad input.
+It also reports the commits and dirty flags the study's files record. A study whose files come from
+several commits (cells that a later change did not touch are not rerun) is thus checked at every one
+of them against today's code. Exit status 1 on any difference, 2 on bad input.
 
     python -m sspe.experiments.check --results book/results [--studies study_a,study_c]
 
@@ -107,19 +108,27 @@ def compare(committed: Path, rerun: Path) -> list[str]:
 
 
 def check_study(results: Path, study: str, log=print) -> bool:
-    """Rerun one cell of ``study`` (a folder under ``results``) and compare; True if identical."""
+    """Rerun one cell of ``study`` (a folder under ``results``) per commit its files record and
+    compare; True if every rerun is identical."""
     files = sorted((results / study).rglob("*.json"))
     if not files:
         raise ValueError(f"no result files under {results / study}")
-    states = Counter()
+    states, commit_of = Counter(), {}
     for p in files:
         git = load_results(p)["provenance"].get("git") or {}
         states[(str(git.get("commit"))[:10], git.get("dirty"))] += 1
+        commit_of[p] = str(git.get("commit"))
     log(f"{study}: {len(files)} files; commit (dirty): " +
         ", ".join(f"{c} ({d}) x{n}" for (c, d), n in sorted(states.items())))
     if study == "study_c":
         files = [p for p in files if p.name.startswith("feature_clustering_") and p.parent.name != "end_to_end"]
-    cell = pick_cell(files)
+    candidates = [p for p in files if p.suffix == ".json" and not p.name.startswith("training_")]
+    commits = sorted({commit_of[p] for p in candidates})
+    return all([_check_cell(results, study, pick_cell([p for p in candidates if commit_of[p] == c]), log)
+                for c in commits])
+
+
+def _check_cell(results: Path, study: str, cell: Path, log) -> bool:
     payload = load_results(cell)
     with tempfile.TemporaryDirectory() as tmp:
         out, work = Path(tmp) / "results", Path(tmp) / "work"

@@ -348,6 +348,15 @@ def test_check_reproduces_a_committed_cell_and_catches_an_edited_number(quick, t
     assert check_study(copy, "study_a", log=lines.append), lines
     assert any("identical" in line for line in lines)
     assert check_study(copy, "study_c", log=lines.append), lines
+    # files of two commits: one cell of each is rerun
+    other = sorted((copy / "study_a").rglob("*.json"))[-1]
+    payload = json.loads(other.read_text())
+    payload["provenance"]["git"]["commit"] = "f" * 40
+    other.write_text(json.dumps(payload))
+    lines = []
+    assert check_study(copy, "study_a", log=lines.append), lines
+    reruns = [line for line in lines if "rerun" in line]
+    assert len(reruns) == 2 and other.name in reruns[1], lines
     # edit one per-image error of the file that is rerun: the check must fail
     target = sorted((copy / "study_a").rglob("*.json"))[0]
     payload = json.loads(target.read_text())
