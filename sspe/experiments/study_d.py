@@ -62,6 +62,8 @@ class Option:
         head_options: :class:`~sspe.experiments.head_training.HeadOptions` changes.
         variant: the variant the row trains (its method name is ``"<variant> [<row>]"``).
         baseline: the row it is compared with (same object and seed); None for a reference row.
+        labels: (option better, baseline better) for this row's effect, where the study's labels
+            do not fit it (None: the study's).
     """
 
     description: str
@@ -69,13 +71,14 @@ class Option:
     head_options: dict = field(default_factory=dict)
     variant: str = BASE_VARIANT
     baseline: str | None = "paper"
+    labels: tuple | None = None
 
 
 #: The options, the paper's choices first.
 OPTIONS: dict[str, Option] = {
     "paper": Option("the library's defaults (the paper's choices where it states them)", baseline=None),
     "mining=hardest": Option("triplet: batch-hard (a reading of the paper) vs random (code, default)",
-                             {"loss.mining": "hardest"}),
+                             {"loss.mining": "hardest"}, labels=("batch-hard better", "random (default) better")),
     "pose_points=cube": Option("pose loss on unit-cube corners (code) vs keypoints (paper)",
                                {"loss.pose_points": "cube"}),
     "schedule=code": Option("lr x0.5 every 1/12 of the steps (code) vs /10 at 50/75/90 % (paper)",
@@ -273,7 +276,8 @@ def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall",
         diffs = [per[o][s] - base[o][s] for o in per if o in base for s in per[o] if s in base[o]
                  if math.isfinite(per[o][s]) and math.isfinite(base[o][s])]
         est = Estimate.of(diffs) if diffs else None
-        rows.append([option, spec.description, *cells, est, _effect(est, metric == "add_recall", study.labels)])
+        labels = spec.labels or study.labels
+        rows.append([option, spec.description, *cells, est, _effect(est, metric == "add_recall", labels)])
     what = ("ADD(-S) 0.1d recall in %" if metric == "add_recall"
             else "median ADD(-S) error in % of the diameter (lower is better; '–': infinite)")
     notes = [f"{study.title} on simulated correspondences, split {split}: {study.what}; {what}, "

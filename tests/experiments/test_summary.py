@@ -90,3 +90,17 @@ def test_training_curve_bins_leave_out_the_steps_without_a_term():
         v = [x for x in values[a:a + 3] if x == x]
         expected.append(round(sum(v) / len(v), 6) if v else None)
     assert _bin_means(values, starts) == expected == [None, 3.0, 7.0]
+
+
+def test_option_rows_name_their_own_effect_where_the_study_labels_do_not_fit():
+    from sspe.experiments import study_d
+    from sspe.results import Estimate
+
+    row = study_d.OPTIONS["mining=hardest"]
+    assert row.labels == ("batch-hard better", "random (default) better")  # not "code better"
+    up, down, flat = Estimate.of([1.0, 1.1, 0.9]), Estimate.of([-1.0, -1.1, -0.9]), Estimate.of([-1.0, 1.0])
+    assert study_d._effect(up, True, row.labels) == "batch-hard better"
+    assert study_d._effect(down, True, row.labels) == "random (default) better"
+    assert study_d._effect(down, False, row.labels) == "batch-hard better"  # lower error is better
+    assert study_d._effect(flat, True, row.labels) == "no detectable difference"
+    assert study_d._effect(Estimate.of([1.0]), True, row.labels) == "–"
