@@ -339,10 +339,13 @@ def _setting(r: Mapping) -> tuple[str, str, str]:
 
 
 def _values(results: list[dict], part: str | None) -> dict:
-    """{setting: {(variant, method): {object: {seed: add_recall}}}} of the evaluation files."""
+    """{setting: {(variant, method): {object: {seed: add_recall}}}} of the evaluation files, but for
+    the rows of the option studies (files with ``experiment.option``: Study D, the head-design and
+    the triplet studies), which their own tables summarise and whose row names two studies may share."""
     out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
     for r in results:
-        if r["kind"] != "evaluation":
+        experiment = r.get("experiment")
+        if r["kind"] != "evaluation" or (isinstance(experiment, Mapping) and "option" in experiment):
             continue
         occ = is_occluded(r["dataset"], r["split"])
         if part is not None and occ != (part == "occluded"):

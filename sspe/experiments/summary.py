@@ -41,10 +41,11 @@ def _load(results) -> list[dict]:
 
 
 def _values(results: list[dict], part: str) -> dict:
-    """{setting: {method: {object: {seed: median error %}}}}; a method is (variant, method) -> name."""
+    """{setting: {method: {object: {seed: median error %}}}}; a method is (variant, method) -> name.
+    The option studies' rows (``experiment.option``) are left out, as by :mod:`sspe.results`."""
     out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
     for r in results:
-        if is_occluded(r["dataset"], r["split"]) != (part == "occluded"):
+        if is_occluded(r["dataset"], r["split"]) != (part == "occluded") or "option" in r.get("experiment", {}):
             continue
         setting = (r["dataset"], r["split"], preset_label(r))
         for method, m in r["methods"].items():
