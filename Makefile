@@ -11,7 +11,7 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long check-results bench
+.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long check-results bench model
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
@@ -19,6 +19,7 @@ help:
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
 	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long: one study)"
 	@echo "make check-results - rerun one committed cell of each study and compare it exactly"
+	@echo "make model  - retrain the small end-to-end model the chapters load (cpu-e2e recipe, about an hour)"
 
 $(STAMP): environment.txt pyproject.toml
 	bash scripts/setup_system.sh
@@ -58,6 +59,14 @@ results-a-long: $(STAMP) data
 # Rerun one committed cell of each study from its recorded command and compare it exactly.
 check-results: $(STAMP) data
 	$(PY) -m sspe.experiments.check --results book/results
+
+# The small end-to-end model of the chapters: SSPE-ours on holepuncher with the cpu-e2e recipe
+# (sspe.config), trained on the cpu-scale benchmark whatever SSPE_QUICK says; resumable.
+MODEL_RUN := runs/model/holepuncher
+model: $(STAMP)
+	$(MAKE) data SSPE_QUICK=0
+	$(PY) -m sspe.train --preset cpu-e2e --variant SSPE-ours --object holepuncher --data $(SYNTH)/cpu \
+		--out $(MODEL_RUN) --seed 0 --threads 2 --resume
 
 # The model benchmark read by the speed chapter (run it on a quiet machine).
 bench: $(STAMP)

@@ -55,7 +55,11 @@ Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values
     extrapolation);
   - decoded training images cached in memory (``train.cache_images``, about 1.2 GB per object at
     640 x 480), one loader worker;
-  - a learning-curve point every 500 steps on 20 ``test_lm`` images (``train.eval_every``).
+  - a learning-curve point every 500 steps on 20 ``test_lm`` images (``train.eval_every``);
+  - m = 64 direction vectors per keypoint (Study A's long subset), not the paper's 200: one
+    optimiser step of batch 8 at 64 px, width 32, 1 thread, took 231 ms without a head (PVNet),
+    259 ms with SSPE-ours' head at m = 64 and 347 ms at m = 200 (synthetic tensors, one other
+    job on the second core).
 
   Cost measured so far (a 40-step run at 1 thread, no loader worker, first epoch, while other
   jobs shared the 2 cores): 36 ms per image of training (SSPE-ours), 1.3-1.6 s per curve point;
@@ -641,7 +645,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     },
     # A candidate CPU recipe for end-to-end training, to be measured (module docstring).
     "cpu-e2e": {
-        "model": {"base_channels": 32},
+        "model": {"base_channels": 32, "m_vectors": 64},
         "train": {"input_size": (64, 64), "batch_size": 8, "epochs": 128, "max_steps": 16000, "crop": "object",
                   "lr": 1e-3, "warmup_steps": 100, "augment_after_steps": 1000, "pose_after_steps": 1500,
                   "cache_images": True, "eval_every": 500, "eval_images": 20, "eval_split": "test_lm",
