@@ -46,10 +46,20 @@ Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values
   - input: 64 x 64 object windows, ResNet-18 at width 32, batch 8, Adam 1e-3 with a 100-step
     linear warm-up (``train.warmup_steps``), then /10 at 50/75/90 %;
   - curriculum (``train.augment_after_steps``): no augmentation and no whole-image views for the
-    first 1000 steps (8k images, past the probe's break-out), then the variant's augmentation and
-    20 % whole-image views;
+    first 3000 steps (24k images, well past the probe's break-out), then the variant's
+    augmentation and 20 % whole-image views. A first run (at e58a856) started them at step 1000,
+    just after its vector loss had left the plateau (0.39 and falling in steps 901-1000): the
+    loss of the augmented batches (whole-image views included) stayed at 0.48-0.49 for the next
+    500 steps;
   - two phases (``train.pose_after_steps``, beyond the paper): the pose and triplet terms join at
-    step 1500 (12k images), once the fields have left the plateau;
+    step 4000 (32k images), once the fields have formed;
+  - the pose loss in metres (``loss.pose_unit_mm = 1000``, the unit of the authors' code). In the
+    first run, the pose loss in mm (``lambda_p L_p`` about 3-9 against 0.6 for the two PVNet
+    terms) took over the shared network the moment it joined: within 100 steps the segmentation
+    loss went from 0.09 to 0.4-0.6 and the vector loss from 0.48 to 0.7, and the pose loss rose
+    from 300 to 800 mm. Adam normalises each parameter's step, so the head's own parameters learn
+    at the same rate in either unit; the unit sets only how much the pose term pulls on the shared
+    network;
   - 16000 steps (128k images): the probe's 16 ms per image at 2 threads and 64 px suggests about
     35 minutes for the network alone, so that the pose head, data and the curve fit in 60 (an
     extrapolation);
@@ -646,8 +656,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # A candidate CPU recipe for end-to-end training, to be measured (module docstring).
     "cpu-e2e": {
         "model": {"base_channels": 32, "m_vectors": 64},
+        "loss": {"pose_unit_mm": 1000.0},
         "train": {"input_size": (64, 64), "batch_size": 8, "epochs": 128, "max_steps": 16000, "crop": "object",
-                  "lr": 1e-3, "warmup_steps": 100, "augment_after_steps": 1000, "pose_after_steps": 1500,
+                  "lr": 1e-3, "warmup_steps": 100, "augment_after_steps": 3000, "pose_after_steps": 4000,
                   "cache_images": True, "eval_every": 500, "eval_images": 20, "eval_split": "test_lm",
                   "num_workers": 1, "log_every": 20, "ckpt_every": 500},
     },
