@@ -179,7 +179,8 @@ def test_cpu_e2e_preset_is_the_candidate_recipe():
     assert tc.input_size == (64, 64) and cfg.model.base_channels == 32 and tc.crop == "object"
     assert tc.lr == 1e-3 and tc.warmup_steps > 0 and tc.augment_after_steps > 0 and tc.cache_images
     assert tc.pose_after_steps >= tc.augment_after_steps and tc.eval_every > 0 and tc.eval_split == "test_lm"
-    assert cfg.loss == C.preset("paper").loss and cfg.augment == C.preset("paper").augment  # the variant's
+    assert cfg.loss == dataclasses.replace(C.preset("paper").loss, pose_unit_mm=1000.0)  # metres, the code's
+    assert cfg.augment == C.preset("paper").augment  # the variant's
     assert "candidate" in C.__doc__.split("* ``cpu-e2e``")[1].split("* ``tiny``")[0]
 
 
