@@ -62,11 +62,16 @@ check-results: $(STAMP) data
 
 # The small end-to-end model of the chapters: SSPE-ours on holepuncher with the cpu-e2e recipe
 # (sspe.config), trained on the cpu-scale benchmark whatever SSPE_QUICK says; resumable.
+# sspe.export then writes the half-precision weights and their record (metrics, provenance, curve).
 MODEL_RUN := runs/model/holepuncher
+MODEL     := book/models/holepuncher_SSPE-ours.pt
 model: $(STAMP)
 	$(MAKE) data SSPE_QUICK=0
+	$(MAKE) data SSPE_QUICK=1
 	$(PY) -m sspe.train --preset cpu-e2e --variant SSPE-ours --object holepuncher --data $(SYNTH)/cpu \
 		--out $(MODEL_RUN) --seed 0 --threads 2 --resume
+	$(PY) -m sspe.export --checkpoint $(MODEL_RUN)/last.pt --out $(MODEL) --data $(SYNTH)/cpu \
+		--check-data $(SYNTH)/tiny
 
 # The model benchmark read by the speed chapter (run it on a quiet machine).
 bench: $(STAMP)

@@ -49,7 +49,7 @@ from sspe.data.bop import BopDataset
 from sspe.geometry import project_points
 from sspe.simulate import angular_errors_deg
 
-__all__ = ["CURVE_FILE", "CurveProbe", "append_point", "read_curve", "mask_iou"]
+__all__ = ["CURVE_FILE", "predict_samples", "CurveProbe", "append_point", "read_curve", "mask_iou"]
 
 #: The learning-curve file of a run folder.
 CURVE_FILE = "curve.jsonl"
@@ -77,6 +77,26 @@ def _median_or_inf(values: np.ndarray) -> float:
 
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
+
+
+def predict_samples(model, cfg, samples, kpts_3d: np.ndarray, device: torch.device, seed: int):
+    """:func:`sspe.evaluate.predict` on each dataset sample, with the field kept, one at a time.
+
+    The head's pixels and RANSAC's hypotheses come from generators seeded per image as in
+    ``sspe.evaluate`` (``seed * 1_000_003 + index``), so a sample gives the same prediction here, in
+    a curve point and in the chapters. ``model`` must be in eval mode.
+
+    Yields:
+        ``predict(..., oracle_mask=sample["mask"], keep_field=True)``'s dict per sample.
+    """
+    from sspe.evaluate import predict  # sspe.evaluate imports sspe.train, which imports this module
+
+    head_gen, vote_gen = torch.Generator(device=device), torch.Generator()
+    for count, s in enumerate(samples):
+        head_gen.manual_seed(seed * 1_000_003 + count)
+        vote_gen.manual_seed(seed * 1_000_003 + count)
+        yield predict(model, cfg, s["image"], s["K"], kpts_3d, device, head_gen, vote_gen, oracle_mask=s["mask"],
+                      keep_field=True)
 
 
 class CurveProbe:
@@ -117,23 +137,19 @@ class CurveProbe:
 
     def measure(self, model, cfg, device: torch.device) -> dict:
         """The curve's metrics of ``model`` (an :class:`~sspe.nn.SSPEModel`) now (module docstring)."""
-        from sspe.evaluate import ADD_THRESHOLD, predict
+        from sspe.evaluate import ADD_THRESHOLD
 
         was_training = model.training
         state = ckpt_io.rng_state()
         start = time.perf_counter()
         model.eval()
-        head_gen, vote_gen = torch.Generator(device=device), torch.Generator()
         n = len(self.kpts_3d)
         angles, angles_kp, ious, kpt_errs, kpt_errs_kp = [], [], [], [], []
         add, rot = {"voting": [], "head": []}, {"voting": [], "head": []}
         no_view = 0
         try:
-            for count, s in enumerate(self.samples):
-                head_gen.manual_seed(self.seed * 1_000_003 + count)  # as sspe.evaluate
-                vote_gen.manual_seed(self.seed * 1_000_003 + count)
-                pred = predict(model, cfg, s["image"], s["K"], self.kpts_3d, device, head_gen, vote_gen,
-                               oracle_mask=s["mask"], keep_field=True)
+            for s, pred in zip(self.samples, predict_samples(model, cfg, self.samples, self.kpts_3d, device,
+                                                             self.seed)):
                 field = pred.get("field")
                 if field is None:  # no object in the first pass: no view
                     no_view += 1

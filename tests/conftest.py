@@ -17,6 +17,9 @@ fresh copy per test. Contents (all ids are BOP ids, lengths in mm):
   keys), ``mask/`` and ``mask_visib/`` pngs from the projected convex hull of each box with painter's
   occlusion (nearer centre first), ``depth/`` uint16 pngs (depth of the visible surface's centre).
 * ``test_targets_bop19.json`` listing (scene 1, im 0, obj 1) and (scene 2, im 7, obj 5).
+
+``synth_root`` (session scope) is the tiny synthetic benchmark of ``data_scripts/make_synthetic.py``
+(``--preset tiny``), generated once per session into the session's temporary folder.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ import numpy as np
 import pytest
 import trimesh
 from PIL import Image
+
+from sspe.data.synthetic import generate
 
 TINY_W, TINY_H = 80, 60
 TINY_K = np.array([[100.0, 0.0, 40.0], [0.0, 100.0, 30.0], [0.0, 0.0, 1.0]])
@@ -160,3 +165,11 @@ def tiny_bop_root(tmp_path_factory) -> Path:
 def tiny_bop_copy(tiny_bop_root, tmp_path) -> Path:
     """A fresh, writable copy of ``tiny_bop_root`` for tests that modify the dataset."""
     return Path(shutil.copytree(tiny_bop_root, tmp_path / "tiny"))
+
+
+@pytest.fixture(scope="session")
+def synth_root(tmp_path_factory) -> Path:
+    """The tiny synthetic benchmark, generated once per session (a no-op when already complete)."""
+    root = tmp_path_factory.getbasetemp() / "synth_tiny"
+    generate(root, "tiny", seed=0, workers=1, progress=False, log=lambda *a: None)
+    return root

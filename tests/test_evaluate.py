@@ -15,18 +15,9 @@ from sspe import evaluate as E
 from sspe import metrics, train
 from sspe.data.bop import BopDataset
 from sspe.data.linemod import DIAMETERS_PVNET_CM
-from sspe.data.synthetic import generate
 from sspe.results import load_results, validate_results
 
 OBJECT, OBJ_ID, SPLIT = "holepuncher", 12, "test_lmo"
-
-
-@pytest.fixture(scope="session")
-def synth_root(tmp_path_factory) -> Path:
-    """The tiny synthetic benchmark, generated once per session (a no-op when already complete)."""
-    root = tmp_path_factory.getbasetemp() / "synth_tiny"
-    generate(root, "tiny", seed=0, workers=1, progress=False, log=lambda *a: None)
-    return root
 
 
 def _train(root, out, variant="SSPE-ours"):

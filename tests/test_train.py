@@ -19,17 +19,8 @@ from sspe import train
 from sspe.config import make_config
 from sspe.data.bop import BopDataset
 from sspe.nn import build_model
-from sspe.data.synthetic import generate
 
 OBJECT = "holepuncher"
-
-
-@pytest.fixture(scope="session")
-def synth_root(tmp_path_factory) -> Path:
-    """The tiny synthetic benchmark, generated once per session (a no-op when already complete)."""
-    root = tmp_path_factory.getbasetemp() / "synth_tiny"
-    generate(root, "tiny", seed=0, workers=1, progress=False, log=lambda *a: None)
-    return root
 
 
 def _args(root, out, *extra):

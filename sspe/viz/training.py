@@ -8,7 +8,9 @@ and Adam at 1e-3 divided by 10 after 50, 75 and 90 % of the data. This module dr
   ``log.jsonl``, raw and weighted by the lambdas of Eq. (7);
 * :func:`lr_curve`, :func:`plot_lr_schedule`: the step-based schedule of :func:`sspe.train.lr_factor`;
 * :func:`preset_table`, :func:`documented_cost`: the presets of :mod:`sspe.config` side by side;
-* :data:`TEACHING_STEPS`, :func:`teaching_run`: the length of the book's live training run.
+* :data:`TEACHING_STEPS`, :func:`teaching_run`: the length of the book's live training run;
+* :data:`CURVE_PANELS`, :func:`plot_learning_curve`: a run's learning curve (``curve.jsonl``,
+  :mod:`sspe.learning_curve`) against training time, with the targets drawn.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from sspe.train import TERMS, lr_factor
 
 __all__ = [
     "TEACHING_STEPS", "TeachingRun", "teaching_run", "CODE_EPOCHS", "read_log", "WEIGHTS", "weighted_terms",
-    "plot_loss_curves", "lr_curve", "plot_lr_schedule", "PRESET_FIELDS", "preset_table", "documented_cost",
+    "plot_loss_curves", "CURVE_PANELS", "plot_learning_curve", "lr_curve", "plot_lr_schedule", "PRESET_FIELDS", "preset_table", "documented_cost",
 ]
 
 #: Optimiser steps of the book's live run of ``python -m sspe.train`` per preset: None runs the whole
@@ -204,6 +206,65 @@ def plot_loss_curves(log: Mapping[str, np.ndarray], loss: LossConfig, resumed_at
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, frameon=False)
     ax_raw.set_ylabel("loss")
+    fig.tight_layout()
+    return fig
+
+
+# --------------------------------------------------------------------------- the learning curve
+
+#: The panels of :func:`plot_learning_curve`: (title, [(key of a curve point, label)], y label, log scale).
+CURVE_PANELS = (
+    ("vector field", [("angle_deg", "median angle on the true mask")], "degrees", True),
+    ("mask", [("mask_iou", "IoU with the true mask")], "IoU", False),
+    ("keypoints", [("kpt_err_px", "voted keypoint error (median)")], "view pixels", True),
+    ("pose", [("add_recall", "RANSAC voting + PnP"), ("head_add_recall", "pose head")], "ADD(-S) recall (%)", False),
+)
+
+
+def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] | None = None,
+                        x: str = "minutes", pose_after: int | None = None) -> Figure:
+    """A run's learning curve: the four panels of :data:`CURVE_PANELS` against training time.
+
+    Args:
+        points: the records of :func:`sspe.learning_curve.read_curve` (step order).
+        targets: optional key -> value drawn as a dotted line in its panel (e.g. ``{"angle_deg": 10}``).
+        x: ``"minutes"`` (training wall-clock, evaluation excluded), ``"images"`` or ``"step"``.
+        pose_after: optional step at which the pose terms joined (a dashed line).
+
+    Returns:
+        A Figure with one Axes per panel. A missing value (``None``: an infinite median) is a gap.
+    """
+    if not points or any("step" not in p for p in points):
+        raise ValueError("expected learning-curve points with a 'step' (sspe.learning_curve.read_curve)")
+    axis = {"minutes": lambda p: p["train_wall_s"] / 60.0, "images": lambda p: p["images"], "step": lambda p: p["step"]}
+    if x not in axis:
+        raise ValueError(f"expected x in {sorted(axis)}, got {x!r}")
+    xs = np.array([axis[x](p) for p in points], dtype=np.float64)
+    fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(13, 3.4))
+    for ax, (title, series, ylabel, log_scale) in zip(axes, CURVE_PANELS):
+        for key, label in series:
+            if not any(key in p for p in points):
+                continue
+            ys = np.array([np.nan if p.get(key) is None else p[key] for p in points], dtype=np.float64)
+            ax.plot(xs, ys, marker="o", ms=3, label=label)
+            if targets and key in targets:
+                ax.axhline(targets[key], color="0.3", ls=":", lw=1.2)
+                ax.annotate(f"target {targets[key]:g}", (0, targets[key]), xycoords=("axes fraction", "data"),
+                            xytext=(3, 3), textcoords="offset points", fontsize=9, color="0.3")
+        if pose_after is not None and x == "step":
+            ax.axvline(pose_after, color="0.5", ls="--", lw=1)
+        elif pose_after is not None:
+            at = [xv for xv, p in zip(xs, points) if p["step"] >= pose_after]
+            if at:
+                ax.axvline(at[0], color="0.5", ls="--", lw=1)
+        if log_scale:
+            ax.set_yscale("log")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel({"minutes": "training minutes", "images": "training images", "step": "optimiser step"}[x])
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        if len(series) > 1:
+            ax.legend(fontsize=9)
     fig.tight_layout()
     return fig
 

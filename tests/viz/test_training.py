@@ -128,6 +128,29 @@ def test_plot_loss_curves(tmp_path):
         T.plot_loss_curves({"step": np.arange(3)}, LossConfig())
 
 
+def test_plot_learning_curve_draws_each_series_with_gaps_and_targets():
+    points = [{"step": s, "images": 8 * s, "train_wall_s": 30.0 * s, "angle_deg": a, "mask_iou": 0.1 * s,
+               "kpt_err_px": None if s == 0 else 10.0 / s, "add_recall": 5.0 * s}
+              for s, a in enumerate((90.0, 40.0, 12.0))]
+    points[2]["head_add_recall"] = 7.0  # the head's recall only where it was measured
+    fig = T.plot_learning_curve(points, targets={"angle_deg": 10.0}, pose_after=1)
+    assert len(fig.axes) == len(T.CURVE_PANELS)
+    angle, iou, kpt, pose = fig.axes
+    x, y = angle.lines[0].get_data()
+    assert np.allclose(x, [0.0, 0.5, 1.0]) and np.allclose(y, [90, 40, 12])  # minutes
+    assert angle.get_yscale() == "log" and iou.get_yscale() == "linear"
+    assert any(np.allclose(line.get_ydata(), 10.0) for line in angle.lines[1:])  # the target
+    assert np.isnan(kpt.lines[0].get_ydata()[0])  # None: a gap
+    assert [line.get_label() for line in pose.lines if not line.get_label().startswith("_")] == [
+        "RANSAC voting + PnP", "pose head"]
+    assert np.allclose(T.plot_learning_curve(points, x="images").axes[0].lines[0].get_xdata(), [0, 8, 16])
+    with pytest.raises(ValueError, match="x in"):
+        T.plot_learning_curve(points, x="epochs")
+    with pytest.raises(ValueError, match="'step'"):
+        T.plot_learning_curve([{"angle_deg": 1.0}])
+    plt.close("all")
+
+
 # --------------------------------------------------------------------------- schedule
 
 

@@ -1,0 +1,225 @@
+"""The small trained model that the book ships: ``python -m sspe.export``.
+
+Not a section of the paper: it turns a finished training run (``python -m sspe.train``, e.g. the
+``cpu-e2e`` recipe of ``make model``) into a file that the chapters load, and measures it.
+
+    python -m sspe.export --checkpoint runs/model/holepuncher/last.pt \\
+        --out book/models/holepuncher_SSPE-ours.pt --data data/synth/cpu --check-data data/synth/tiny
+
+* The model file is a training checkpoint (:mod:`sspe.checkpoint`) reduced to what a prediction
+  needs: the config, the object, its keypoints and the weights, the floating-point ones in half
+  precision (:func:`shipped_checkpoint`); no optimiser, scheduler or random states. It loads with
+  ``torch.load(..., weights_only=True)`` through :func:`sspe.checkpoint.load_checkpoint`, and
+  :func:`sspe.evaluate.load_model` turns it into a float32 network like any checkpoint. A file
+  over ``--max-mb`` (10 MB) is refused.
+* The record beside it (``OUT`` with ``.json``) holds the file's sha256 and size, the training
+  run's ``run.json`` (its command, commit and times) and learning curve (``curve.jsonl``, float32
+  weights), the export's provenance, and the metrics of the *shipped* weights
+  (:class:`sspe.learning_curve.CurveProbe`: median vector angle on the true mask, mask IoU, voted
+  keypoint error, RANSAC voting + PnP and pose-head ADD(-S) recall, through the full test
+  pipeline): on the curve's own images of ``--data`` (so the curve's last point and the shipped
+  weights are measured on the same images, with the same seeds) and on every instance of the
+  object in ``test_lm`` and ``test_lmo`` of ``--check-data``, the tiny benchmark that the tests
+  and the QUICK build have, where the test of the model (``tests/book/test_model.py``) measures
+  the file again and compares.
+
+Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from sspe import cli
+from sspe.checkpoint import FORMAT, load_checkpoint, save_checkpoint
+from sspe.learning_curve import CURVE_FILE, CurveProbe, read_curve
+from sspe.provenance import atomic_write_json, provenance, read_json
+
+__all__ = ["MAX_MB", "SHIPPED_KEYS", "shipped_checkpoint", "measure", "record_path", "read_record", "load_shipped",
+           "export", "main"]
+
+#: Largest model file, MB (10^6 bytes), that the repository ships.
+MAX_MB = 10.0
+#: The checkpoint keys a shipped model keeps (the rest are training state).
+SHIPPED_KEYS = ("format", "step", "total_steps", "finished", "variant", "object", "obj_id", "n_keypoints",
+                "kpts_3d", "model_sha256", "config", "model")
+#: The splits of ``--check-data`` that the record measures (every instance of the object).
+CHECK_SPLITS = ("test_lm", "test_lmo")
+
+
+def shipped_checkpoint(ckpt: dict, dtype: torch.dtype = torch.float16) -> dict:
+    """``ckpt`` reduced to :data:`SHIPPED_KEYS`, floating-point weights cast to ``dtype``.
+
+    Integer buffers (BatchNorm's ``num_batches_tracked``) keep their type.
+
+    Raises:
+        ValueError: ``ckpt`` is not a training checkpoint, or ``dtype`` is not floating point.
+    """
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT or "model" not in ckpt:
+        raise ValueError(f"expected a training checkpoint (format {FORMAT!r}), got "
+                         f"{ckpt.get('format') if isinstance(ckpt, dict) else type(ckpt).__name__!r}")
+    if not dtype.is_floating_point:
+        raise ValueError(f"expected a floating-point dtype, got {dtype}")
+    out = {k: ckpt[k] for k in SHIPPED_KEYS if k in ckpt}
+    out["model"] = {k: v.to(dtype) if v.is_floating_point() else v for k, v in ckpt["model"].items()}
+    out["shipped"] = {"dtype": str(dtype).removeprefix("torch."), "from_step": int(ckpt["step"])}
+    return out
+
+
+def measure(model_file: str | Path, root: str | Path, split: str, n_images: int | None = None,
+            seed: int | None = None) -> dict:
+    """The learning-curve metrics (:meth:`CurveProbe.measure`) of a model file on a split, on CPU.
+
+    Args:
+        model_file: a checkpoint or a shipped model.
+        root: BOP dataset root holding the model's object.
+        split: e.g. ``"test_lm"``.
+        n_images: evenly spaced instances (default every instance).
+        seed: of the per-image generators (default the model's ``train.seed``).
+    """
+    from sspe.evaluate import load_model  # sspe.evaluate imports sspe.train, which imports learning_curve
+
+    device = torch.device("cpu")
+    model, cfg, ckpt = load_model(model_file, device)
+    from sspe.data.bop import BopDataset
+
+    count = len(BopDataset(root, split, obj_id=int(ckpt["obj_id"])))
+    probe = CurveProbe(root, split, int(ckpt["obj_id"]), ckpt["kpts_3d"].double().numpy(),
+                       n_images=count if n_images is None else int(n_images),
+                       seed=cfg.train.seed if seed is None else int(seed))
+    point = probe.measure(model, cfg, device)
+    point["instances"] = probe.ids
+    return point
+
+
+def record_path(model_file: str | Path) -> Path:
+    """The record of a model file: the same path with ``.json``."""
+    return Path(model_file).with_suffix(".json")
+
+
+def read_record(model_file: str | Path) -> dict:
+    """The record of a shipped model file, checked against the file (its sha256 and size).
+
+    Raises:
+        FileNotFoundError: the model file or its record is missing (``make model`` writes both).
+        ValueError: the record is not a shipped-model record, or the file is not the one it describes.
+    """
+    model_file = Path(model_file)
+    if not model_file.is_file():
+        raise FileNotFoundError(f"model file {model_file} does not exist (`make model` trains and writes it)")
+    record = read_json(record_path(model_file), f"{record_path(model_file)} does not exist (written by sspe.export)")
+    if not isinstance(record, dict) or record.get("kind") != "shipped-model":
+        raise ValueError(f"{record_path(model_file)}: not a shipped-model record (kind 'shipped-model')")
+    if record.get("size_bytes") != model_file.stat().st_size or record.get("sha256") != _sha256(model_file):
+        raise ValueError(f"{model_file} is not the file its record describes (size or sha256 differ): "
+                         "export it again with `make model`")
+    return record
+
+
+def load_shipped(model_file: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, object, dict, dict]:
+    """A shipped model in eval mode (float32) with its config, checkpoint dict and checked record."""
+    from sspe.evaluate import load_model
+
+    record = read_record(model_file)
+    model, cfg, ckpt = load_model(model_file, torch.device(device))
+    return model, cfg, ckpt, record
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data: str | Path,
+           max_mb: float = MAX_MB, allow_unfinished: bool = False, command: list[str] | None = None) -> dict:
+    """Write the shipped model ``out`` and its record (module docstring); returns the record.
+
+    Raises:
+        ValueError: the run is unfinished (unless ``allow_unfinished``), has no learning curve, or
+            the file would exceed ``max_mb``.
+        FileNotFoundError: a missing checkpoint, run folder file or dataset.
+    """
+    start = time.time()
+    checkpoint, out = Path(checkpoint), Path(out)
+    if out.suffix != ".pt":
+        raise ValueError(f"expected --out a .pt file, got {out}")
+    if not max_mb > 0:
+        raise ValueError(f"expected --max-mb > 0, got {max_mb}")
+    ckpt = load_checkpoint(checkpoint)
+    if not ckpt.get("finished") and not allow_unfinished:
+        raise ValueError(f"{checkpoint}: the run has not finished (step {ckpt['step']} of "
+                         f"{ckpt.get('total_steps')}); resume it, or pass --allow-unfinished")
+    run_dir = checkpoint.parent
+    run_info = read_json(run_dir / "run.json", f"{run_dir / 'run.json'} does not exist (written by sspe.train)")
+    curve = read_curve(run_dir / CURVE_FILE)
+    curve_info = run_info.get("curve")
+    if not curve or not isinstance(curve_info, dict):
+        raise ValueError(f"{run_dir}: the run has no learning curve (train.eval_every = 0)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, shipped_checkpoint(ckpt))
+    size = out.stat().st_size
+    if size > max_mb * 1e6:
+        out.unlink()
+        raise ValueError(f"{out}: {size / 1e6:.2f} MB is over --max-mb {max_mb:g}; train a smaller model")
+    metrics = {
+        "curve_images": {"data": str(data),
+                         **measure(out, data, curve_info["split"], len(curve_info["instances"]),
+                                   seed=int(ckpt["config"]["train"]["seed"]))},
+    }
+    for split in CHECK_SPLITS:
+        metrics[f"check_{split}"] = {"data": str(check_data), **measure(out, check_data, split)}
+    record = {
+        "kind": "shipped-model", "model_file": out.name, "sha256": _sha256(out), "size_bytes": size,
+        "dtype": "float16", "variant": ckpt["variant"], "object": ckpt["object"], "obj_id": int(ckpt["obj_id"]),
+        "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
+        "training": run_info, "curve": curve, "metrics": metrics,
+        "provenance": {**provenance(command), "wall_time_s": round(time.time() - start, 3)},
+    }
+    atomic_write_json(record_path(out), record)
+    return record
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sspe.export", description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", required=True, help="the run's last.pt (its folder holds run.json, curve.jsonl)")
+    p.add_argument("--out", required=True, help="model file to write (.pt); its record goes beside it (.json)")
+    p.add_argument("--data", required=True, help="the benchmark the run was trained on (its curve's images)")
+    p.add_argument("--check-data", required=True, help="the tiny benchmark the tests measure the file on again")
+    p.add_argument("--max-mb", type=float, default=MAX_MB, help=f"refuse a larger file (default {MAX_MB:g})")
+    p.add_argument("--allow-unfinished", action="store_true", help="export a run that has not finished")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    return cli.run("sspe.export", _main, args, argv)
+
+
+def _main(args, argv: list[str]) -> int:
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"expected --threads a positive number, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    record = export(args.checkpoint, args.out, args.data, args.check_data, args.max_mb, args.allow_unfinished,
+                    ["python", "-m", "sspe.export", *argv])
+    m = record["metrics"]["curve_images"]
+    print(json.dumps({"model": args.out, "size_mb": round(record["size_bytes"] / 1e6, 2),
+                      "angle_deg": m["angle_deg"], "mask_iou": round(m["mask_iou"], 3),
+                      "add_recall": m.get("add_recall"), "head_add_recall": m.get("head_add_recall")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""Tests of sspe.export: the shipped model file (half precision, weights only), its record, bad input."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from sspe import checkpoint as ckpt_io
+from sspe import export, train
+from sspe.evaluate import load_model
+
+OBJECT = "holepuncher"
+
+
+@pytest.fixture(scope="module")
+def run(synth_root, tmp_path_factory):
+    """A finished tiny run with a learning curve (2 points on 2 test_lm images)."""
+    out = tmp_path_factory.mktemp("export") / "run"
+    argv = ["--preset", "tiny", "--variant", "SSPE-ours", "--object", OBJECT, "--data", str(synth_root),
+            "--out", str(out), "--threads", "1", "--set", "train.eval_every=4", "--set", "train.eval_images=2",
+            "--set", 'train.eval_split="test_lm"']
+    assert train.main(argv) == 0
+    return out
+
+
+def test_shipped_checkpoint_keeps_the_weights_in_half_precision(run):
+    ckpt = ckpt_io.load_checkpoint(run / "last.pt")
+    shipped = export.shipped_checkpoint(ckpt)
+    assert set(shipped) == set(export.SHIPPED_KEYS) | {"shipped"}
+    assert "optimizer" not in shipped and "rng" not in shipped
+    assert shipped["shipped"] == {"dtype": "float16", "from_step": ckpt["step"]}
+    for key, value in ckpt["model"].items():
+        got = shipped["model"][key]
+        if value.is_floating_point():
+            assert got.dtype == torch.float16 and torch.equal(got, value.half()), key
+        else:  # BatchNorm's num_batches_tracked
+            assert got.dtype == value.dtype and torch.equal(got, value), key
+    with pytest.raises(ValueError, match="floating-point dtype"):
+        export.shipped_checkpoint(ckpt, torch.int8)
+    with pytest.raises(ValueError, match="training checkpoint"):
+        export.shipped_checkpoint({"format": "other"})
+
+
+def test_export_writes_a_weights_only_file_and_its_record(run, synth_root, tmp_path):
+    out = tmp_path / "models" / "m.pt"
+    proc = subprocess.run([sys.executable, "-m", "sspe.export", "--checkpoint", str(run / "last.pt"), "--out", str(out),
+                           "--data", str(synth_root), "--check-data", str(synth_root), "--threads", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    loaded = torch.load(out, weights_only=True)  # no code runs on loading
+    assert loaded["format"] == ckpt_io.FORMAT and loaded["shipped"]["dtype"] == "float16"
+    record = json.loads(export.record_path(out).read_text())
+    assert record["size_bytes"] == out.stat().st_size and record["sha256"] == export._sha256(out)
+    assert record["training"]["provenance"]["command"].startswith("python -m sspe.train")
+    assert record["provenance"]["command"].startswith("python -m sspe.export")
+    assert [p["step"] for p in record["curve"]] == [0, 4]
+    curve_images = record["metrics"]["curve_images"]
+    assert curve_images["instances"] == record["training"]["curve"]["instances"]  # the curve's own images
+    # the shipped weights measured again give the recorded numbers (up to the summation order of
+    # another thread count: the export ran at 1 thread)
+    again = export.measure(out, synth_root, "test_lm", len(curve_images["instances"]), seed=0)
+    for key in ("angle_deg", "mask_iou", "kpt_err_px", "add_recall", "head_add_recall"):
+        assert again[key] == pytest.approx(curve_images[key], rel=1e-5), key
+    for split in export.CHECK_SPLITS:
+        assert record["metrics"][f"check_{split}"]["split"] == split
+    # the float32 network of the half-precision weights is the original's to half precision
+    model, _, _ = load_model(out, torch.device("cpu"))
+    original = ckpt_io.load_checkpoint(run / "last.pt")["model"]
+    for key, value in model.state_dict().items():
+        if value.is_floating_point():
+            assert value.dtype == torch.float32
+            assert torch.allclose(value, original[key], rtol=1e-3, atol=1e-4), key
+
+
+def test_export_refuses_bad_runs(run, synth_root, tmp_path):
+    args = dict(data=synth_root, check_data=synth_root)
+    with pytest.raises(ValueError, match="over --max-mb"):
+        export.export(run / "last.pt", tmp_path / "big.pt", max_mb=0.01, **args)
+    assert not (tmp_path / "big.pt").exists()
+    with pytest.raises(ValueError, match="a .pt file"):
+        export.export(run / "last.pt", tmp_path / "m.onnx", **args)
+    unfinished = tmp_path / "unfinished"
+    unfinished.mkdir()
+    ckpt = ckpt_io.load_checkpoint(run / "last.pt")
+    ckpt_io.save_checkpoint(unfinished / "last.pt", {**ckpt, "finished": False})
+    with pytest.raises(ValueError, match="has not finished"):
+        export.export(unfinished / "last.pt", tmp_path / "u.pt", **args)
+    with pytest.raises(FileNotFoundError, match="run.json"):  # allowed, but the run folder is incomplete
+        export.export(unfinished / "last.pt", tmp_path / "u.pt", allow_unfinished=True, **args)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        export.export(tmp_path / "absent.pt", tmp_path / "x.pt", **args)
+
+
+def test_bad_arguments_are_one_line_exit_2(run, synth_root, tmp_path, capsys):
+    code = export.main(["--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "m.pt"), "--data",
+                        str(synth_root), "--check-data", str(synth_root), "--threads", "0"])
+    assert code == 2 and "--threads" in capsys.readouterr().err
+
+
+def test_read_record_checks_the_file_against_its_record(run, synth_root, tmp_path):
+    out = tmp_path / "m.pt"
+    export.export(run / "last.pt", out, synth_root, synth_root)
+    model, cfg, ckpt, record = export.load_shipped(out)
+    assert not model.training and cfg.variant == "SSPE-ours" == record["variant"] and ckpt["object"] == OBJECT
+    other = tmp_path / "other.pt"
+    shipped = torch.load(out, weights_only=True)
+    shipped["step"] += 1
+    torch.save(shipped, other)
+    export.record_path(other).write_text(export.record_path(out).read_text())
+    with pytest.raises(ValueError, match="not the file its record describes"):
+        export.read_record(other)
+    export.record_path(other).write_text(json.dumps({"kind": "study"}))
+    with pytest.raises(ValueError, match="not a shipped-model record"):
+        export.read_record(other)
+    with pytest.raises(FileNotFoundError, match="make model"):
+        export.read_record(tmp_path / "absent.pt")
