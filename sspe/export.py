@@ -17,11 +17,12 @@ Not a section of the paper: it turns a finished training run (``python -m sspe.t
   weights), the export's provenance, and the metrics of the *shipped* weights
   (:class:`sspe.learning_curve.CurveProbe`: median vector angle on the true mask, mask IoU, voted
   keypoint error, RANSAC voting + PnP and pose-head ADD(-S) recall, through the full test
-  pipeline): on the curve's own images of ``--data`` (so the curve's last point and the shipped
-  weights are measured on the same images, with the same seeds) and on every instance of the
-  object in ``test_lm`` and ``test_lmo`` of ``--check-data``, the tiny benchmark that the tests
-  and the QUICK build have, where the test of the model (``tests/book/test_model.py``) measures
-  the file again and compares.
+  pipeline): on the curve's own images of ``--data`` (``curve_images``: the curve's last point and
+  the shipped weights measured on the same images, with the same seeds), on every instance of the
+  object in ``test_lm`` and ``test_lmo`` of ``--data`` (``all_test_lm``, ``all_test_lmo``) and of
+  ``--check-data`` (``check_test_lm``, ``check_test_lmo``), the tiny benchmark that the tests and
+  the QUICK build have, where the test of the model (``tests/book/test_model.py``) measures the
+  file again and compares.
 
 Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`).
 """
@@ -177,6 +178,7 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
                                    seed=int(ckpt["config"]["train"]["seed"]))},
     }
     for split in CHECK_SPLITS:
+        metrics[f"all_{split}"] = {"data": str(data), **measure(out, data, split)}
         metrics[f"check_{split}"] = {"data": str(check_data), **measure(out, check_data, split)}
     record = {
         "kind": "shipped-model", "model_file": out.name, "sha256": _sha256(out), "size_bytes": size,

@@ -64,7 +64,8 @@ def test_export_writes_a_weights_only_file_and_its_record(run, synth_root, tmp_p
     for key in ("angle_deg", "mask_iou", "kpt_err_px", "add_recall", "head_add_recall"):
         assert again[key] == pytest.approx(curve_images[key], rel=1e-5), key
     for split in export.CHECK_SPLITS:
-        assert record["metrics"][f"check_{split}"]["split"] == split
+        for prefix in ("all", "check"):
+            assert record["metrics"][f"{prefix}_{split}"]["split"] == split
     # the float32 network of the half-precision weights is the original's to half precision
     model, _, _ = load_model(out, torch.device("cpu"))
     original = ckpt_io.load_checkpoint(run / "last.pt")["model"]
