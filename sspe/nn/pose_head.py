@@ -40,7 +40,10 @@ Translation (``translation``), t in mm:
   in normalised coordinates and a log-depth about ``depth_ref_mm``.
 * ``"direct"``: t = z_ref p, as SSPE regresses t itself.
 
-The exponents are clamped to [-10, 10] so that exp cannot overflow. At initialisation every head
+The exponents are clamped to [-10, 10] so that exp cannot overflow, with the gradient passed
+through the clamp (:func:`clamp_through`): a plain clamp has no gradient outside its range, so a
+head whose exponent was once pushed below -10 would predict z = e^-10 k / s (about 0) for ever. (An
+end-to-end run did that: ``sspe.config``'s ``cpu-e2e``.) At initialisation every head
 predicts the identity (relative) rotation and (p_0, p_1, p_2) ~ 0.
 
 The head works alone (the experiments train heads on simulated vector fields): :meth:`PoseHead.forward`
@@ -59,7 +62,7 @@ from sspe.nn.sampling import gather_direction_vectors, sample_pixels
 
 __all__ = ["PoseHead", "mlp", "INPUT_NORMS", "TRANSLATIONS", "ROTATIONS", "ROTATION_FRAMES",
            "normalise_inputs", "pair_intersections", "rotation_6d_to_matrix", "ray_rotation",
-           "estimate_size_prior"]
+           "clamp_through", "estimate_size_prior"]
 
 INPUT_NORMS = ("centroid", "none")
 TRANSLATIONS = ("size", "centre_logdepth", "direct")
@@ -145,6 +148,28 @@ def ray_rotation(t: torch.Tensor) -> torch.Tensor:
                       torch.stack([-rx, -ry, zero], -1)], dim=-2)  # [v]_x for v = (-r_y, r_x, 0)
     eye = torch.eye(3, dtype=t.dtype, device=t.device).expand_as(vx)
     return eye + vx + vx @ vx / (1 + rz).clamp_min(1e-6)[:, None, None]
+
+
+def clamp_through(x: torch.Tensor, limit: float) -> torch.Tensor:
+    """``x`` clamped to [-limit, limit] in the forward pass, with the identity as its gradient.
+
+    ``x.clamp`` has gradient 0 where it clamps, so an output once pushed past the limit can never
+    come back; here the gradient reaches ``x`` everywhere (a straight-through clamp), so the
+    optimiser can move it back. The values are exactly ``x.clamp(-limit, limit)``.
+    """
+    if not limit > 0:
+        raise ValueError(f"expected limit > 0, got {limit!r}")
+    return _ClampThrough.apply(x, float(limit))
+
+
+class _ClampThrough(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, limit: float) -> torch.Tensor:
+        return x.clamp(-limit, limit)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return grad, None
 
 
 class PoseHead(nn.Module):
@@ -282,10 +307,10 @@ class PoseHead(nn.Module):
             return self.depth_ref_mm * p  # t = z_ref p
         if self.translation == "size":
             ab = c + s[:, None] * p[:, :2]  # (a, b) = c + s (p_0, p_1)
-            z = self.size_prior_mm.to(p.dtype) / s[:, None] * torch.exp(p[:, 2:3].clamp(-10.0, 10.0))  # z = k/s e^p2
+            z = self.size_prior_mm.to(p.dtype) / s[:, None] * torch.exp(clamp_through(p[:, 2:3], 10.0))  # z = k/s e^p2
         else:
             ab = p[:, :2]
-            z = self.depth_ref_mm * torch.exp(p[:, 2:3].clamp(-10.0, 10.0))  # z = z_ref e^p2
+            z = self.depth_ref_mm * torch.exp(clamp_through(p[:, 2:3], 10.0))  # z = z_ref e^p2
         return torch.cat([ab * z, z], dim=1)  # t = z [a, b, 1]
 
     def forward_dense(

@@ -183,7 +183,7 @@ import numpy as np  # noqa: E402
 
 from sspe.config import make_config  # noqa: E402
 from sspe.geometry import rotation_matrix_to_quaternion  # noqa: E402
-from sspe.nn.pose_head import (estimate_size_prior, normalise_inputs, pair_intersections,  # noqa: E402
+from sspe.nn.pose_head import (clamp_through, estimate_size_prior, normalise_inputs, pair_intersections,  # noqa: E402
                                ray_rotation, rotation_6d_to_matrix)
 
 
@@ -369,3 +369,30 @@ def test_new_options_reject_bad_values():
                        ("model.size_prior_mm", -1.0), ("model.pair_features", "yes")):
         with pytest.raises(ValueError, match=key):
             make_config("SSPE-lc", preset="tiny", **{key: value})
+
+
+def test_clamp_through_clamps_the_values_and_passes_the_gradient():
+    x = torch.tensor([-30.0, -10.0, -2.5, 0.0, 3.0, 10.0, 12.0], dtype=torch.float64, requires_grad=True)
+    y = clamp_through(x, 10.0)
+    assert torch.equal(y, x.detach().clamp(-10.0, 10.0))  # the values of a clamp, exactly
+    (y * torch.arange(1.0, 8.0, dtype=torch.float64)).sum().backward()
+    assert torch.equal(x.grad, torch.arange(1.0, 8.0, dtype=torch.float64))  # identity, also where it clamps
+    with pytest.raises(ValueError, match="limit > 0"):
+        clamp_through(x, 0.0)
+
+
+@pytest.mark.parametrize("translation", ["size", "centre_logdepth"])
+def test_a_depth_pushed_past_the_clamp_still_gets_a_gradient(translation):
+    # a head whose log-depth output sits far below -10 (z = e^-10 of the prior, about 0) must be
+    # pulled back by the pose loss; with a plain clamp its gradient was 0 and the head stayed there
+    torch.manual_seed(0)
+    head = PoseHead(n_keypoints=3, m_vectors=4, pairwise=True, aggregator="mean", translation=translation).double()
+    with torch.no_grad():
+        head.phi_g[-1].bias[-1] = -40.0  # p_2, the log-depth (last output)
+    u = torch.randn(2, 3, 4, 4, dtype=torch.float64)
+    u[..., 2:] = torch.nn.functional.normalize(u[..., 2:], dim=-1)
+    out = head(u)
+    assert (out["translation"][:, 2] < 0.1).all()  # stuck at the clamp: z = e^-10 of the prior, about 0
+    loss = (out["translation"][:, 2] - 800.0).abs().mean()  # the object is 800 mm away
+    loss.backward()
+    assert head.phi_g[-1].bias.grad[-1] < 0  # descent raises p_2, i.e. the depth
