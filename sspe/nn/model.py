@@ -20,7 +20,15 @@ from sspe.config import Config, ModelConfig
 from sspe.nn.pose_head import PoseHead
 from sspe.nn.pvnet import PVNet
 
-__all__ = ["SSPEModel", "build_model"]
+__all__ = ["SSPEModel", "build_model", "MIN_TRAIN_PIXELS"]
+
+#: A training sample whose sampling mask has fewer pixels than this is left out of the pose and
+#: triplet terms (``valid`` False while training): the head reads the depth from the pixels' spread
+#: (``"size"`` translation, z = k / s), and a mask of a pixel or two (an instance almost hidden, or
+#: erased by the augmentation) gives s ~ 0 and z of kilometres. In an end-to-end run one such
+#: sample made a 5.6 km pose loss, whose gradient drove the head's log-depth to its clamp within 30
+#: steps (``sspe.config``, ``cpu-e2e``).
+MIN_TRAIN_PIXELS = 16
 
 
 class SSPEModel(nn.Module):
@@ -61,7 +69,8 @@ class SSPEModel(nn.Module):
         Returns:
             dict with ``seg`` (B, 2, H, W) logits and ``vectors`` (B, n, 2, H, W) raw vector fields;
             with a pose head also ``quaternion`` (B, 4), ``R`` (B, 3, 3), ``translation`` (B, 3) mm,
-            ``features`` (B, n, h, D), ``valid`` (B,) bool, ``pixels`` (B, n, m) flat indices and
+            ``features`` (B, n, h, D), ``valid`` (B,) bool (False for an empty mask, and while
+            training for one of fewer than :data:`MIN_TRAIN_PIXELS` pixels), ``pixels`` (B, n, m) flat indices and
             ``sample_mask`` (B, H, W) bool, the mask the pixels were drawn from.
         """
         out = self.pvnet(images)
@@ -83,6 +92,8 @@ class SSPEModel(nn.Module):
         else:
             sample_mask = out["seg"].detach().argmax(dim=1) == 1  # (B, H, W)
         out.update(self.head.forward_dense(out["vectors"], sample_mask, K, generator))
+        if self.training:
+            out["valid"] = out["valid"] & (sample_mask.flatten(1).sum(dim=1) >= MIN_TRAIN_PIXELS)
         out["sample_mask"] = sample_mask
         return out
 

@@ -69,6 +69,34 @@ def test_sampling_source_follows_mode():
         assert torch.equal(oracle(b["images"], b["K"], b["mask"])["sample_mask"], b["mask"])
 
 
+def test_a_training_mask_of_a_few_pixels_leaves_the_sample_out_of_the_pose_terms():
+    from sspe.nn.model import MIN_TRAIN_PIXELS
+
+    model = build_model(make_config("SSPE-ours", "tiny", **{"model.sample_test": "gt"}))
+    b = tiny_batch(H=32, W=32)
+    mask = b["mask"].clone()
+    mask[1] = False
+    mask[1].view(-1)[:MIN_TRAIN_PIXELS - 1] = True  # one pixel too few: its size says nothing
+    out = model(b["images"], b["K"], mask, generator=torch.Generator().manual_seed(0))
+    assert out["valid"].tolist() == [True, False]
+    mask[1].view(-1)[MIN_TRAIN_PIXELS - 1] = True  # exactly the minimum
+    assert model(b["images"], b["K"], mask)["valid"].tolist() == [True, True]
+    mask[1] = False
+    mask[1, 0, 0] = True
+    model.eval()  # at test time a prediction is still made (and scored) from any non-empty mask
+    with torch.no_grad():
+        assert model(b["images"], b["K"], mask)["valid"].tolist() == [True, True]
+    # and the left-out sample adds nothing to the pose loss
+    model.train()
+    out = model(b["images"], b["K"], mask, generator=torch.Generator().manual_seed(0))
+    cfg = make_config("SSPE-ours", "tiny").loss
+    batch = {"mask": mask, "vectors": b["vectors"], "R": b["R"], "t": b["t"], "kpts_3d": b["kpts_3d"]}
+    _, terms = total_loss(out, batch, cfg, generator=torch.Generator().manual_seed(0))
+    from sspe.losses import pose_loss
+    alone = pose_loss(out["R"][:1], out["translation"][:1], b["R"][:1], b["t"][:1], b["kpts_3d"])
+    assert torch.allclose(terms["pose"], alone)
+
+
 def test_pose_loss_alone_reaches_first_convolution():
     cfg = make_config("SSPE-ours", "tiny", loss={"lambda_s": 0.0, "lambda_k": 0.0, "lambda_t": 0.0, "lambda_p": 1.0})
     model = build_model(cfg)
