@@ -71,7 +71,7 @@ model: $(STAMP)
 	$(PY) -m sspe.train --preset cpu-e2e --variant SSPE-ours --object holepuncher --data $(SYNTH)/cpu \
 		--out $(MODEL_RUN) --seed 0 --threads 2 --resume
 	$(PY) -m sspe.export --checkpoint $(MODEL_RUN)/last.pt --out $(MODEL) --data $(SYNTH)/cpu \
-		--check-data $(SYNTH)/tiny
+		--check-data $(SYNTH)/tiny --set train.first_pass_size=[256,256]
 
 # The model benchmark read by the speed chapter (run it on a quiet machine).
 bench: $(STAMP)

@@ -59,13 +59,21 @@ Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values
     loss went from 0.09 to 0.4-0.6 and the vector loss from 0.48 to 0.7, and the pose loss rose
     from 300 to 800 mm. Adam normalises each parameter's step, so the head's own parameters learn
     at the same rate in either unit; the unit sets only how much the pose term pulls on the shared
-    network;
+    network. A second run (at 836d354, metres) lost its head at step 4012: one training sample
+    with a mask of a pixel or two gave a 5.6 km pose loss (z = k / s with s ~ 0), whose gradient
+    drove the log-depth to its clamp; such samples now stay out of the pose terms
+    (:data:`sspe.nn.model.MIN_TRAIN_PIXELS`);
   - 16000 steps (128k images): the probe's 16 ms per image at 2 threads and 64 px suggests about
     35 minutes for the network alone, so that the pose head, data and the curve fit in 60 (an
     extrapolation);
   - decoded training images cached in memory (``train.cache_images``, about 1.2 GB per object at
     640 x 480), one loader worker;
   - a learning-curve point every 500 steps on 20 ``test_lm`` images (``train.eval_every``);
+  - the first pass at test time on the whole image letterboxed to 256 x 256
+    (``train.first_pass_size``), not 64 x 64: on the shipped model's run at step 6500 (20 test_lm
+    images, full pipeline), a 64, 128, 192 and 256 px first pass gave a median vector angle of
+    25.4, 21.3, 12.3 and 11.2 deg and a mask IoU of 0.56, 0.61, 0.78 and 0.82; on windows cut
+    around the true mask the same network had 11.2 deg and 0.89;
   - m = 64 direction vectors per keypoint (Study A's long subset), not the paper's 200: one
     optimiser step of batch 8 at 64 px, width 32, 1 thread, took 231 ms without a head (PVNet),
     259 ms with SSPE-ours' head at m = 64 and 347 ms at m = 200 (synthetic tensors, one other
@@ -331,6 +339,10 @@ class TrainConfig:
         full_view_prob: with ``crop="object"``, the fraction of training samples shown as the
             whole letterboxed image instead of a window, so that the network also learns the
             first pass's view.
+        first_pass_size: with ``crop="object"``, the (H, W) the whole image is letterboxed to for
+            the first pass at test time; None (default): ``input_size``. A test-time setting (the
+            network is fully convolutional): at 64 x 64 an object of 100 pixels is 10 pixels wide
+            in the first pass and its window comes out loose (``cpu-e2e``).
         warmup_steps: linear learning-rate warm-up: the rate of optimiser step s (1-based) is
             multiplied by min(1, s / warmup_steps) on top of the milestones; 0 (the paper): none.
         augment_after_steps: augmentation curriculum: the batches of the first this many optimiser
@@ -375,9 +387,14 @@ class TrainConfig:
     eval_every: int = 0
     eval_images: int = 20
     eval_split: str = "test_lm"
+    first_pass_size: tuple | None = None
 
     def __post_init__(self) -> None:
         size = self.input_size
+        first = self.first_pass_size
+        if first is not None and not (isinstance(first, tuple) and len(first) == 2
+                                      and all(isinstance(s, int) and s >= 8 for s in first)):
+            raise ValueError(f"expected train.first_pass_size None or an (H, W) tuple of ints >= 8, got {first!r}")
         if not (isinstance(size, tuple) and len(size) == 2 and all(isinstance(s, int) and s >= 8 for s in size)):
             raise ValueError(f"expected train.input_size an (H, W) tuple of ints >= 8, got {size!r}")
         for name in ("batch_size", "epochs", "log_every", "ckpt_every"):
@@ -660,6 +677,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"input_size": (64, 64), "batch_size": 8, "epochs": 128, "max_steps": 16000, "crop": "object",
                   "lr": 1e-3, "warmup_steps": 100, "augment_after_steps": 3000, "pose_after_steps": 4000,
                   "cache_images": True, "eval_every": 500, "eval_images": 20, "eval_split": "test_lm",
+                  "first_pass_size": (256, 256),
                   "num_workers": 1, "log_every": 20, "ckpt_every": 500},
     },
     # Section 3.1: 640 x 480, batch 32, 300 epochs, Adam 1e-3 /10 at 50/75/90 %, ResNet-18.

@@ -13,7 +13,8 @@ Input at test time (the training policy of :mod:`sspe.data.pipeline`, from test-
 only; the ground-truth mask and pose never enter a prediction):
 
 * ``train.crop = "full"``: one pass on the letterboxed whole image (the image itself at 480 x 640).
-* ``train.crop = "object"``: a first pass on the letterboxed whole image gives a predicted mask; its
+* ``train.crop = "object"``: a first pass on the whole image, letterboxed to ``train.first_pass_size``
+  (default ``train.input_size``), gives a predicted mask; its
   window (:func:`sspe.data.pipeline.mask_window`, stray specks dropped) is mapped back to the
   original image, cut out and resized, and a second pass of the same network gives the mask and
   vectors used by both methods. Its cost is in the network time.
@@ -205,7 +206,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     nan_pose = (np.full((3, 3), np.nan), np.full(3, np.nan), False)
     failed = {"voting": nan_pose} | ({"head": nan_pose} if model.head is not None else {})
     tic = time.perf_counter()
-    view = letterbox(blank, size)
+    view = letterbox(blank, size if crop == "full" else (cfg.train.first_pass_size or size))
     if crop == "object":
         times["prep"] += time.perf_counter() - tic
         tic = time.perf_counter()

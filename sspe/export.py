@@ -11,7 +11,8 @@ Not a section of the paper: it turns a finished training run (``python -m sspe.t
   precision (:func:`shipped_checkpoint`); no optimiser, scheduler or random states. It loads with
   ``torch.load(..., weights_only=True)`` through :func:`sspe.checkpoint.load_checkpoint`, and
   :func:`sspe.evaluate.load_model` turns it into a float32 network like any checkpoint. A file
-  over ``--max-mb`` (10 MB) is refused.
+  over ``--max-mb`` (10 MB) is refused. ``--set`` changes a test-time setting of the stored
+  config (:data:`TEST_TIME_SETTINGS`, e.g. the first pass's size), recorded in ``shipped``.
 * The record beside it (``OUT`` with ``.json``) holds the file's sha256 and size, the training
   run's ``run.json`` (its command, commit and times) and learning curve (``curve.jsonl``, float32
   weights), the export's provenance, and the metrics of the *shipped* weights
@@ -40,10 +41,11 @@ import torch
 
 from sspe import cli
 from sspe.checkpoint import FORMAT, load_checkpoint, save_checkpoint
+from sspe.config import Config, parse_override
 from sspe.learning_curve import CURVE_FILE, CurveProbe, read_curve
 from sspe.provenance import atomic_write_json, provenance, read_json
 
-__all__ = ["MAX_MB", "SHIPPED_KEYS", "shipped_checkpoint", "measure", "record_path", "read_record", "load_shipped",
+__all__ = ["MAX_MB", "SHIPPED_KEYS", "TEST_TIME_SETTINGS", "shipped_checkpoint", "measure", "record_path", "read_record", "load_shipped",
            "export", "main"]
 
 #: Largest model file, MB (10^6 bytes), that the repository ships.
@@ -53,25 +55,48 @@ SHIPPED_KEYS = ("format", "step", "total_steps", "finished", "variant", "object"
                 "kpts_3d", "model_sha256", "config", "model")
 #: The splits of ``--check-data`` that the record measures (every instance of the object).
 CHECK_SPLITS = ("test_lm", "test_lmo")
+#: Settings that ``--set`` may change at export: they act at test time only, not on the weights.
+TEST_TIME_SETTINGS = ("train.first_pass_size",)
 
 
-def shipped_checkpoint(ckpt: dict, dtype: torch.dtype = torch.float16) -> dict:
+def shipped_checkpoint(ckpt: dict, dtype: torch.dtype = torch.float16, settings: dict | None = None) -> dict:
     """``ckpt`` reduced to :data:`SHIPPED_KEYS`, floating-point weights cast to ``dtype``.
 
-    Integer buffers (BatchNorm's ``num_batches_tracked``) keep their type.
+    Integer buffers (BatchNorm's ``num_batches_tracked``) keep their type. ``settings``
+    (``{"train.first_pass_size": (256, 256)}``, keys of :data:`TEST_TIME_SETTINGS`) change the
+    stored config; they are listed in ``shipped["settings"]``.
 
     Raises:
-        ValueError: ``ckpt`` is not a training checkpoint, or ``dtype`` is not floating point.
+        ValueError: ``ckpt`` is not a training checkpoint, ``dtype`` is not floating point, or a
+            setting is not a test-time one or not valid.
     """
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT or "model" not in ckpt:
         raise ValueError(f"expected a training checkpoint (format {FORMAT!r}), got "
                          f"{ckpt.get('format') if isinstance(ckpt, dict) else type(ckpt).__name__!r}")
     if not dtype.is_floating_point:
         raise ValueError(f"expected a floating-point dtype, got {dtype}")
+    settings = dict(settings or {})
+    other = sorted(set(settings) - set(TEST_TIME_SETTINGS))
+    if other:
+        raise ValueError(f"--set {other[0]}: only the test-time settings {list(TEST_TIME_SETTINGS)} may change at export")
     out = {k: ckpt[k] for k in SHIPPED_KEYS if k in ckpt}
+    if settings:
+        config = Config.from_dict(ckpt["config"])
+        out["config"] = _apply(config, settings).to_dict()
     out["model"] = {k: v.to(dtype) if v.is_floating_point() else v for k, v in ckpt["model"].items()}
-    out["shipped"] = {"dtype": str(dtype).removeprefix("torch."), "from_step": int(ckpt["step"])}
+    out["shipped"] = {"dtype": str(dtype).removeprefix("torch."), "from_step": int(ckpt["step"]),
+                      "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
     return out
+
+
+def _apply(config: Config, settings: dict) -> Config:
+    """``config`` with dotted ``settings`` replaced (each section rebuilt, so its checks run)."""
+    import dataclasses
+
+    for key, value in settings.items():
+        section, _, name = key.partition(".")
+        config = dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **{name: value})})
+    return config
 
 
 def measure(model_file: str | Path, root: str | Path, split: str, n_images: int | None = None,
@@ -142,7 +167,8 @@ def _sha256(path: Path) -> str:
 
 
 def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data: str | Path,
-           max_mb: float = MAX_MB, allow_unfinished: bool = False, command: list[str] | None = None) -> dict:
+           max_mb: float = MAX_MB, allow_unfinished: bool = False, command: list[str] | None = None,
+           settings: dict | None = None) -> dict:
     """Write the shipped model ``out`` and its record (module docstring); returns the record.
 
     Raises:
@@ -167,7 +193,7 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
     if not curve or not isinstance(curve_info, dict):
         raise ValueError(f"{run_dir}: the run has no learning curve (train.eval_every = 0)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, shipped_checkpoint(ckpt))
+    save_checkpoint(out, shipped_checkpoint(ckpt, settings=settings))
     size = out.stat().st_size
     if size > max_mb * 1e6:
         out.unlink()
@@ -200,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-mb", type=float, default=MAX_MB, help=f"refuse a larger file (default {MAX_MB:g})")
     p.add_argument("--allow-unfinished", action="store_true", help="export a run that has not finished")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"change a test-time setting of the shipped config ({', '.join(TEST_TIME_SETTINGS)}), "
+                        "e.g. train.first_pass_size=[256,256]")
     return p
 
 
@@ -214,8 +243,14 @@ def _main(args, argv: list[str]) -> int:
         if args.threads < 1:
             raise ValueError(f"expected --threads a positive number, got {args.threads}")
         torch.set_num_threads(args.threads)
+    settings = {}
+    for item in args.set:
+        key, eq, text = item.partition("=")
+        if not eq:
+            raise ValueError(f"--set {item}: expected KEY=VALUE")
+        settings[key] = parse_override(key, text)
     record = export(args.checkpoint, args.out, args.data, args.check_data, args.max_mb, args.allow_unfinished,
-                    ["python", "-m", "sspe.export", *argv])
+                    ["python", "-m", "sspe.export", *argv], settings)
     m = record["metrics"]["curve_images"]
     print(json.dumps({"model": args.out, "size_mb": round(record["size_bytes"] / 1e6, 2),
                       "angle_deg": m["angle_deg"], "mask_iou": round(m["mask_iou"], 3),

@@ -181,6 +181,9 @@ def test_cpu_e2e_preset_is_the_candidate_recipe():
     assert tc.pose_after_steps >= tc.augment_after_steps and tc.eval_every > 0 and tc.eval_split == "test_lm"
     assert cfg.loss == dataclasses.replace(C.preset("paper").loss, pose_unit_mm=1000.0)  # metres, the code's
     assert cfg.augment == C.preset("paper").augment  # the variant's
+    assert tc.first_pass_size == (256, 256) and C.preset("cpu").train.first_pass_size is None
+    with pytest.raises(ValueError, match="first_pass_size"):
+        C.make_config("SSPE-ours", "cpu-e2e", **{"train.first_pass_size": (64,)})
     assert "candidate" in C.__doc__.split("* ``cpu-e2e``")[1].split("* ``tiny``")[0]
 
 

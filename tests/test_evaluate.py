@@ -187,6 +187,25 @@ def test_the_test_window_comes_from_the_first_pass_prediction(synth_root, checkp
     assert len(seen) == 1 and np.array_equal(seen[0], expected)
 
 
+def test_the_first_pass_runs_at_its_own_size(synth_root, checkpoint, monkeypatch):
+    """``train.first_pass_size`` sets the first pass's letterbox; the second pass keeps ``input_size``."""
+    import dataclasses
+
+    model, cfg, ckpt = E.load_model(checkpoint, torch.device("cpu"))
+    s = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID)[0]
+    sizes = []
+    real = model.pvnet.forward
+    monkeypatch.setattr(model.pvnet, "forward", lambda x: sizes.append(tuple(x.shape[2:])) or real(x))
+    for first in (None, (96, 80)):
+        sizes.clear()
+        run_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, first_pass_size=first))
+        pred = E.predict(model, run_cfg, s["image"], s["K"], ckpt["kpts_3d"].double().numpy(), torch.device("cpu"))
+        expected_first = cfg.train.input_size if first is None else first
+        assert sizes[0] == tuple(expected_first)
+        if pred["methods"]["voting"][2] or len(sizes) > 1:  # a window was found: its pass at input_size
+            assert sizes[1] == tuple(cfg.train.input_size)
+
+
 # --------------------------------------------------------------------------- reliability (issue 13)
 def _error_line(err: str) -> str:
     lines = [ln for ln in err.splitlines() if ln.startswith("sspe.evaluate: error: ")]

@@ -30,13 +30,22 @@ def test_shipped_checkpoint_keeps_the_weights_in_half_precision(run):
     shipped = export.shipped_checkpoint(ckpt)
     assert set(shipped) == set(export.SHIPPED_KEYS) | {"shipped"}
     assert "optimizer" not in shipped and "rng" not in shipped
-    assert shipped["shipped"] == {"dtype": "float16", "from_step": ckpt["step"]}
+    assert shipped["shipped"] == {"dtype": "float16", "from_step": ckpt["step"], "settings": {}}
     for key, value in ckpt["model"].items():
         got = shipped["model"][key]
         if value.is_floating_point():
             assert got.dtype == torch.float16 and torch.equal(got, value.half()), key
         else:  # BatchNorm's num_batches_tracked
             assert got.dtype == value.dtype and torch.equal(got, value), key
+    changed = export.shipped_checkpoint(ckpt, settings={"train.first_pass_size": (128, 96)})
+    assert changed["config"]["train"]["first_pass_size"] == [128, 96]
+    assert changed["shipped"]["settings"] == {"train.first_pass_size": [128, 96]}
+    assert {k: v for k, v in changed["config"].items() if k != "train"} == {
+        k: v for k, v in ckpt["config"].items() if k != "train"}
+    with pytest.raises(ValueError, match="only the test-time settings"):
+        export.shipped_checkpoint(ckpt, settings={"train.lr": 1.0})
+    with pytest.raises(ValueError, match="first_pass_size"):
+        export.shipped_checkpoint(ckpt, settings={"train.first_pass_size": (4, 4)})
     with pytest.raises(ValueError, match="floating-point dtype"):
         export.shipped_checkpoint(ckpt, torch.int8)
     with pytest.raises(ValueError, match="training checkpoint"):
@@ -46,11 +55,13 @@ def test_shipped_checkpoint_keeps_the_weights_in_half_precision(run):
 def test_export_writes_a_weights_only_file_and_its_record(run, synth_root, tmp_path):
     out = tmp_path / "models" / "m.pt"
     proc = subprocess.run([sys.executable, "-m", "sspe.export", "--checkpoint", str(run / "last.pt"), "--out", str(out),
-                           "--data", str(synth_root), "--check-data", str(synth_root), "--threads", "1"],
+                           "--data", str(synth_root), "--check-data", str(synth_root), "--threads", "1",
+                           "--set", "train.first_pass_size=[96,96]"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     loaded = torch.load(out, weights_only=True)  # no code runs on loading
     assert loaded["format"] == ckpt_io.FORMAT and loaded["shipped"]["dtype"] == "float16"
+    assert loaded["config"]["train"]["first_pass_size"] == [96, 96]
     record = json.loads(export.record_path(out).read_text())
     assert record["size_bytes"] == out.stat().st_size and record["sha256"] == export._sha256(out)
     assert record["training"]["provenance"]["command"].startswith("python -m sspe.train")
