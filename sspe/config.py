@@ -36,9 +36,13 @@ Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values
     about 12.5 minutes at 2 threads on idle cores (18.5 minutes at 1 thread);
   - evaluation (two passes of the network, then the head or voting + PnP), per image at 1 thread:
     network 124 ms, head 9 ms, RANSAC voting + PnP 212 ms.
-* ``cpu-e2e`` - a *candidate* recipe for end-to-end training on 2 CPU cores (issue "End to end on
-  a CPU"), to be measured, not a measured result: its learning curve (``curve.jsonl``) decides.
-  It starts from a short probe (PVNet terms only, holepuncher, one core, windows cut around the
+* ``cpu-e2e`` - the recipe for end-to-end training on 2 CPU cores (issue "End to end on a CPU") that
+  trained the shipped model (``book/models/holepuncher_SSPE-ours.pt``, ``make model``; its record
+  holds the learning curve and the metrics). Measured there, on the holepuncher's 100 test_lm
+  images through the full test pipeline: median vector angle 17.4 deg (8.7 on the curve's 20),
+  mask IoU 0.68 (0.81), voted keypoints 5.9 window pixels off, RANSAC voting + PnP 1 % ADD and the
+  pose head 6 % (0 and 10 % on the 20); the issue's targets of IoU >= 0.85 and voting >= 20 % are
+  not met. It starts from a short probe (PVNet terms only, holepuncher, one core, windows cut around the
   true mask on 20 ``test_lm`` images), where the ``cpu`` preset stayed on the "every vector at the
   average keypoint" plateau (about 37 deg) and 64 x 64 windows at width 32, lr 1e-3 with a warm-up
   and no augmentation left it after 5-6k images and reached 12.6 deg after 19k:
@@ -670,7 +674,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"input_size": (128, 128), "batch_size": 8, "epochs": 12, "max_steps": 1500, "crop": "object",
                   "num_workers": 1, "log_every": 20, "ckpt_every": 200},
     },
-    # A candidate CPU recipe for end-to-end training, to be measured (module docstring).
+    # End-to-end training on 2 CPU cores: the shipped model's recipe (module docstring).
     "cpu-e2e": {
         "model": {"base_channels": 32, "m_vectors": 64},
         "loss": {"pose_unit_mm": 1000.0},

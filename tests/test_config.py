@@ -173,7 +173,7 @@ def test_recipe_options_are_off_in_the_paper_tiny_and_cpu_presets():
         assert tc.cache_images is False
 
 
-def test_cpu_e2e_preset_is_the_candidate_recipe():
+def test_cpu_e2e_preset_is_the_shipped_models_recipe():
     cfg = C.preset("cpu-e2e")
     tc = cfg.train
     assert tc.input_size == (64, 64) and cfg.model.base_channels == 32 and tc.crop == "object"
@@ -184,7 +184,7 @@ def test_cpu_e2e_preset_is_the_candidate_recipe():
     assert tc.first_pass_size == (256, 256) and C.preset("cpu").train.first_pass_size is None
     with pytest.raises(ValueError, match="first_pass_size"):
         C.make_config("SSPE-ours", "cpu-e2e", **{"train.first_pass_size": (64,)})
-    assert "candidate" in C.__doc__.split("* ``cpu-e2e``")[1].split("* ``tiny``")[0]
+    assert "holepuncher_SSPE-ours.pt" in C.__doc__.split("* ``cpu-e2e``")[1].split("* ``tiny``")[0]
 
 
 # --------------------------------------------------------------------------- typed overrides (issue 13, item 7)
