@@ -698,7 +698,7 @@ def preset(name: str) -> Config:
     return make_config("SSPE-ours", preset=name)
 
 
-def _apply_overrides(config: Config, overrides: dict[str, Any]) -> Config:
+def apply_overrides(config: Config, overrides: dict[str, Any]) -> Config:
     """Apply ``{"train.batch_size": 4}`` style and ``{"train": {...}}`` style overrides."""
     per_section: dict[str, dict[str, Any]] = {}
     for key, value in overrides.items():
@@ -738,5 +738,5 @@ def make_config(variant: str, preset: str = "tiny", **overrides: Any) -> Config:
         raise ValueError(f"unknown preset {preset!r}; valid presets: {list(PRESETS)}")
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; valid variants: {list(VARIANTS)}")
-    base = _apply_overrides(Config(variant=variant, preset=preset), PRESETS[preset])
-    return _apply_overrides(apply_variant(base, variant), overrides)
+    base = apply_overrides(Config(variant=variant, preset=preset), PRESETS[preset])
+    return apply_overrides(apply_variant(base, variant), overrides)

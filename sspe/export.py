@@ -31,7 +31,6 @@ Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 import time
@@ -41,9 +40,9 @@ import torch
 
 from sspe import cli
 from sspe.checkpoint import FORMAT, load_checkpoint, save_checkpoint
-from sspe.config import Config, parse_override
+from sspe.config import Config, apply_overrides
 from sspe.learning_curve import CURVE_FILE, CurveProbe, read_curve
-from sspe.provenance import atomic_write_json, provenance, read_json
+from sspe.provenance import atomic_write_json, provenance, read_json, sha256_file
 
 __all__ = ["MAX_MB", "SHIPPED_KEYS", "TEST_TIME_SETTINGS", "shipped_checkpoint", "measure", "record_path", "read_record", "load_shipped",
            "export", "main"]
@@ -81,22 +80,11 @@ def shipped_checkpoint(ckpt: dict, dtype: torch.dtype = torch.float16, settings:
         raise ValueError(f"--set {other[0]}: only the test-time settings {list(TEST_TIME_SETTINGS)} may change at export")
     out = {k: ckpt[k] for k in SHIPPED_KEYS if k in ckpt}
     if settings:
-        config = Config.from_dict(ckpt["config"])
-        out["config"] = _apply(config, settings).to_dict()
+        out["config"] = apply_overrides(Config.from_dict(ckpt["config"]), settings).to_dict()
     out["model"] = {k: v.to(dtype) if v.is_floating_point() else v for k, v in ckpt["model"].items()}
     out["shipped"] = {"dtype": str(dtype).removeprefix("torch."), "from_step": int(ckpt["step"]),
                       "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
     return out
-
-
-def _apply(config: Config, settings: dict) -> Config:
-    """``config`` with dotted ``settings`` replaced (each section rebuilt, so its checks run)."""
-    import dataclasses
-
-    for key, value in settings.items():
-        section, _, name = key.partition(".")
-        config = dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **{name: value})})
-    return config
 
 
 def measure(model_file: str | Path, root: str | Path, split: str, n_images: int | None = None,
@@ -114,11 +102,7 @@ def measure(model_file: str | Path, root: str | Path, split: str, n_images: int 
 
     device = torch.device("cpu")
     model, cfg, ckpt = load_model(model_file, device)
-    from sspe.data.bop import BopDataset
-
-    count = len(BopDataset(root, split, obj_id=int(ckpt["obj_id"])))
-    probe = CurveProbe(root, split, int(ckpt["obj_id"]), ckpt["kpts_3d"].double().numpy(),
-                       n_images=count if n_images is None else int(n_images),
+    probe = CurveProbe(root, split, int(ckpt["obj_id"]), ckpt["kpts_3d"].double().numpy(), n_images=n_images,
                        seed=cfg.train.seed if seed is None else int(seed))
     point = probe.measure(model, cfg, device)
     point["instances"] = probe.ids
@@ -143,7 +127,7 @@ def read_record(model_file: str | Path) -> dict:
     record = read_json(record_path(model_file), f"{record_path(model_file)} does not exist (written by sspe.export)")
     if not isinstance(record, dict) or record.get("kind") != "shipped-model":
         raise ValueError(f"{record_path(model_file)}: not a shipped-model record (kind 'shipped-model')")
-    if record.get("size_bytes") != model_file.stat().st_size or record.get("sha256") != _sha256(model_file):
+    if record.get("size_bytes") != model_file.stat().st_size or record.get("sha256") != sha256_file(model_file):
         raise ValueError(f"{model_file} is not the file its record describes (size or sha256 differ): "
                          "export it again with `make model`")
     return record
@@ -156,14 +140,6 @@ def load_shipped(model_file: str | Path, device: str | torch.device = "cpu") -> 
     record = read_record(model_file)
     model, cfg, ckpt = load_model(model_file, torch.device(device))
     return model, cfg, ckpt, record
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data: str | Path,
@@ -207,7 +183,7 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
         metrics[f"all_{split}"] = {"data": str(data), **measure(out, data, split)}
         metrics[f"check_{split}"] = {"data": str(check_data), **measure(out, check_data, split)}
     record = {
-        "kind": "shipped-model", "model_file": out.name, "sha256": _sha256(out), "size_bytes": size,
+        "kind": "shipped-model", "model_file": out.name, "sha256": sha256_file(out), "size_bytes": size,
         "dtype": "float16", "variant": ckpt["variant"], "object": ckpt["object"], "obj_id": int(ckpt["obj_id"]),
         "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
         "training": run_info, "curve": curve, "metrics": metrics,
@@ -243,12 +219,9 @@ def _main(args, argv: list[str]) -> int:
         if args.threads < 1:
             raise ValueError(f"expected --threads a positive number, got {args.threads}")
         torch.set_num_threads(args.threads)
-    settings = {}
-    for item in args.set:
-        key, eq, text = item.partition("=")
-        if not eq:
-            raise ValueError(f"--set {item}: expected KEY=VALUE")
-        settings[key] = parse_override(key, text)
+    from sspe.train import parse_overrides
+
+    settings = parse_overrides(args.set)
     record = export(args.checkpoint, args.out, args.data, args.check_data, args.max_mb, args.allow_unfinished,
                     ["python", "-m", "sspe.export", *argv], settings)
     m = record["metrics"]["curve_images"]

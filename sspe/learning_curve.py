@@ -105,7 +105,7 @@ class CurveProbe:
     Args:
         root: BOP dataset root. split: e.g. ``"test_lm"``. obj_id: the object (BOP id).
         kpts_3d: (n, 3) mm, the keypoints the network learns to point at.
-        n_images: instances kept (evenly spaced, as ``sspe.evaluate --max-images``).
+        n_images: instances kept (evenly spaced, as ``sspe.evaluate --max-images``); None: all.
         seed: seed of the per-image generators (the run's ``train.seed``).
 
     The images are read once, here.
@@ -114,7 +114,7 @@ class CurveProbe:
         ValueError: the split is missing or holds no instance of the object.
     """
 
-    def __init__(self, root, split: str, obj_id: int, kpts_3d: np.ndarray, n_images: int, seed: int) -> None:
+    def __init__(self, root, split: str, obj_id: int, kpts_3d: np.ndarray, n_images: int | None, seed: int) -> None:
         from sspe.evaluate import image_indices  # sspe.evaluate imports sspe.train, which imports this module
 
         ds = BopDataset(root, split, obj_id=obj_id)

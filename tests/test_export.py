@@ -1,5 +1,6 @@
 """Tests of sspe.export: the shipped model file (half precision, weights only), its record, bad input."""
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -63,7 +64,7 @@ def test_export_writes_a_weights_only_file_and_its_record(run, synth_root, tmp_p
     assert loaded["format"] == ckpt_io.FORMAT and loaded["shipped"]["dtype"] == "float16"
     assert loaded["config"]["train"]["first_pass_size"] == [96, 96]
     record = json.loads(export.record_path(out).read_text())
-    assert record["size_bytes"] == out.stat().st_size and record["sha256"] == export._sha256(out)
+    assert record["size_bytes"] == out.stat().st_size and record["sha256"] == hashlib.sha256(out.read_bytes()).hexdigest()
     assert record["training"]["provenance"]["command"].startswith("python -m sspe.train")
     assert record["provenance"]["command"].startswith("python -m sspe.export")
     assert [p["step"] for p in record["curve"]] == [0, 4]
