@@ -3,8 +3,7 @@
 Every result file records what regenerates it and where it came from: the command line, the git
 commit (and whether the working tree had uncommitted changes to tracked files), library versions,
 the hardware and the date. No host name, user name or path outside the repository is recorded.
-Files are written atomically: a temporary file in the same folder, flushed and fsynced, then
-``os.replace``-d over the target, so a reader never sees half a file.
+Files are written atomically (:mod:`sspe.atomic`), so a reader never sees half a file.
 """
 
 from __future__ import annotations
@@ -18,9 +17,10 @@ import platform
 import shlex
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from sspe.atomic import atomic_write_text
 
 _REPO_DIR = Path(__file__).resolve().parent.parent
 _VERSIONED = ("torch", "numpy", "sspe", "cv2", "scipy")
@@ -172,28 +172,7 @@ def atomic_write_json(path: str | os.PathLike, obj: Any, indent: int | None = 1)
         text = json.dumps(obj, indent=indent, allow_nan=False, default=_to_json)
     except (TypeError, ValueError) as err:
         raise ValueError(f"cannot write {path} as JSON: {err}") from err
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    try:  # make the rename itself durable
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:
-        return path
-    try:
-        os.fsync(dir_fd)
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
-    return path
+    return atomic_write_text(path, text + "\n")
 
 
 def sha256_file(path) -> str:

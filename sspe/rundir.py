@@ -32,8 +32,9 @@ __all__ = ["LOCK_NAME", "TEMPORARY", "FolderBusy", "RunLock", "lock_folder", "lo
            "clean_temporaries", "check_output_file"]
 
 LOCK_NAME = ".lock"
-#: Names of the temporaries this package writes: ``.NAME.XXXX.tmp`` (atomic writes),
-#: ``.NAME.extracting`` (archive extraction), ``.NAME.npz.XXXX.npz`` (the experiments' instance cache).
+#: Names of the temporaries this package writes: ``.NAME.XXXX.tmp`` (:mod:`sspe.atomic`); also
+#: those of earlier versions, ``.NAME.extracting`` (archive extraction) and ``.NAME.npz.XXXX.npz``
+#: (the experiments' instance cache), so that a folder they left is cleaned too.
 TEMPORARY = re.compile(r"^\..+(\.tmp|\.extracting|\.npz\.[^.]+\.npz)$")
 
 

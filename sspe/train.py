@@ -63,6 +63,7 @@ import torch
 from tqdm import tqdm
 
 from sspe import checkpoint as ckpt_io
+from sspe.atomic import atomic_write_text
 from sspe import cli, distributed
 from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_override
 from sspe.data import linemod
@@ -231,9 +232,7 @@ def _rewrite_log(path: Path, keep_until: int) -> None:
                              "expected one record per optimiser step") from None
         if step <= keep_until:
             kept.append(line)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(ln + "\n" for ln in kept), encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, "".join(ln + "\n" for ln in kept))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,7 +22,7 @@ member's CRC-32 (zip's own checksum) as it is read. An archive that fails the CR
 zip at all, is a :class:`BadArchive`: a downloaded one is deleted (so a rerun downloads it again,
 also from another ``--mirror``), one of ``--from-dir`` is left to its owner, and the half-written
 member is removed. One process at a time writes ``<out>/<dataset>`` (:func:`sspe.rundir.lock_folder`);
-it first removes what an interrupted extraction left (``.NAME.extracting``).
+it first removes what an interrupted extraction left (``.NAME.XXXX.tmp``).
 
 Exit status of the command line: 0 done, 1 the host could not be reached or the transfer stayed
 incomplete (the message says what to fetch by hand), 2 a bad argument, file or archive (one line).
@@ -46,6 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from sspe import cli
+from sspe.atomic import atomic_open, atomic_write_text
 from sspe.provenance import sha256_file
 from sspe.rundir import clean_temporaries, lock_folder
 
@@ -263,7 +264,7 @@ def safe_extract_zip(archive: str | os.PathLike, out: str | os.PathLike, dataset
     """Extract a BOP archive into ``<out>/<dataset>`` after checking every member.
 
     Nothing is written when any member is a symlink, has an absolute path or a ``..`` component, or
-    would land outside the target. Files are written to a temporary name (``.NAME.extracting``) and
+    would land outside the target. Files are written to a temporary name (:mod:`sspe.atomic`) and
     renamed once their CRC-32 matched; a member that fails it is removed.
 
     Returns:
@@ -295,18 +296,11 @@ def safe_extract_zip(archive: str | os.PathLike, out: str | os.PathLike, dataset
             if info.is_dir():
                 target.mkdir(parents=True, exist_ok=True)
                 continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_name(f".{target.name}.extracting")
             try:
-                with zf.open(info) as src, open(tmp, "wb") as dst:
+                with zf.open(info) as src, atomic_open(target, "wb", durable=False, parents=True) as dst:
                     shutil.copyfileobj(src, dst, 1 << 20)  # zipfile checks the CRC-32 at the member's end
             except (zipfile.BadZipFile, zlib.error, EOFError) as err:
-                tmp.unlink(missing_ok=True)
                 raise BadArchive(f"{archive}: member {info.filename!r} is damaged ({err})") from None
-            except BaseException:
-                tmp.unlink(missing_ok=True)
-                raise
-            os.replace(tmp, target)
     return out / dataset
 
 
@@ -386,9 +380,7 @@ def fetch_dataset(
                 path.unlink(missing_ok=True)  # a bad download must not block the rerun
                 raise BadArchive(f"{err}; deleted it: a rerun downloads it again (--mirror URL for "
                                  "another host)") from None
-            tmp = marker.with_name(marker.name + ".tmp")
-            tmp.write_text(json.dumps(stamp))
-            os.replace(tmp, marker)
+            atomic_write_text(marker, json.dumps(stamp))
     return root
 
 

@@ -14,13 +14,13 @@ import hashlib
 import json
 import os
 import pickle
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from sspe.atomic import atomic_open
 from sspe.config import Config, make_config
 from sspe.provenance import atomic_write_json, provenance
 from sspe.results import load_results
@@ -187,15 +187,9 @@ class StudyContext:
 
     @staticmethod
     def save_head(path: Path, head, config: Config, options: HeadOptions, stats: dict) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with atomic_open(path, "wb", parents=True) as f:
             torch.save({"state_dict": head.state_dict(), "config": json.dumps(config.to_dict()),
-                        "options": json.dumps(options.to_dict()), "stats": json.dumps(stats)}, tmp)
-            os.replace(tmp, path)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
+                        "options": json.dumps(options.to_dict()), "stats": json.dumps(stats)}, f)
 
     # ------------------------------------------------------------------ voting baseline
     def voting(self, data: ObjectData, split: str, seed: int) -> dict:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sspe.atomic import atomic_open
 from sspe.data.bop import BopDataset
 from sspe.data.linemod import object_id, object_name
 from sspe.simulate import mask_box
@@ -189,13 +189,6 @@ def load_instances(root: str | os.PathLike, split: str, obj: int | str, *, scene
                      np.array(ts, np.float64).reshape(-1, 3), np.array(boxes, np.int64).reshape(-1, 4),
                      tuple(masks), tuple(image_hw) if image_hw else (0, 0))
     if cache is not None:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache.parent, prefix=f".{cache.name}.", suffix=".npz")
-        os.close(fd)
-        try:
-            np.savez_compressed(tmp, **_pack(inst))
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, cache)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
+        with atomic_open(cache, "wb", parents=True) as f:
+            np.savez_compressed(f, **_pack(inst))
     return inst

@@ -25,13 +25,13 @@ on exactly the stored (float16) features, so the book reproduces them from the n
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from sspe.atomic import atomic_open
 from sspe.features import cosine_separation, knn_purity, silhouette_cosine
 from sspe.results import SCHEMA, write_results
 
@@ -88,14 +88,8 @@ def clustering_metrics(features: np.ndarray, labels: np.ndarray, k: int, images:
 
 
 def _save_npz(path: Path, **arrays) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are meant to be shared
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    with atomic_open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
 
 
 def load_features(path: str | os.PathLike) -> dict:

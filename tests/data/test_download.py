@@ -126,7 +126,7 @@ def test_good_archives_are_downloaded_checked_and_extracted(server, monkeypatch,
     assert (root / "test" / "000001" / "scene_gt.json").is_file()
     archives = tmp_path / "data" / "archives"
     assert sorted(p.name for p in archives.iterdir()) == sorted(GOOD)  # no .part left
-    assert not list(root.rglob("*.extracting"))
+    assert not list(root.rglob(".*.tmp"))
     # a second run finds everything in place: no request, no re-extraction
     n_requests = len(handler.log)
     (root / "camera.json").write_bytes(b"edited")
@@ -340,7 +340,7 @@ BIG = {"lm_base.zip": {"lm/camera.json": b'{"fx": 1}'},
 
 def test_a_crc_bad_archive_is_deleted_and_a_rerun_from_another_mirror_succeeds(server, monkeypatch, tmp_path):
     """Items 3 and 12: a damaged member is BadArchive naming archive and member (not zipfile's
-    BadZipFile), leaves no .extracting file, and the downloaded archive is deleted, so that the rerun
+    BadZipFile), leaves no temporary file, and the downloaded archive is deleted, so that the rerun
     downloads it again (here from a good mirror)."""
     handler, url = server
     _install_lm(monkeypatch, handler, BIG, checks=False)  # as the real table: no sizes, no sha256
@@ -352,7 +352,7 @@ def test_a_crc_bad_archive_is_deleted_and_a_rerun_from_another_mirror_succeeds(s
                                                   r"\(Bad CRC-32.*deleted it: a rerun downloads it again"):
         download.fetch_dataset("lm", out, mirror=f"{url}/bad", progress=False)
     assert not (out / "archives" / "lm_models.zip").exists()
-    assert not list(out.rglob("*.extracting")) and not (out / "lm" / "models" / "obj_000001.ply").exists()
+    assert not list(out.rglob(".*.tmp")) and not (out / "lm" / "models" / "obj_000001.ply").exists()
     root = download.fetch_dataset("lm", out, mirror=f"{url}/{{dataset}}", progress=False)
     assert (root / "models" / "obj_000001.ply").read_bytes() == BIG["lm_models.zip"]["models/obj_000001.ply"]
 
@@ -360,7 +360,7 @@ def test_a_crc_bad_archive_is_deleted_and_a_rerun_from_another_mirror_succeeds(s
 def test_leftovers_of_an_interrupted_extraction_are_removed(server, monkeypatch, tmp_path):
     handler, url = server
     _install_lm(monkeypatch, handler, GOOD)
-    stale = tmp_path / "data" / "lm" / "models" / ".obj_000009.ply.extracting"  # of another archive
+    stale = tmp_path / "data" / "lm" / "models" / ".obj_000009.ply.k3j4.tmp"  # of another archive
     stale.parent.mkdir(parents=True)
     stale.write_bytes(b"half")
     download.fetch_dataset("lm", tmp_path / "data", mirror=f"{url}/{{dataset}}", progress=False)

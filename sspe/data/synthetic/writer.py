@@ -21,14 +21,13 @@ finished image; :func:`assemble_scene` merges the shards into the three scene fi
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from sspe.atomic import atomic_write_bytes as _atomic_bytes
 from sspe.provenance import read_json
 
 SCENE_FILES = ("scene_gt.json", "scene_camera.json", "scene_gt_info.json")
@@ -38,25 +37,13 @@ PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWR
               cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
 MASK_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
                    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
 JPEG_PARAMS = [cv2.IMWRITE_JPEG_QUALITY, 95]
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write ``data`` to ``path`` atomically (:mod:`sspe.atomic`), creating its folder; no fsync:
+    a benchmark cut short by a crash is regenerated (its shards are resumable), not read."""
+    _atomic_bytes(path, data, durable=False, parents=True)
 
 
 def dumps_keyed(data: dict) -> str:
