@@ -12,81 +12,27 @@ Everything a run needs is one :class:`Config`, made of four parts that mirror th
 
 Which preset the book runs at (``SSPE_QUICK``) is read by :mod:`sspe.scale`, not here.
 
-Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values):
+Presets (:data:`PRESETS`; the defaults of the dataclasses are the paper's values). What a step of
+each costs is measured by ``python -m sspe.bench train`` (``book/results/bench/train.json``,
+shown in the book's training chapter), not written here:
 
 * ``paper`` - Section 3.1: the whole 640 x 480 image (``train.crop = "full"``), a ResNet-18 of
   standard width (64), batch 32, 300 epochs, Adam 1e-3 divided by 10 at 50/75/90 %.
-* ``cpu`` - one model (one object, one variant) in about 15 minutes on 2 CPU cores, sized from
-  measurements with torch 2.13 on the project's 2-core machine (SSPE-ours, holepuncher, synthetic
-  ``cpu`` benchmark; timings taken while other jobs shared the cores, so upper bounds):
-
-  - input: a 128 x 128 window around the object (``train.crop = "object"``, side 1.5 x the
-    visible mask's larger side; at test time from the first pass's predicted mask, see
-    :mod:`sspe.data.pipeline`), so an object of 60-150 px in the 640 x 480 image keeps about its
-    native resolution; 20 % of the training samples show the whole image letterboxed to 128 x 128;
-  - width: ResNet-18 at half width (32 base channels), 4x fewer FLOPs than 64;
-  - cost of one training step (forward, backward, pose head, all losses), per image at batch 8:
-    51 ms at 2 threads, 84 ms at 1 thread (96 x 96 at width 32: 37 / 56 ms; 128 x 128 at width
-    16: 33 / 55 ms); loading and augmenting a sample: 6-10 ms in one loader worker;
-  - a 2.8-minute run (``--stop-after-steps``) used 0.74 CPU-seconds per step of 8 images in the
-    training process at 1 thread (92 ms per image); segmentation loss 0.81 -> 0.29 and vector
-    loss 0.69 -> 0.58 in its 94 steps;
-  - iterations: 1500 steps of batch 8 (``train.max_steps``), 12000 images, about 12 epochs of
-    the ~1000 training instances of an object (holepuncher: 1014 with visib_fract >= 0.1), hence
-    about 12.5 minutes at 2 threads on idle cores (18.5 minutes at 1 thread);
-  - evaluation (two passes of the network, then the head or voting + PnP), per image at 1 thread:
-    network 124 ms, head 9 ms, RANSAC voting + PnP 212 ms.
-* ``cpu-e2e`` - the recipe for end-to-end training on 2 CPU cores (issue "End to end on a CPU") that
-  trained the shipped model (``book/models/holepuncher_SSPE-ours.pt``, ``make model``; its record
-  holds the learning curve and the metrics). Measured there, on the holepuncher's 100 test_lm
-  images through the full test pipeline: median vector angle 17.4 deg (8.7 on the curve's 20),
-  mask IoU 0.68 (0.81), voted keypoints 5.9 window pixels off, RANSAC voting + PnP 1 % ADD and the
-  pose head 6 % (0 and 10 % on the 20); the issue's targets of IoU >= 0.85 and voting >= 20 % are
-  not met. It starts from a short probe (PVNet terms only, holepuncher, one core, windows cut around the
-  true mask on 20 ``test_lm`` images), where the ``cpu`` preset stayed on the "every vector at the
-  average keypoint" plateau (about 37 deg) and 64 x 64 windows at width 32, lr 1e-3 with a warm-up
-  and no augmentation left it after 5-6k images and reached 12.6 deg after 19k:
-
-  - input: 64 x 64 object windows, ResNet-18 at width 32, batch 8, Adam 1e-3 with a 100-step
-    linear warm-up (``train.warmup_steps``), then /10 at 50/75/90 %;
-  - curriculum (``train.augment_after_steps``): no augmentation and no whole-image views for the
-    first 3000 steps (24k images, well past the probe's break-out), then the variant's
-    augmentation and 20 % whole-image views. A first run (at e58a856) started them at step 1000,
-    just after its vector loss had left the plateau (0.39 and falling in steps 901-1000): the
-    loss of the augmented batches (whole-image views included) stayed at 0.48-0.49 for the next
-    500 steps;
-  - two phases (``train.pose_after_steps``, beyond the paper): the pose and triplet terms join at
-    step 4000 (32k images), once the fields have formed;
-  - the pose loss in metres (``loss.pose_unit_mm = 1000``, the unit of the authors' code). In the
-    first run, the pose loss in mm (``lambda_p L_p`` about 3-9 against 0.6 for the two PVNet
-    terms) took over the shared network the moment it joined: within 100 steps the segmentation
-    loss went from 0.09 to 0.4-0.6 and the vector loss from 0.48 to 0.7, and the pose loss rose
-    from 300 to 800 mm. Adam normalises each parameter's step, so the head's own parameters learn
-    at the same rate in either unit; the unit sets only how much the pose term pulls on the shared
-    network. A second run (at 836d354, metres) lost its head at step 4012: one training sample
-    with a mask of a pixel or two gave a 5.6 km pose loss (z = k / s with s ~ 0), whose gradient
-    drove the log-depth to its clamp; such samples now stay out of the pose terms
-    (:data:`sspe.nn.model.MIN_TRAIN_PIXELS`);
-  - 16000 steps (128k images): the probe's 16 ms per image at 2 threads and 64 px suggests about
-    35 minutes for the network alone, so that the pose head, data and the curve fit in 60 (an
-    extrapolation);
-  - decoded training images cached in memory (``train.cache_images``, about 1.2 GB per object at
-    640 x 480), one loader worker;
-  - a learning-curve point every 500 steps on 20 ``test_lm`` images (``train.eval_every``);
-  - the first pass at test time on the whole image letterboxed to 256 x 256
-    (``train.first_pass_size``), not 64 x 64: on the shipped model's run at step 6500 (20 test_lm
-    images, full pipeline), a 64, 128, 192 and 256 px first pass gave a median vector angle of
-    25.4, 21.3, 12.3 and 11.2 deg and a mask IoU of 0.56, 0.61, 0.78 and 0.82; on windows cut
-    around the true mask the same network had 11.2 deg and 0.89;
-  - m = 64 direction vectors per keypoint (Study A's long subset), not the paper's 200: one
-    optimiser step of batch 8 at 64 px, width 32, 1 thread, took 231 ms without a head (PVNet),
-    259 ms with SSPE-ours' head at m = 64 and 347 ms at m = 200 (synthetic tensors, one other
-    job on the second core).
-
-  Cost measured so far (a 40-step run at 1 thread, no loader worker, first epoch, while other
-  jobs shared the 2 cores): 36 ms per image of training (SSPE-ours), 1.3-1.6 s per curve point;
-  the estimate of k read the 1014 training instances in 7.5 s; a 64 px sample takes 11 ms from the
-  files and 3.5 ms from the cache.
+* ``cpu`` - one model (one object, one variant) on 2 CPU cores: a 128 x 128 window around the
+  object (``train.crop = "object"``, side 1.5 x the visible mask's larger side; at test time from
+  the first pass's predicted mask, :mod:`sspe.data.pipeline`), 20 % of the samples the whole image
+  letterboxed to 128 x 128; ResNet-18 at half width (32); 1500 steps of batch 8 (12000 images,
+  about 12 epochs of an object's ~1000 training instances).
+* ``cpu-e2e`` - the recipe for end-to-end training on 2 CPU cores that trained the shipped model
+  (``book/models/holepuncher_SSPE-ours.pt``, ``make model``; its record holds the learning curve
+  and the metrics, the book's training chapter shows them and what limits the model): 64 x 64
+  object windows, width 32, batch 8, Adam 1e-3 with a 100-step linear warm-up
+  (``train.warmup_steps``) then /10 at 50/75/90 % of 16000 steps; no augmentation and no
+  whole-image views before step 3000 (``train.augment_after_steps``); the pose and triplet terms
+  from step 4000 (``train.pose_after_steps``), the pose loss in metres (``loss.pose_unit_mm``),
+  m = 64 vectors per keypoint; decoded images cached in memory (``train.cache_images``), a
+  learning-curve point every 500 steps on 20 ``test_lm`` images (``train.eval_every``), and the
+  test-time first pass on the whole image letterboxed to 256 x 256 (``train.first_pass_size``).
 * ``tiny`` - CI: 64 x 64 windows, width 16, 4 steps of batch 2; exercises every code path.
 
 ``VARIANTS`` is the single table of the variants that the paper compares (its Table 2). Each row

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-__all__ = ["DistInfo", "from_env", "init", "all_reduce", "gather_objects", "barrier", "shutdown",
-           "parameter_digest"]
+__all__ = ["DistInfo", "from_env", "init", "resolve_device", "all_reduce", "gather_objects", "barrier",
+           "shutdown", "parameter_digest"]
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,18 @@ def init(use_cuda: bool) -> DistInfo:
     if not dist.is_initialized():
         dist.init_process_group(backend=backend, init_method="env://")
     return DistInfo(info.rank, info.local_rank, info.world_size, info.local_world_size, backend)
+
+
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+    """``auto`` -> CUDA (this process's GPU, ``local_rank``) when available, else CPU; ``cuda``
+    without a GPU is an error."""
+    if name not in ("auto", "cpu", "cuda"):
+        raise ValueError(f"expected a device 'auto', 'cpu' or 'cuda', got {name!r}")
+    if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
+        if not torch.cuda.is_available():
+            raise ValueError("--device cuda: no CUDA device is available; use --device cpu or auto")
+        return torch.device("cuda", local_rank)
+    return torch.device("cpu")
 
 
 def all_reduce(tensor: torch.Tensor, info: DistInfo, op: str = "sum") -> torch.Tensor:

@@ -65,7 +65,7 @@ from sspe.nn import build_model
 from sspe.provenance import provenance
 from sspe.results import SCHEMA, write_results
 from sspe.rundir import lock_output
-from sspe.train import resolve_device
+from sspe.distributed import resolve_device
 from sspe.voting import voting_pnp
 
 __all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset_of", "model_check",

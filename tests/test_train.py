@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 import torch
 
-from sspe import train
+from sspe import train, trainer
 from sspe.config import make_config
 from sspe.data.bop import BopDataset
 from sspe.nn import build_model
+from sspe.schedule import lr_factor
 
 OBJECT = "holepuncher"
 
@@ -76,18 +77,6 @@ def test_cli_tiny_run(synth_root, tmp_path):
     assert k != pytest.approx(cfg.model.size_prior_mm)  # not the config's placeholder
     assert ckpt["size_prior_mm"] == pytest.approx(k, rel=1e-6) and run["size_prior_mm"] == ckpt["size_prior_mm"]
     assert float(ckpt["model"]["head.size_prior_mm"]) == pytest.approx(k, rel=1e-6)  # with the weights
-
-
-def test_lr_factor_milestones():
-    factors = [train.lr_factor(s, 100, (0.5, 0.75, 0.9), 0.1) for s in (0, 49, 50, 74, 75, 89, 90, 99)]
-    assert factors == pytest.approx([1, 1, 0.1, 0.1, 0.01, 0.01, 0.001, 0.001])
-
-
-def test_lr_factor_warm_up():
-    # the rate of step s + 1: min(1, (s + 1) / 4) times the milestones (0.5 of 10 steps: step 5)
-    factors = [train.lr_factor(s, 10, (0.5,), 0.1, warmup_steps=4) for s in range(7)]
-    assert factors == pytest.approx([0.25, 0.5, 0.75, 1.0, 1.0, 0.1, 0.1])
-    assert [train.lr_factor(s, 10, (0.5,), 0.1, warmup_steps=0) for s in (0, 4, 5)] == [1.0, 1.0, 0.1]
 
 
 def test_warm_up_and_two_phases_in_a_run(synth_root, tmp_path):
@@ -148,7 +137,7 @@ def test_resume_truncates_the_log_to_the_checkpoint(synth_root, tmp_path, monkey
 
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(synth_root, tmp_path, monkeypatch, capsys):
     calls = {"n": 0}
-    real = train.total_loss
+    real = trainer.total_loss
 
     def poisoned(outputs, batch, config, generator=None):
         loss, terms = real(outputs, batch, config, generator=generator)
@@ -158,7 +147,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(synth_root, tm
             loss = loss * float("nan")
         return loss, terms
 
-    monkeypatch.setattr(train, "total_loss", poisoned)
+    monkeypatch.setattr(trainer, "total_loss", poisoned)
     out = tmp_path / "run"
     assert train.main(_args(synth_root, out, "--set", "train.ckpt_every=2")) == 3
     err = capsys.readouterr().err
@@ -365,7 +354,7 @@ def test_resume_refuses_other_settings_and_other_data(synth_root, tmp_path, caps
     assert json.loads((out / "config.json").read_text())["train"]["lr"] == 0.5
     log = _log(out)
     for r in log[2:]:  # the rate the optimiser used after the resume is the new one
-        assert r["lr"] == pytest.approx(0.5 * train.lr_factor(r["step"], 5, (0.5, 0.75, 0.9), 0.1))
+        assert r["lr"] == pytest.approx(0.5 * lr_factor(r["step"], 5, (0.5, 0.75, 0.9), 0.1))
     assert _state(out)["config"]["train"]["lr"] == 0.5
 
 
@@ -380,7 +369,7 @@ def test_a_crash_mid_training_marks_the_run_failed(synth_root, tmp_path, capsys,
     """Item 4: a mask that disappears mid-run: exit 2 naming it, run.json "failed" with the error."""
     data = Path(shutil.copytree(synth_root, tmp_path / "data"))
     out = tmp_path / "run"
-    real = train.BopDataset.__getitem__
+    real = trainer.BopDataset.__getitem__
     calls = {"n": 0}
 
     def vanishing(self, index):
@@ -390,8 +379,8 @@ def test_a_crash_mid_training_marks_the_run_failed(synth_root, tmp_path, capsys,
                 shutil.rmtree(scene / "mask_visib", ignore_errors=True)
         return real(self, index)
 
-    monkeypatch.setattr(train.BopDataset, "__getitem__", vanishing)
-    monkeypatch.setattr(train, "size_prior", lambda *args: 40.0)  # its reads would move the count
+    monkeypatch.setattr(trainer.BopDataset, "__getitem__", vanishing)
+    monkeypatch.setattr(trainer, "size_prior", lambda *args: 40.0)  # its reads would move the count
     assert train.main(_args(data, out)) == 2
     line = _one_error_line(capsys.readouterr().err)
     assert "missing mask" in line and "mask_visib" in line
@@ -514,3 +503,41 @@ def test_read_curve_refuses_a_damaged_line(tmp_path):
         f.write("not json\n" + json.dumps({"step": 4}) + "\n")
     with pytest.raises(ValueError, match="line 3 is not a JSON record"):
         read_curve(path)
+
+
+# --------------------------------------------------------------------------- the public function
+
+
+def test_train_function_matches_the_command_line_and_records_an_equivalent_command(synth_root, tmp_path):
+    """train() is what main() calls: the same weights as the command line's run, a RunSummary, and
+    a run.json command that parses back to the same settings."""
+    cfg = make_config("SSPE-ours", "tiny", **{"train.lr": 2e-3})
+    first = train.train(cfg, synth_root, OBJECT, tmp_path / "fn", threads=1, stop_after_steps=2)
+    assert (first.status, first.step, first.exit_code, first.resumed_from) == ("stopped", 2, 0, None)
+    assert first.checkpoint == tmp_path / "fn" / "last.pt" and first.checkpoint.is_file()
+    rest = train.train(cfg, synth_root, OBJECT, tmp_path / "fn", threads=1, resume=True)
+    assert (rest.status, rest.step, rest.total_steps, rest.resumed_from) == ("finished", 4, 4, 2)
+    assert rest.run["status"] == "finished" and rest.run == json.loads((tmp_path / "fn" / "run.json").read_text())
+    command = rest.run["command"].split()
+    assert command[:3] == ["python", "-m", "sspe.train"] and "--set=train.lr=0.002" in command
+    args = train.build_parser().parse_args(command[3:])
+    again = make_config(args.variant, args.preset, **train.parse_overrides(args.overrides))
+    assert again == cfg and args.resume and args.threads == 1  # the command regenerates these settings
+    assert train.main(_args(synth_root, tmp_path / "cli", "--set", "train.lr=0.002")) == 0
+    a, b = _state(tmp_path / "fn")["model"], _state(tmp_path / "cli")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)  # interrupted + resumed in-process == one CLI run
+
+
+def test_train_function_bad_input(synth_root, tmp_path):
+    cfg = make_config("SSPE-ours", "tiny")
+    with pytest.raises(ValueError, match="sspe.config.Config"):
+        train.train(cfg.to_dict(), synth_root, OBJECT, tmp_path / "a")
+    with pytest.raises(ValueError, match="positive number"):
+        train.train(cfg, synth_root, OBJECT, tmp_path / "a", threads=0)
+    with pytest.raises(ValueError, match="stop_after_steps >= 1"):
+        train.train(cfg, synth_root, OBJECT, tmp_path / "a", stop_after_steps=0)
+    with pytest.raises(ValueError, match="needs --resume"):
+        train.train(cfg, synth_root, OBJECT, tmp_path / "a", new_settings=True)
+    with pytest.raises(ValueError, match="holepunch"):
+        train.train(cfg, synth_root, "holepunch", tmp_path / "a")
+    assert not (tmp_path / "a").exists()  # nothing written

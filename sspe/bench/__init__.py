@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m sspe.bench {data,model,sampler} [options]``.
+"""Benchmarks: ``python -m sspe.bench {data,model,sampler,train} [options]``.
 
 Speed and memory targets live here, not in timed tests. Each sub-benchmark is a module of this
 package exposing ``main(argv) -> int``; it prints a table and writes JSON.
@@ -8,4 +8,5 @@ SUITES = {
     "data": "sspe.bench.data",
     "model": "sspe.bench.model",
     "sampler": "sspe.bench.sampler",
+    "train": "sspe.bench.train",
 }

@@ -57,6 +57,7 @@ from sspe.data.augment import random_erase, warp_sample
 from sspe.geometry import project_points
 from sspe.losses import total_loss
 from sspe.nn.pose_head import PoseHead, estimate_size_prior
+from sspe.schedule import lr_factor
 from sspe.simulate import SimulatorConfig, mask_box, simulate_at
 
 from sspe.experiments.instances import Instances, ObjectModel
@@ -268,11 +269,6 @@ def size_prior_of(instances: Instances) -> float:
     return estimate_size_prior(xy, depths)
 
 
-def _lr_factor(step: int, steps: int, milestones: tuple, gamma: float) -> float:
-    """Step schedule: gamma to the number of milestone fractions already passed."""
-    return gamma ** sum(step >= round(f * steps) for f in milestones)
-
-
 def sampler_key(config: Config, options: HeadOptions) -> tuple:
     """What determines a head's stream of training samples: heads with equal keys share batches."""
     return (repr(config.augment), config.model.m_vectors, config.model.n_keypoints, options.steps,
@@ -302,7 +298,7 @@ class _Run:
         start = time.perf_counter()
         tc, steps = self.config.train, self.options.steps
         for group in self.optimiser.param_groups:
-            group["lr"] = tc.lr * _lr_factor(step, steps, tc.lr_milestones, tc.lr_gamma)
+            group["lr"] = tc.lr * lr_factor(step, steps, tc.lr_milestones, tc.lr_gamma)  # no warm-up for the heads
         out = self.head(batch["u"])
         valid = batch["valid"]
         if self.options.few_pixels == "zero_pose":  # the authors' code: a zero pose still enters the loss

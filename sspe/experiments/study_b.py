@@ -43,6 +43,7 @@ from sspe.experiments.common import StudyContext, digest, result_is_valid
 from sspe.experiments.runner import run_jobs
 from sspe.experiments import study_c
 from sspe.results import SCHEMA, write_results
+from sspe.runlog import LOG_FILE, read_log
 
 __all__ = ["STUDY", "run_dir", "result_path", "train_model", "run_model", "feature_source", "features",
            "field_path", "field_sample", "curve_path", "training_curve", "jobs", "run"]
@@ -116,7 +117,7 @@ def train_model(ctx: StudyContext, obj: str, variant: str, seed: int, position: 
             while proc.poll() is None:
                 time.sleep(2.0)
                 if bar is not None:
-                    bar.n = min(_count_lines(folder / "log.jsonl"), total or 0)
+                    bar.n = min(_count_lines(folder / LOG_FILE), total or 0)
                     bar.refresh()
         except BaseException:
             proc.terminate()  # the trainer saves a checkpoint on SIGTERM; the rerun resumes
@@ -296,9 +297,8 @@ def training_curve(ctx: StudyContext, obj: str, variant: str, seed: int) -> list
     folder = run_dir(ctx, obj, variant, seed)
     if path.is_file() or not _finished(folder):
         return []
-    from sspe.viz.training import read_log
 
-    log = read_log(folder / "log.jsonl")
+    log = read_log(folder / LOG_FILE)
     starts = np.arange(0, len(log["step"]), CURVE_EVERY)  # bins of CURVE_EVERY steps, the last one shorter
     counts = np.diff(np.append(starts, len(log["step"])))
     keys = [k for k in ("lr", "total", "seg", "vector", "pose", "triplet") if k in log]

@@ -4,10 +4,10 @@ The paper trains with the loss of Eq. (7), L = lambda_s L_s + lambda_k L_k + lam
 and Adam at 1e-3 divided by 10 after 50, 75 and 90 % of the data. This module draws what
 :mod:`sspe.train` does (the training samples themselves are :mod:`sspe.viz.augmentation`'s):
 
-* :func:`read_log`, :func:`weighted_terms`, :func:`plot_loss_curves`: every term of a run's
-  ``log.jsonl``, raw and weighted by the lambdas of Eq. (7);
-* :func:`lr_curve`, :func:`plot_lr_schedule`: the step-based schedule of :func:`sspe.train.lr_factor`;
-* :func:`preset_table`, :func:`documented_cost`: the presets of :mod:`sspe.config` side by side;
+* :func:`weighted_terms`, :func:`plot_loss_curves`: every term of a run's ``log.jsonl``
+  (:func:`sspe.runlog.read_log`), raw and weighted by the lambdas of Eq. (7);
+* :func:`lr_curve`, :func:`plot_lr_schedule`: the step-based schedule of :func:`sspe.schedule.lr_factor`;
+* :func:`preset_table`: the presets of :mod:`sspe.config` side by side;
 * :data:`TEACHING_STEPS`, :func:`teaching_run`: the length of the book's live training run;
 * :data:`CURVE_PANELS`, :func:`plot_learning_curve`: a run's learning curve (``curve.jsonl``,
   :mod:`sspe.learning_curve`) against training time, with the targets drawn.
@@ -15,13 +15,8 @@ and Adam at 1e-3 divided by 10 after 50, 75 and 90 % of the data. This module dr
 
 from __future__ import annotations
 
-import json
-import os
-import re
-import textwrap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -31,11 +26,12 @@ from matplotlib.figure import Figure
 import sspe.config as sspe_config
 from sspe.config import Config, LossConfig, TrainConfig
 from sspe.results import Table
-from sspe.train import TERMS, lr_factor
+from sspe.runlog import TERMS
+from sspe.schedule import lr_factor
 
 __all__ = [
-    "TEACHING_STEPS", "TeachingRun", "teaching_run", "CODE_EPOCHS", "read_log", "WEIGHTS", "weighted_terms",
-    "plot_loss_curves", "CURVE_PANELS", "plot_learning_curve", "lr_curve", "plot_lr_schedule", "PRESET_FIELDS", "preset_table", "documented_cost",
+    "TEACHING_STEPS", "TeachingRun", "teaching_run", "CODE_EPOCHS", "WEIGHTS", "weighted_terms",
+    "plot_loss_curves", "CURVE_PANELS", "plot_learning_curve", "lr_curve", "plot_lr_schedule", "PRESET_FIELDS", "preset_table",
 ]
 
 #: Optimiser steps of the book's live run of ``python -m sspe.train`` per preset: None runs the whole
@@ -99,53 +95,16 @@ def teaching_run(config: Config) -> TeachingRun:
 WEIGHTS = {"seg": "lambda_s", "vector": "lambda_k", "pose": "lambda_p", "triplet": "lambda_t"}
 
 
-def read_log(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read a run's ``log.jsonl`` (one JSON record per optimiser step, :mod:`sspe.train`).
-
-    Returns:
-        {key: (S,) float64 array} for every numeric key of any record (``step``, ``lr``, the loss
-        terms ``total``, ``seg``, ``vector``, ``pose``, ``triplet`` that the variant computes,
-        ``time_s``, ``cpu_s``, ...), in step order; NaN at the steps whose record lacks the key (a
-        two-phase run, ``train.pose_after_steps``, logs ``pose`` and ``triplet`` only from its
-        second phase on).
-
-    Raises:
-        FileNotFoundError: no such file. ValueError: empty, not JSON lines, or steps not increasing.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"training log {path} does not exist")
-    records = []
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines()):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: line {i + 1} is not JSON ({err})") from None
-        if not isinstance(record, dict) or "step" not in record:
-            raise ValueError(f"{path}: line {i + 1}: expected a JSON object with a 'step', got {line[:80]!r}")
-        records.append(record)
-    if not records:
-        raise ValueError(f"{path}: expected at least one record, got an empty log")
-    keys = list(dict.fromkeys(k for r in records for k, v in r.items()
-                              if isinstance(v, (int, float)) and not isinstance(v, bool)))
-    out = {k: np.array([float(r[k]) if k in r else np.nan for r in records]) for k in keys}
-    if np.any(np.diff(out["step"]) <= 0):
-        raise ValueError(f"{path}: expected increasing steps, got {out['step'].astype(int).tolist()[:20]}")
-    return out
-
-
 def weighted_terms(log: Mapping[str, np.ndarray], loss: LossConfig) -> dict[str, np.ndarray]:
     """Each logged term times its lambda of Eq. (7); their sum is the logged ``total``.
 
     Args:
-        log: :func:`read_log`'s dict.
+        log: :func:`sspe.runlog.read_log`'s dict.
         loss: the run's loss config (its lambdas).
 
     Returns:
         {term: (S,) weighted values} for the terms in the log whose weight is positive; 0 at the
-        steps where the term was not computed (NaN in :func:`read_log`: the first phase of a
+        steps where the term was not computed (NaN in :func:`sspe.runlog.read_log`: the first phase of a
         two-phase run), which added nothing to that step's total.
     """
     if not isinstance(loss, LossConfig):
@@ -166,7 +125,7 @@ def plot_loss_curves(log: Mapping[str, np.ndarray], loss: LossConfig, resumed_at
     """Every loss term of a run: raw (log scale), and weighted by Eq. (7)'s lambdas (stacked).
 
     Args:
-        log: :func:`read_log`'s dict.
+        log: :func:`sspe.runlog.read_log`'s dict.
         loss: the run's loss config.
         resumed_at: optional step after which the run was resumed (a dashed line).
         smooth: width of a moving average drawn over the raw curves (1: none).
@@ -277,7 +236,7 @@ def _total_steps(train: TrainConfig, steps_per_epoch: int) -> int:
 
 
 def lr_curve(train: TrainConfig, steps_per_epoch: int) -> tuple[np.ndarray, np.ndarray]:
-    """The learning rate at every optimiser step of a run (:func:`sspe.train.lr_factor`).
+    """The learning rate at every optimiser step of a run (:func:`sspe.schedule.lr_factor`).
 
     Args:
         train: the train section (``lr``, ``lr_milestones``, ``lr_gamma``, ``epochs``, ``max_steps``).
@@ -369,24 +328,3 @@ def preset_table(names: Sequence[str] = tuple(sspe_config.PRESETS), variant: str
     return Table(f"Presets of sspe.config ({variant})", ["setting", *names], rows, digits=2)
 
 
-def documented_cost(preset: str, markdown: bool = False) -> str:
-    """The bullet of :mod:`sspe.config`'s docstring that documents ``preset`` (its sizing and cost).
-
-    Args:
-        preset: a preset name.
-        markdown: return Markdown: the bullet as a paragraph, reStructuredText's ````x```` and
-            ``:mod:`x``` as code.
-    """
-    if preset not in sspe_config.PRESETS:
-        raise ValueError(f"expected a preset from {list(sspe_config.PRESETS)}, got {preset!r}")
-    lines = (sspe_config.__doc__ or "").splitlines()
-    start = next((i for i, ln in enumerate(lines) if ln.startswith(f"* ``{preset}``")), None)
-    if start is None:
-        raise ValueError(f"sspe.config's docstring documents no preset {preset!r}")
-    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("* ") or
-                (lines[i] and not lines[i].startswith(" "))), len(lines))
-    text = (lines[start].strip() + "\n" + textwrap.dedent("\n".join(lines[start + 1:end]))).strip()
-    if markdown:
-        text = re.sub(r":[a-z]+:`~?([^`]+)`", r"`\1`", text.replace("``", "`"))
-        text = text.removeprefix("* ")  # a paragraph, then the list of its sub-items
-    return text

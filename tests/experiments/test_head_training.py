@@ -11,7 +11,7 @@ from scipy import stats
 
 from sspe.config import make_config
 from sspe.data.linemod import LINEMOD_K
-from sspe.experiments.head_training import (HeadOptions, TrainingSampler, _lr_factor, build_head,
+from sspe.experiments.head_training import (HeadOptions, TrainingSampler, build_head,
                                             direction_vectors, erase_object, sample_indices, train_head,
                                             train_heads)
 from sspe.experiments.instances import Instances, ObjectModel, load_instances, load_object
@@ -180,12 +180,6 @@ def test_training_changes_the_head_and_is_reproducible(box_object):
     b, _ = train_head(config, options, obj, inst, SimulatorConfig(), seed=0)
     assert all(torch.equal(v, b.state_dict()[k]) for k, v in a.state_dict().items())
     assert any(not torch.equal(v, a.state_dict()[k]) for k, v in init.items())
-
-
-def test_paper_schedule():
-    milestones, gamma = (0.5, 0.75, 0.9), 0.1
-    factors = [_lr_factor(s, 100, milestones, gamma) for s in (0, 49, 50, 74, 75, 89, 90, 99)]
-    np.testing.assert_allclose(factors, [1, 1, 0.1, 0.1, 0.01, 0.01, 0.001, 0.001])
 
 
 def test_bad_inputs(box_object):

@@ -14,6 +14,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from sspe.config import LossConfig, PRESETS, make_config  # noqa: E402
 from sspe.results import Table  # noqa: E402
+from sspe.runlog import read_log  # noqa: E402
 from sspe.viz import training as T  # noqa: E402
 
 
@@ -66,7 +67,7 @@ def test_teaching_run_bad_input():
 
 def test_read_log_and_weighted_terms_sum_to_total(tmp_path):
     path = write_log(tmp_path / "log.jsonl", records())
-    log = T.read_log(path)
+    log = read_log(path)
     assert log["step"].tolist() == [1, 2, 3, 4, 5] and log["seg"].dtype == np.float64
     weighted = T.weighted_terms(log, LossConfig())
     np.testing.assert_allclose(sum(weighted.values()), log["total"], rtol=1e-12)
@@ -76,7 +77,7 @@ def test_read_log_and_weighted_terms_sum_to_total(tmp_path):
 
 
 def test_weighted_terms_skip_zero_weights_and_missing_terms(tmp_path):
-    log = T.read_log(write_log(tmp_path / "log.jsonl", records(pose=False)))
+    log = read_log(write_log(tmp_path / "log.jsonl", records(pose=False)))
     assert "pose" not in log and "triplet" not in log
     pvnet = make_config("PVNet", preset="tiny").loss
     assert set(T.weighted_terms(log, pvnet)) == {"seg", "vector"}
@@ -89,7 +90,7 @@ def test_read_log_keeps_the_terms_of_a_two_phase_run(tmp_path):
     recs = [{k: v for k, v in r.items() if r["step"] >= 4 or k not in ("pose", "triplet")} for r in records(6)]
     for r in recs:
         r["total"] = sum(getattr(LossConfig(), T.WEIGHTS[k]) * r[k] for k in T.WEIGHTS if k in r)
-    log = T.read_log(write_log(tmp_path / "log.jsonl", recs))
+    log = read_log(write_log(tmp_path / "log.jsonl", recs))
     assert np.isnan(log["pose"][:3]).all() and log["pose"][3:].tolist() == [0.3] * 3
     weighted = T.weighted_terms(log, LossConfig())
     assert weighted["triplet"][:3].tolist() == [0.0] * 3  # nothing added to the first phase's totals
@@ -98,25 +99,8 @@ def test_read_log_keeps_the_terms_of_a_two_phase_run(tmp_path):
     T.plot_loss_curves(log, LossConfig())  # draws with the gap
 
 
-def test_read_log_bad_input(tmp_path):
-    with pytest.raises(FileNotFoundError, match="does not exist"):
-        T.read_log(tmp_path / "missing.jsonl")
-    (tmp_path / "empty.jsonl").write_text("\n")
-    with pytest.raises(ValueError, match="empty"):
-        T.read_log(tmp_path / "empty.jsonl")
-    (tmp_path / "bad.jsonl").write_text('{"step": 1}\nnot json\n')
-    with pytest.raises(ValueError, match="line 2"):
-        T.read_log(tmp_path / "bad.jsonl")
-    write_log(tmp_path / "order.jsonl", [{"step": 2}, {"step": 1}])
-    with pytest.raises(ValueError, match="increasing"):
-        T.read_log(tmp_path / "order.jsonl")
-    write_log(tmp_path / "nostep.jsonl", [{"loss": 1}])
-    with pytest.raises(ValueError, match="'step'"):
-        T.read_log(tmp_path / "nostep.jsonl")
-
-
 def test_plot_loss_curves(tmp_path):
-    log = T.read_log(write_log(tmp_path / "log.jsonl", records(steps=12)))
+    log = read_log(write_log(tmp_path / "log.jsonl", records(steps=12)))
     fig = T.plot_loss_curves(log, LossConfig(), resumed_at=6, smooth=3)
     assert isinstance(fig, Figure) and len(fig.axes) == 2
     raw, weighted = fig.axes
@@ -194,16 +178,6 @@ def test_preset_table_reads_the_configs():
     assert crop[list(PRESETS).index("paper") + 1] == "-"  # no object window at the paper's scale
     with pytest.raises(ValueError, match="preset"):
         T.preset_table(["huge"])
-
-
-def test_documented_cost():
-    text = T.documented_cost("cpu")
-    assert text.startswith("* ``cpu``") and "max_steps" in text and "``tiny``" not in text
-    md = T.documented_cost("cpu", markdown=True)
-    assert md.startswith("`cpu`") and "``" not in md and ":mod:" not in md
-    assert "`sspe.data.pipeline`" in md
-    with pytest.raises(ValueError, match="preset"):
-        T.documented_cost("huge")
 
 
 def test_lr_curve_follows_the_warm_up():
