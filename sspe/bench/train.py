@@ -115,8 +115,8 @@ def run(data, presets=("cpu", "cpu-e2e"), threads=(1, 2), steps: int = 20, quick
             "rows": rows, "estimated_training_minutes": estimated_minutes(rows)}
 
 
-def cost_table(result: dict) -> "Table":
-    """The benchmark's rows as a book table, with the estimated training time of each preset's run."""
+def cost_table(result: dict):
+    """The benchmark's rows as a :class:`sspe.results.Table`, with the estimated minutes of each preset's run."""
     from sspe.results import Table
 
     if not isinstance(result, dict) or result.get("benchmark") != "train":

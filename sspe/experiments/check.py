@@ -19,7 +19,6 @@ and the check fails, by design: it checks reproduction, not closeness).
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import subprocess
 import sys

@@ -233,7 +233,7 @@ class TrainingSampler:
 
     def sample(self):
         """One training sample: (u (n, m, 4) float32, R (3, 3), t (3,) mm, valid, few)."""
-        rng, n, m = self.rng, self.n, self.m
+        rng, m = self.rng, self.m
         i = int(self.usable[rng.integers(len(self.usable))])
         crop, box = self.inst.masks[i], tuple(int(v) for v in self.inst.boxes[i])
         K, R, t = self.inst.K[i], self.inst.R[i], self.inst.t[i]

@@ -1,239 +1,26 @@
-"""Result files, the paper's published numbers, and the paper's tables (Section 3.3, Tables 1 and 2).
+"""Statistics and the book's tables: :class:`Estimate` (mean, std, t-interval over seeds),
+:class:`Table`, and the paper's Tables 1 and 2 and the claims, ours beside the paper's numbers.
 
-Result file schema ``"sspe-results/1"`` (JSON, one file per trained model x evaluation set, or per
-study), validated by :func:`validate_results` on write and on load:
-
-* ``schema``: ``"sspe-results/1"``; ``kind``: ``"evaluation"`` or ``"study"``.
-* ``config``: dict, the full training/evaluation config (its ``preset`` key, when present, labels the
-  scale in the tables); ``provenance``: dict from :func:`sspe.provenance.provenance` plus
-  ``wall_time_s`` (number >= 0).
-* evaluation files: ``variant`` (the trained model, e.g. ``"SSPE-ours"``), ``object`` (name),
-  ``obj_id`` (int), ``dataset`` (``"synthetic-cpu"``, ``"lm"``, ``"lmo"``, ...), ``split`` (e.g.
-  ``"test_lmo"``), ``seed`` (int) and ``methods``: ``{name: {"summary": ..., "per_image": [...]}}``.
-  The learned pose head is keyed by the variant's name; ``"PVNet"`` is RANSAC voting + PnP on the
-  same network's vectors.
-
-  - ``summary``: ``add_recall`` (%, ADD or ADD-S at 0.1 d as ``metric`` says), ``proj2d_recall``
-    (% at 5 px, or None), ``metric`` (``"ADD"`` | ``"ADD-S"``), ``n_images``, ``n_invalid``,
-    ``mean_rot_err_deg``, ``mean_trans_err_mm`` (over valid images, or None), ``time_per_image_s``
-    (or None); optional ``diameter_mm``, ``diameter_source``, ``add_threshold``,
-    ``proj2d_threshold_px``. Recalls count invalid images as failures.
-  - ``per_image``: one record per test instance: ``scene_id``, ``im_id``, ``gt_id`` (int),
-    ``visib_fract``, ``add_error_mm`` (the ADD or ADD-S error used), ``proj2d_px``, ``rot_err_deg``,
-    ``trans_err_mm`` (numbers, None where invalid: JSON has no inf or NaN) and ``valid`` (bool).
-    ``len(per_image) == n_images`` and ``n_invalid`` counts the records with ``valid`` false.
-
-* study files: ``study`` (str) and ``payload`` (dict); ``variant``, ``object``, ``obj_id``,
-  ``dataset``, ``split``, ``seed`` optional (checked when present). The feature-clustering study
-  (``study == "feature_clustering"``) has ``payload["silhouette"] = {variant: silhouette score}``
-  (SSPE-r local features vs SSPE-ours pairwise features, grouped by keypoint).
-
-Tables: a row is a "setting" (dataset, split, preset) x object; our cells are :class:`Estimate`
-(mean, sample std and t-interval over seeds) beside the paper's published numbers (:data:`PAPER`).
+A row is a "setting" (dataset, split, preset) x object; our cells are :class:`Estimate` beside the
+paper's published numbers (:data:`sspe.results.paper.PAPER`).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from html import escape
-from pathlib import Path
 from typing import Any
 
 from scipy import stats
 
-from sspe.provenance import atomic_write_json, read_json
+from sspe.results.paper import CLAIMS, OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
+from sspe.results.schema import load_results_dir, validate_results
 
-SCHEMA = "sspe-results/1"
-KINDS = ("evaluation", "study")
-
-# --------------------------------------------------------------------------- the paper's numbers
-_OBJ8 = ("ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher")
-_OBJ5 = ("can", "driller", "duck", "glue", "holepuncher")
-SYMMETRIC = ("eggbox", "glue")  # ADD-S, the tables' * superscript
-
-
-def _cols(names, objects, *columns):
-    return {n: dict(zip(objects, col)) for n, col in zip(names, columns)}
-
-
-#: Numbers published in the paper (ADD(-S) at 0.1 d, %), copied verbatim. Do not modify.
-PAPER: dict[str, Any] = {
-    "source": "Gupta et al., End-to-End Differentiable 6DoF Object Pose Estimation with Local and "
-              "Global Constraints: Table 1 (Part I Occlusion LINEMOD, Part II LINEMOD), Table 2",
-    "metric": "ADD0.1d recall in %, ADD-S for eggbox and glue",
-    "table1": {
-        "occluded": {
-            "values": _cols(("PVNet", "DPVR", "SSPE", "SSPE-r", "SSPE-ours"), _OBJ8,
-                            (15.8, 63.3, 16.7, 65.7, 25.2, 50.2, 49.6, 39.7),
-                            (19.2, 69.8, 21.1, 71.6, 34.3, 47.3, 39.7, 45.3),
-                            (19.2, 65.1, 18.9, 69.0, 25.3, 52.0, 51.4, 45.6),
-                            (20.8, 78.4, 18.2, 73.8, 33.1, 46.0, 49.2, 53.5),
-                            (18.8, 79.3, 17.5, 76.4, 34.4, 44.6, 53.2, 54.7)),
-            "average": {"PVNet": 40.8, "DPVR": 43.5, "SSPE": 43.3, "SSPE-r": 46.6, "SSPE-ours": 47.4},
-        },
-        "linemod": {
-            "values": _cols(("PVNet", "DPVR", "SSPE-r", "SSPE-ours"), _OBJ8,
-                            (43.6, 95.5, 79.3, 96.4, 52.6, 99.2, 95.7, 81.9),
-                            (69.1, 98.5, 83.1, 99.0, 63.5, 100.0, 98.0, 88.2),
-                            (66.7, 95.8, 84.1, 98.4, 60.4, 99.7, 90.4, 85.3),
-                            (52.5, 99.2, 88.5, 98.8, 68.7, 100.0, 98.5, 88.1)),
-            "average": {"PVNet": 80.5, "DPVR": 87.4, "SSPE-r": 85.1, "SSPE-ours": 86.8},
-        },
-        "notes": ["No method with pose refinement is compared.",
-                  "SSPE-r is the authors' reimplementation of SSPE (its training code is not public)."],
-    },
-    "table2": {
-        "values": _cols(("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours"), _OBJ5,
-                        (71.9, 62.4, 28.8, 51.3, 44.7), (78.4, 73.8, 33.1, 49.2, 53.5),
-                        (79.5, 75.5, 32.3, 53.6, 51.1), (77.6, 76.1, 32.3, 55.9, 52.7),
-                        (79.3, 76.4, 34.4, 53.2, 54.7)),
-        "average": {"SSPE-m": 51.8, "SSPE-r": 57.6, "SSPE-rp": 58.4, "SSPE-lc": 58.9, "SSPE-ours": 59.6},
-        "dataset": "Occlusion LINEMOD",
-    },
-    "claims": {
-        "lmo_gain_over_previous_best_percent": 9,  # relative: 47.4 / 43.5 (DPVR) - 1 = 8.97 %
-        "lmo_previous_best": "DPVR",
-        "masking_gain_points": 5.8,  # Table 2: SSPE-r - SSPE-m average, 30-90 % vs 10-30 % erasing
-        "lmo_objects_best_of_8": 5,
-        "lm_objects_best_of_8": 5,  # counting eggbox's tie with DPVR at 100.0
-    },
-    # Every published average is the mean of its column's per-object numbers rounded to one
-    # decimal (largest gap 0.0375: Part I DPVR 43.5375 -> 43.5, SSPE-ours 47.3625 -> 47.4).
-    "rounding_tolerance": 0.05,
-}
-
-
-# --------------------------------------------------------------------------- schema and files
-_NUM, _OPT_NUM, _INT, _STR = "number", "number or None", "int", "str"
-_BOOL, _DICT, _LIST = "bool", "dict", "list"
-_TYPES = {_STR: str, _BOOL: bool, _DICT: dict, _LIST: list}
-_SUMMARY = {"add_recall": _NUM, "proj2d_recall": _OPT_NUM, "metric": _STR, "n_images": _INT,
-            "n_invalid": _INT, "mean_rot_err_deg": _OPT_NUM, "mean_trans_err_mm": _OPT_NUM,
-            "time_per_image_s": _OPT_NUM}
-_SUMMARY_OPT = {"diameter_mm": _NUM, "diameter_source": _STR, "add_threshold": _NUM,
-                "proj2d_threshold_px": _NUM}
-_RECORD = {"scene_id": _INT, "im_id": _INT, "gt_id": _INT, "visib_fract": _OPT_NUM,
-           "add_error_mm": _OPT_NUM, "proj2d_px": _OPT_NUM, "rot_err_deg": _OPT_NUM,
-           "trans_err_mm": _OPT_NUM, "valid": _BOOL}
-_IDENT = {"variant": _STR, "object": _STR, "obj_id": _INT, "dataset": _STR, "split": _STR, "seed": _INT}
-
-
-def _ok(value, kind: str) -> bool:
-    if kind in (_NUM, _OPT_NUM):
-        if value is None:
-            return kind == _OPT_NUM
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if kind == _INT:
-        return isinstance(value, int) and not isinstance(value, bool)
-    return isinstance(value, _TYPES[kind])
-
-
-def _check_keys(obj: Mapping, spec: Mapping[str, str], where: str, src: str, required: bool = True) -> None:
-    for key, kind in spec.items():
-        path = f"{where}.{key}" if where else key
-        if key not in obj:
-            if required:
-                raise ValueError(f"{src}: missing key {path!r}")
-            continue
-        if not _ok(obj[key], kind):
-            raise ValueError(f"{src}: bad key {path!r}: expected {kind}, got {obj[key]!r}")
-
-
-def validate_results(payload: Any, source: str = "results") -> dict:
-    """Check a results payload against the schema; return it unchanged or raise ValueError.
-
-    Args:
-        payload: the parsed JSON object.
-        source: names the file (or object) in error messages.
-    """
-    if not isinstance(payload, dict):
-        raise ValueError(f"{source}: expected a JSON object, got {type(payload).__name__}")
-    if payload.get("schema") != SCHEMA:
-        raise ValueError(f"{source}: bad key 'schema': expected {SCHEMA!r}, got {payload.get('schema')!r}")
-    if payload.get("kind") not in KINDS:
-        raise ValueError(f"{source}: bad key 'kind': expected one of {KINDS}, got {payload.get('kind')!r}")
-    _check_keys(payload, {"config": _DICT, "provenance": _DICT}, "", source)
-    _check_keys(payload["provenance"], {"command": _STR, "date": _STR, "wall_time_s": _NUM},
-                "provenance", source)
-    if payload["provenance"]["wall_time_s"] < 0:
-        raise ValueError(f"{source}: bad key 'provenance.wall_time_s': expected >= 0")
-    if payload["kind"] == "study":
-        _check_keys(payload, {"study": _STR, "payload": _DICT}, "", source)
-        _check_keys(payload, _IDENT, "", source, required=False)
-        return payload
-    _check_keys(payload, _IDENT | {"methods": _DICT}, "", source)
-    if not payload["methods"]:
-        raise ValueError(f"{source}: bad key 'methods': expected at least one method")
-    for name, method in payload["methods"].items():
-        where = f"methods.{name}"
-        if not isinstance(method, dict):
-            raise ValueError(f"{source}: bad key {where!r}: expected dict, got {method!r}")
-        _check_keys(method, {"summary": _DICT, "per_image": _LIST}, where, source)
-        summary, records = method["summary"], method["per_image"]
-        _check_keys(summary, _SUMMARY, f"{where}.summary", source)
-        _check_keys(summary, _SUMMARY_OPT, f"{where}.summary", source, required=False)
-        if summary["metric"] not in ("ADD", "ADD-S"):
-            raise ValueError(f"{source}: bad key '{where}.summary.metric': expected 'ADD' or 'ADD-S', "
-                             f"got {summary['metric']!r}")
-        for key in ("add_recall", "proj2d_recall"):
-            if summary[key] is not None and not 0 <= summary[key] <= 100:
-                raise ValueError(f"{source}: bad key '{where}.summary.{key}': expected a percentage "
-                                 f"in [0, 100], got {summary[key]}")
-        for i, record in enumerate(records):
-            if not isinstance(record, dict):
-                raise ValueError(f"{source}: bad key '{where}.per_image[{i}]': expected dict")
-            _check_keys(record, _RECORD, f"{where}.per_image[{i}]", source)
-        if len(records) != summary["n_images"]:
-            raise ValueError(f"{source}: bad key '{where}.summary.n_images': {summary['n_images']} but "
-                             f"per_image has {len(records)} records")
-        n_invalid = sum(not r["valid"] for r in records)
-        if n_invalid != summary["n_invalid"]:
-            raise ValueError(f"{source}: bad key '{where}.summary.n_invalid': {summary['n_invalid']} but "
-                             f"{n_invalid} per_image records are not valid")
-    return payload
-
-
-def write_results(path: str | os.PathLike, payload: Mapping) -> Path:
-    """Validate ``payload`` and write it atomically to ``path`` (JSON). Returns the path."""
-    data = json.loads(json.dumps(payload, default=_plain))  # numpy scalars -> plain JSON types
-    validate_results(data, str(path))
-    return atomic_write_json(path, data)
-
-
-def _plain(obj):
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
-
-
-def load_results(path: str | os.PathLike) -> dict:
-    """Read and validate one results file; ValueError names the file and the bad key."""
-    payload = read_json(path, f"results file {path} does not exist")
-    return validate_results(payload, str(path))
-
-
-def load_results_dir(directory: str | os.PathLike, kind: str | None = None) -> list[dict]:
-    """Load every ``*.json`` under ``directory`` (recursively, sorted; hidden files skipped).
-
-    Args:
-        directory: folder of result files.
-        kind: keep only ``"evaluation"`` or ``"study"`` files (default all).
-    """
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise FileNotFoundError(f"results folder {directory} does not exist")
-    if kind is not None and kind not in KINDS:
-        raise ValueError(f"expected kind in {KINDS} or None, got {kind!r}")
-    files = sorted(p for p in directory.rglob("*.json")
-                   if not any(part.startswith(".") for part in p.relative_to(directory).parts))
-    loaded = [load_results(p) for p in files]
-    return [r for r in loaded if kind is None or r["kind"] == kind]
-
+__all__ = ["Estimate", "Table", "is_occluded", "preset_label", "table1", "table2", "verdict", "claims"]
 
 # --------------------------------------------------------------------------- statistics and tables
 @dataclass(frozen=True)
@@ -434,7 +221,7 @@ def table1(results) -> list[Table]:
     out = []
     for part, title in (("occluded", "Table 1, Part I: Occlusion LINEMOD (ADD(-S) 0.1d, %)"),
                         ("linemod", "Table 1, Part II: LINEMOD (ADD(-S) 0.1d, %)")):
-        columns, rows, notes = _comparison_table(PAPER["table1"][part], _OBJ8, _values(res, part),
+        columns, rows, notes = _comparison_table(PAPER["table1"][part], OBJECTS_TABLE1, _values(res, part),
                                                  ("PVNet", "SSPE-r", "SSPE-ours"))
         out.append(Table(title, columns, rows, notes + PAPER["table1"]["notes"] + [_STAR]))
     return out
@@ -450,29 +237,10 @@ def table2(results, part: str | None = "occluded") -> Table:
     if part not in ("occluded", "linemod", None):
         raise ValueError(f"expected part 'occluded', 'linemod' or None, got {part!r}")
     title = "Table 2: ablation (ADD(-S) 0.1d, %)"
-    columns, rows, notes = _comparison_table(PAPER["table2"], _OBJ5, _values(_as_results(results), part),
+    columns, rows, notes = _comparison_table(PAPER["table2"], OBJECTS_TABLE2, _values(_as_results(results), part),
                                              tuple(PAPER["table2"]["values"]))
     return Table(title, columns, rows, notes + [_STAR, "Ours: mean ± sample std over seeds "
                                                 "[95 % t-interval of the mean]."], show_ci=True)
-
-
-# --------------------------------------------------------------------------- claims
-_T2 = PAPER["table2"]["average"]
-_T1 = PAPER["table1"]
-#: (claim, better, worse, part, paper effect in recall points or None)
-CLAIMS = (
-    ("pairs beat single vectors", "SSPE-lc", "SSPE-rp", "occluded",
-     round(_T2["SSPE-lc"] - _T2["SSPE-rp"], 1)),
-    ("the triplet term helps", "SSPE-ours", "SSPE-lc", "occluded",
-     round(_T2["SSPE-ours"] - _T2["SSPE-lc"], 1)),
-    ("stronger masking helps", "SSPE-r", "SSPE-m", "occluded", PAPER["claims"]["masking_gain_points"]),
-    ("ours beats SSPE-r on the occluded set", "SSPE-ours", "SSPE-r", "occluded",
-     round(_T1["occluded"]["average"]["SSPE-ours"] - _T1["occluded"]["average"]["SSPE-r"], 1)),
-    ("ours beats SSPE-r on LINEMOD", "SSPE-ours", "SSPE-r", "linemod",
-     round(_T1["linemod"]["average"]["SSPE-ours"] - _T1["linemod"]["average"]["SSPE-r"], 1)),
-    ("ours beats two-stage PVNet on the occluded set", "SSPE-ours", "PVNet", "occluded",
-     round(_T1["occluded"]["average"]["SSPE-ours"] - _T1["occluded"]["average"]["PVNet"], 1)),
-)
 
 
 def verdict(est: Estimate | None) -> str:

@@ -1,0 +1,42 @@
+"""Result files, the paper's published numbers, and the paper's tables (Section 3.3, Tables 1 and 2).
+
+Result file schema ``"sspe-results/1"`` (JSON, one file per trained model x evaluation set, or per
+study), validated by :func:`validate_results` on write and on load:
+
+* ``schema``: ``"sspe-results/1"``; ``kind``: ``"evaluation"`` or ``"study"``.
+* ``config``: dict, the full training/evaluation config (its ``preset`` key, when present, labels the
+  scale in the tables); ``provenance``: dict from :func:`sspe.provenance.provenance` plus
+  ``wall_time_s`` (number >= 0).
+* evaluation files: ``variant`` (the trained model, e.g. ``"SSPE-ours"``), ``object`` (name),
+  ``obj_id`` (int), ``dataset`` (``"synthetic-cpu"``, ``"lm"``, ``"lmo"``, ...), ``split`` (e.g.
+  ``"test_lmo"``), ``seed`` (int) and ``methods``: ``{name: {"summary": ..., "per_image": [...]}}``.
+  The learned pose head is keyed by the variant's name; ``"PVNet"`` is RANSAC voting + PnP on the
+  same network's vectors.
+
+  - ``summary``: ``add_recall`` (%, ADD or ADD-S at 0.1 d as ``metric`` says), ``proj2d_recall``
+    (% at 5 px, or None), ``metric`` (``"ADD"`` | ``"ADD-S"``), ``n_images``, ``n_invalid``,
+    ``mean_rot_err_deg``, ``mean_trans_err_mm`` (over valid images, or None), ``time_per_image_s``
+    (or None); optional ``diameter_mm``, ``diameter_source``, ``add_threshold``,
+    ``proj2d_threshold_px``. Recalls count invalid images as failures.
+  - ``per_image``: one record per test instance: ``scene_id``, ``im_id``, ``gt_id`` (int),
+    ``visib_fract``, ``add_error_mm`` (the ADD or ADD-S error used), ``proj2d_px``, ``rot_err_deg``,
+    ``trans_err_mm`` (numbers, None where invalid: JSON has no inf or NaN) and ``valid`` (bool).
+    ``len(per_image) == n_images`` and ``n_invalid`` counts the records with ``valid`` false.
+
+* study files: ``study`` (str) and ``payload`` (dict); ``variant``, ``object``, ``obj_id``,
+  ``dataset``, ``split``, ``seed`` optional (checked when present). The feature-clustering study
+  (``study == "feature_clustering"``) has ``payload["silhouette"] = {variant: silhouette score}``
+  (SSPE-r local features vs SSPE-ours pairwise features, grouped by keypoint).
+
+The package: :mod:`sspe.results.schema` (this schema, reading and writing), :mod:`sspe.results.paper`
+(the paper's numbers and claims, :data:`PAPER`) and :mod:`sspe.results.tables` (:class:`Estimate`,
+:class:`Table`, Tables 1 and 2 and the claims table). Everything is importable from here.
+"""
+
+from sspe.results.paper import CLAIMS, PAPER, SYMMETRIC
+from sspe.results.schema import KINDS, SCHEMA, load_results, load_results_dir, validate_results, write_results
+from sspe.results.tables import Estimate, Table, claims, is_occluded, preset_label, table1, table2, verdict
+
+__all__ = ["SCHEMA", "KINDS", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results", "load_results",
+           "load_results_dir", "Estimate", "Table", "is_occluded", "preset_label", "table1", "table2", "verdict",
+           "claims"]
