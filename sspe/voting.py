@@ -25,9 +25,10 @@ x = u, y = v; x points right and y down. This is the convention of
 
 import math
 
-import cv2
 import numpy as np
 import torch
+
+from sspe.geometry import PnPFailure, solve_pnp
 
 # Two unit vectors whose cross product is below this are treated as parallel (no hypothesis).
 PARALLEL_EPS = 1e-6
@@ -37,10 +38,6 @@ ZERO_VECTOR_EPS = 1e-8
 # chunks that stay in cache are fastest (measured: 2^18 about twice as fast as 2^22 at 15k pixels).
 _CHUNK_ELEMENTS = {"cpu": 1 << 18}
 _CHUNK_ELEMENTS_DEFAULT = 1 << 24
-
-
-class PnPFailure(RuntimeError):
-    """Raised by :func:`solve_pnp` when OpenCV cannot produce a finite pose."""
 
 
 def _cross(a, b):
@@ -300,67 +297,6 @@ def ransac_voting(mask, vectors, n_hypotheses=128, inlier_cos=0.99, max_rounds=2
         kpts = torch.stack([r[0] for r in results])  # (B, n, 2)
         counts = torch.stack([r[1] for r in results])  # (B, n)
     return (kpts, counts) if return_inliers else kpts
-
-
-_PNP_METHODS = ("epnp+iterative", "epnp", "iterative")
-
-
-def solve_pnp(kpts_3d, kpts_2d, K, method="epnp+iterative"):
-    """Object pose from 2D-3D keypoint correspondences with OpenCV.
-
-    Args:
-        kpts_3d: (n, 3) keypoints in the model frame (any length unit, e.g. mm), n >= 4.
-        kpts_2d: (n, 2) their image positions (x, y) in pixels, pixel centres at integers.
-        K: (3, 3) camera matrix; no lens distortion.
-        method: ``"epnp+iterative"`` (EPnP, then Levenberg-Marquardt refinement of the
-            reprojection error from the EPnP pose; PVNet's choice), ``"epnp"`` or
-            ``"iterative"`` (OpenCV's own initialisation, which needs n >= 6 for non-planar
-            points).
-
-    Returns:
-        R: (3, 3) float64 rotation model -> camera.
-        t: (3,) float64 translation, in the unit of ``kpts_3d``.
-
-    Raises:
-        ValueError: bad shapes, n < 4, non-finite values or an unknown method.
-        PnPFailure: OpenCV reports failure, raises, or returns a non-finite pose.
-    """
-    kpts_3d = np.asarray(kpts_3d, dtype=np.float64)
-    kpts_2d = np.asarray(kpts_2d, dtype=np.float64)
-    K = np.asarray(K, dtype=np.float64)
-    if kpts_3d.ndim != 2 or kpts_3d.shape[1] != 3:
-        raise ValueError(f"expected kpts_3d of shape (n, 3), got {kpts_3d.shape}")
-    if kpts_2d.shape != (kpts_3d.shape[0], 2):
-        raise ValueError(f"expected kpts_2d of shape ({kpts_3d.shape[0]}, 2) to match kpts_3d "
-                         f"{kpts_3d.shape}, got {kpts_2d.shape}")
-    if kpts_3d.shape[0] < 4:
-        raise ValueError(f"expected at least 4 correspondences, got {kpts_3d.shape[0]}")
-    if K.shape != (3, 3):
-        raise ValueError(f"expected K of shape (3, 3), got {K.shape}")
-    for name, value in (("kpts_3d", kpts_3d), ("kpts_2d", kpts_2d), ("K", K)):
-        if not np.isfinite(value).all():
-            raise ValueError(f"expected finite {name}, got {int((~np.isfinite(value)).sum())} "
-                             f"non-finite values")
-    if method not in _PNP_METHODS:
-        raise ValueError(f"expected method one of {_PNP_METHODS}, got {method!r}")
-    obj = np.ascontiguousarray(kpts_3d.reshape(-1, 1, 3))
-    img = np.ascontiguousarray(kpts_2d.reshape(-1, 1, 2))
-    try:
-        if method == "iterative":
-            ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
-        else:
-            ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_EPNP)
-            if ok and method == "epnp+iterative":
-                ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, rvec, tvec,
-                                              useExtrinsicGuess=True,
-                                              flags=cv2.SOLVEPNP_ITERATIVE)
-    except cv2.error as err:
-        raise PnPFailure(f"cv2.solvePnP ({method}) raised: {err}") from err
-    if not ok or rvec is None or tvec is None or not (np.isfinite(rvec).all()
-                                                      and np.isfinite(tvec).all()):
-        raise PnPFailure(f"cv2.solvePnP ({method}) found no finite pose")
-    R, _ = cv2.Rodrigues(rvec)
-    return R.astype(np.float64), tvec.reshape(3).astype(np.float64)
 
 
 def voting_pnp(mask, vectors, kpts_3d, K, pnp_method="epnp+iterative", return_keypoints=False,

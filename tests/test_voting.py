@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from sspe import voting
+from sspe import geometry, voting
 from sspe.data.targets import vector_field_targets
-from sspe.voting import (PnPFailure, count_inliers, least_squares_intersection,
-                         line_intersections, ransac_voting, solve_pnp, voting_pnp)
+from sspe.geometry import PnPFailure, solve_pnp
+from sspe.voting import (count_inliers, least_squares_intersection, line_intersections, ransac_voting,
+                         voting_pnp)
 
 H, W = 60, 80
 
@@ -335,13 +336,13 @@ def test_pnp_failure_signal(monkeypatch):
     with pytest.raises(PnPFailure):  # all 3D points identical: OpenCV finds no pose
         solve_pnp(np.zeros((9, 3)), project(KPTS_3D, K_LM, R_GT, T_GT), K_LM)
     kpts_2d = project(KPTS_3D, K_LM, R_GT, T_GT)
-    monkeypatch.setattr(voting.cv2, "solvePnP", lambda *a, **k: (False, None, None))
+    monkeypatch.setattr(geometry.cv2, "solvePnP", lambda *a, **k: (False, None, None))
     with pytest.raises(PnPFailure, match="no finite pose"):
         solve_pnp(KPTS_3D, kpts_2d, K_LM)
 
     def raising(*args, **kwargs):
         raise cv2.error("synthetic failure")
-    monkeypatch.setattr(voting.cv2, "solvePnP", raising)
+    monkeypatch.setattr(geometry.cv2, "solvePnP", raising)
     with pytest.raises(PnPFailure, match="raised"):
         solve_pnp(KPTS_3D, kpts_2d, K_LM)
 

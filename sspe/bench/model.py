@@ -10,7 +10,7 @@ both on one vector field:
   training resolution, batch 1, inference mode;
 * the pose head (SSPE-ours: pairs, mean aggregator) on m = 200 vectors per keypoint, both on
   already sampled vectors and "dense" (sampling and gathering from the fields included);
-* RANSAC voting (:func:`sspe.voting.ransac_voting`) + PnP (:func:`sspe.voting.solve_pnp`) with
+* RANSAC voting (:func:`sspe.voting.ransac_voting`) + PnP (:func:`sspe.geometry.solve_pnp`) with
   m = 200, 1000, 5000 and all mask pixels (``max_pixels``).
 
 The fields are simulated, not predicted, so that voting behaves as on a trained network: exact
@@ -37,7 +37,8 @@ from sspe.metrics import rotation_error_deg, translation_error
 from sspe import cli
 from sspe.provenance import atomic_write_json, provenance
 from sspe.rundir import check_output_file
-from sspe.voting import PnPFailure, ransac_voting, solve_pnp
+from sspe.geometry import PnPFailure, solve_pnp
+from sspe.voting import ransac_voting
 
 FULL_SIZE = (480, 640)  # (H, W), the paper's input (Sec. 3.1)
 REDUCED_SIZE = (240, 320)

@@ -25,7 +25,7 @@ Geometric methods (``pose_update``):
 
 * ``"pnp"`` (the authors' code): a 2D similarity (rotation by ``theta`` and zoom by ``s`` about the
   projected centre, then the shift) warps image, mask and 2D keypoints; the pose is re-derived by
-  PnP (``sspe.voting.solve_pnp``: EPnP, then iterative refinement) under the fixed K. A similarity
+  PnP (``sspe.geometry.solve_pnp``: EPnP, then iterative refinement) under the fixed K. A similarity
   of a perspective image is not a perspective image, so the returned keypoints (the warped ones)
   and the projection of the PnP pose differ by the PnP residual: for a 100 x 80 x 60 mm box at
   0.7 m, rotations up to 30 deg, zooms of 0.8-1.2 and shifts up to 36 px we measured at most
@@ -49,15 +49,14 @@ passed in, so results are deterministic given its seed.
 
 from __future__ import annotations
 
-import dataclasses
-import inspect
 from collections.abc import Mapping
 
 import cv2
 import numpy as np
 
+from sspe.config import AugmentConfig
 from sspe.geometry import project_points
-from sspe.voting import solve_pnp
+from sspe.geometry import solve_pnp
 
 POSE_UPDATES = ("exact", "pnp")
 SCALE_MODES = ("depth", "intrinsics")
@@ -342,26 +341,15 @@ def color_jitter(
 def augment(
     sample: Mapping,
     rng: np.random.Generator,
+    cfg: AugmentConfig | None = None,
     *,
     geometric_prob: float = 1.0,
-    scale_range: tuple[float, float] = (0.8, 1.2),
-    translate_frac: float = 0.1,
-    rotate_deg: tuple[float, float] = (-30.0, 30.0),
-    pose_update: str = "exact",
     scale_mode: str = "depth",
     min_visible: float = 0.5,
     max_tries: int = 10,
-    erase_prob: float = 0.5,
-    erase_fraction: tuple[float, float] = (0.3, 0.9),
     erase_aspect: tuple[float, float] = (0.3, 3.3),
     erase_fill: str = "random",
-    blur_prob: float = 0.5,
-    blur_sigma: tuple[float, float] = (0.1, 2.0),
     jitter_prob: float = 1.0,
-    brightness: float = 0.1,
-    contrast: float = 0.1,
-    saturation: float = 0.05,
-    hue: float = 0.05,
 ) -> dict:
     """Augment one training sample: geometric warp, random erasing, Gaussian blur, colour jitter.
 
@@ -369,33 +357,33 @@ def augment(
         sample: dict with ``image`` (H, W, 3) uint8, ``mask`` (H, W) bool, ``K`` (3, 3), ``R``
             (3, 3), ``t`` (3,) mm and ``kpts_3d`` (n, 3) mm, as from ``BopDataset`` plus keypoints.
         rng: the only source of randomness.
-        geometric_prob: probability of the geometric warp.
-        scale_range: (lo, hi) zoom range (uniform).
-        translate_frac: the shift is uniform in [-f, f] times the image width (x) and height (y).
-        rotate_deg: (lo, hi) in-plane rotation range in degrees.
-        pose_update, scale_mode: see :func:`warp_sample`.
+        cfg: the ranges and probabilities (:class:`sspe.config.AugmentConfig`, the run's
+            ``config.augment``; default its defaults): the zoom ``scale_range``, the shift
+            ``translate_frac`` x the image size, the in-plane rotation ``rotate_deg``, the
+            ``pose_update`` (:func:`warp_sample`), random erasing (``erase_prob``,
+            ``erase_fraction``, :func:`random_erase`), blur (``blur_prob``, ``blur_sigma`` px) and
+            colour jitter (``brightness``, ``contrast``, ``saturation``, ``hue``, :func:`color_jitter`).
+        geometric_prob: probability of the geometric warp (1: every sample).
+        scale_mode: see :func:`warp_sample`.
         min_visible: a draw is kept if the warped mask keeps at least this fraction of the expected
             pixel count (input count x scale^2); otherwise it is redrawn, up to ``max_tries`` times,
             after which the geometric warp is skipped.
-        erase_prob, erase_fraction, erase_aspect, erase_fill: random erasing, see :func:`random_erase`.
-        blur_prob, blur_sigma: probability and sigma range (px) of the Gaussian blur.
-        jitter_prob, brightness, contrast, saturation, hue: colour jitter, see :func:`color_jitter`.
+        erase_aspect, erase_fill: the erased rectangle's aspect range and fill (:func:`random_erase`).
+        jitter_prob: probability of the colour jitter.
 
     Returns:
         New dict with ``image``, ``mask``, ``K``, ``R``, ``t`` and ``kpts_2d`` (n, 2) consistent.
     """
+    cfg = AugmentConfig() if cfg is None else cfg
+    if not isinstance(cfg, AugmentConfig):  # its fields were validated when it was made
+        raise ValueError(f"expected cfg a sspe.config.AugmentConfig (config.augment), got {type(cfg).__name__}")
     s = _check_sample(sample, ("image", "mask", "K", "R", "t", "kpts_3d"))
-    p_geo, p_erase = _check_prob("geometric_prob", geometric_prob), _check_prob("erase_prob", erase_prob)
-    p_blur, p_jit = _check_prob("blur_prob", blur_prob), _check_prob("jitter_prob", jitter_prob)
-    s_lo, s_hi = _check_range("scale_range", scale_range, 1e-6)
-    tr = float(translate_frac)
-    if not 0.0 <= tr <= 1.0:
-        raise ValueError(f"expected translate_frac in [0, 1], got {translate_frac!r}")
-    r_lo, r_hi = _check_range("rotate_deg", rotate_deg, -180.0, 180.0)
-    sig_lo, sig_hi = _check_range("blur_sigma", blur_sigma, 0.0)
-    _check_range("erase_fraction", erase_fraction, 0.0, 1.0)
+    p_geo, p_jit = _check_prob("geometric_prob", geometric_prob), _check_prob("jitter_prob", jitter_prob)
+    s_lo, s_hi = (float(v) for v in cfg.scale_range)
+    r_lo, r_hi = (float(v) for v in cfg.rotate_deg)
+    sig_lo, sig_hi = (float(v) for v in cfg.blur_sigma)
+    tr = float(cfg.translate_frac)
     _check_range("erase_aspect", erase_aspect, 1e-6)
-    _choice("pose_update", pose_update, POSE_UPDATES)
     _choice("scale_mode", scale_mode, SCALE_MODES)
     _choice("erase_fill", erase_fill, ERASE_FILLS)
     if not 0.0 <= min_visible <= 1.0:
@@ -411,7 +399,7 @@ def augment(
             zoom = rng.uniform(s_lo, s_hi)
             shift = (rng.uniform(-tr, tr) * w, rng.uniform(-tr, tr) * h)
             cand = warp_sample(s, rotate_deg=rng.uniform(r_lo, r_hi), shift_px=shift, scale=zoom,
-                               pose_update=pose_update, scale_mode=scale_mode)
+                               pose_update=cfg.pose_update, scale_mode=scale_mode)
             if n_visible == 0 or cand["mask"].sum() >= min_visible * n_visible * zoom**2:
                 out = cand
                 break
@@ -420,39 +408,14 @@ def augment(
         out["image"], out["mask"] = s["image"].copy(), s["mask"].copy()
         out["kpts_2d"] = project_points(s["kpts_3d"], s["K"], s["R"], s["t"])
 
-    if rng.random() < p_erase:
-        out["image"], out["mask"], _ = random_erase(out["image"], out["mask"], rng, erase_fraction,
+    if rng.random() < cfg.erase_prob:
+        out["image"], out["mask"], _ = random_erase(out["image"], out["mask"], rng, cfg.erase_fraction,
                                                     erase_aspect, erase_fill)
-    if rng.random() < p_blur:
+    if rng.random() < cfg.blur_prob:
         out["image"] = gaussian_blur(out["image"], rng.uniform(sig_lo, sig_hi))
     if rng.random() < p_jit:
-        out["image"] = color_jitter(out["image"], rng, brightness, contrast, saturation, hue)
+        out["image"] = color_jitter(out["image"], rng, cfg.brightness, cfg.contrast, cfg.saturation, cfg.hue)
     return out
-
-
-_AUGMENT_OPTIONS = tuple(inspect.signature(augment).parameters)[2:]
-
-
-def augment_from_config(sample: Mapping, rng: np.random.Generator, cfg) -> dict:
-    """Run :func:`augment` with the options read by name from ``cfg``.
-
-    Args:
-        sample, rng: as for :func:`augment`.
-        cfg: a dataclass (e.g. ``sspe.config.AugmentConfig``), any object with attributes, or a
-            mapping, whose names are a subset of :func:`augment`'s keyword options; options it lacks
-            keep their defaults. A dataclass field or mapping key that is not an option is an error
-            (a misspelt option would otherwise be ignored silently).
-    """
-    if isinstance(cfg, Mapping):
-        given = dict(cfg)
-    elif dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
-        given = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
-    else:
-        given = {k: getattr(cfg, k) for k in _AUGMENT_OPTIONS if hasattr(cfg, k)}
-    unknown = sorted(set(given) - set(_AUGMENT_OPTIONS))
-    if unknown:
-        raise ValueError(f"augment config has unknown option(s) {unknown}; known: {list(_AUGMENT_OPTIONS)}")
-    return augment(sample, rng, **given)
 
 
 # -- crop and resize (small-resolution training) ---------------------------------------------------

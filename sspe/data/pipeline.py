@@ -18,7 +18,7 @@ One model is trained per object (as PVNet, SSPE and the paper): :class:`PoseData
    R and t unchanged), so 3D pose targets stay in the camera frame of the original image.
 
 2. **Keypoints**: ``kpts_3d`` from :meth:`BopDataset.keypoints` (bbox centre + farthest points).
-3. **Augmentation** (training only): :func:`sspe.data.augment.augment_from_config` with the
+3. **Augmentation** (training only): :func:`sspe.data.augment.augment` with the
    variant's ``config.augment`` (random-erasing fraction of Table 2), applied to the small input
    (cheaper than on the full image; its shift and zoom also jitter the object window, as the
    first-pass window at test time is only approximate).
@@ -55,7 +55,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from sspe.config import Config
 from sspe.data import linemod
-from sspe.data.augment import augment_from_config, crop_and_resize
+from sspe.data.augment import augment, crop_and_resize
 from sspe.data.targets import vector_field_targets
 from sspe.geometry import project_points
 
@@ -207,8 +207,8 @@ class PoseDataset(Dataset):
         sample = self._read(index)
         sample["kpts_3d"] = self.kpts_3d
         cfg = self.config.train
-        augment = self.train and (step is None or step >= cfg.augment_after_steps)  # the curriculum
-        whole = cfg.crop == "full" or (self.train and rng.random() < cfg.full_view_prob and augment)
+        augmented = self.train and (step is None or step >= cfg.augment_after_steps)  # the curriculum
+        whole = cfg.crop == "full" or (self.train and rng.random() < cfg.full_view_prob and augmented)
         window = None if whole else mask_window(sample["mask"], cfg.crop_margin)
         if window is None and not whole:  # no visible pixel: frame the projected keypoints instead
             kpts = project_points(self.kpts_3d, sample["K"], sample["R"], sample["t"])
@@ -218,8 +218,8 @@ class PoseDataset(Dataset):
             sample = letterbox(sample, cfg.input_size)
         else:
             sample = object_window(sample, cfg.input_size, *window)
-        if augment:
-            sample = augment_from_config(sample, rng, self.config.augment)
+        if augmented:
+            sample = augment(sample, rng, self.config.augment)
         sample.update(index=index, epoch=epoch)
         return to_tensors(sample)
 

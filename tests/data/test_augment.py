@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from sspe.config import AugmentConfig
 from sspe.data import augment as aug
 
 H, W = 240, 320
@@ -207,9 +208,9 @@ def test_random_erase_fills_and_empty_mask(sample):
 
 def test_photometric_never_changes_mask_or_pose(sample):
     for seed in range(5):
-        out = aug.augment(sample, np.random.default_rng(seed), geometric_prob=0.0, erase_prob=0.0,
-                          blur_prob=1.0, jitter_prob=1.0, brightness=0.4, contrast=0.4,
-                          saturation=0.4, hue=0.1)
+        out = aug.augment(sample, np.random.default_rng(seed), AugmentConfig(
+            erase_prob=0.0, blur_prob=1.0, brightness=0.4, contrast=0.4, saturation=0.4, hue=0.1),
+            geometric_prob=0.0, jitter_prob=1.0)
         np.testing.assert_array_equal(out["mask"], sample["mask"])
         for key in ("K", "R", "t"):
             np.testing.assert_array_equal(out[key], sample[key])
@@ -236,9 +237,9 @@ def test_color_jitter_identity_and_blur_against_filter(sample):
 # the pipeline
 # ---------------------------------------------------------------------------------------------
 def test_augment_deterministic_given_seed(sample):
-    a = aug.augment(sample, np.random.default_rng(7), erase_prob=1.0)
-    b = aug.augment(sample, np.random.default_rng(7), erase_prob=1.0)
-    c = aug.augment(sample, np.random.default_rng(8), erase_prob=1.0)
+    a = aug.augment(sample, np.random.default_rng(7), AugmentConfig(erase_prob=1.0))
+    b = aug.augment(sample, np.random.default_rng(7), AugmentConfig(erase_prob=1.0))
+    c = aug.augment(sample, np.random.default_rng(8), AugmentConfig(erase_prob=1.0))
     for key in ("image", "mask", "K", "R", "t", "kpts_2d"):
         np.testing.assert_array_equal(a[key], b[key])
     assert not np.array_equal(a["image"], c["image"])
@@ -247,7 +248,7 @@ def test_augment_deterministic_given_seed(sample):
 
 def test_augment_consistent_and_erased(sample):
     for seed in range(4):
-        out = aug.augment(sample, np.random.default_rng(seed), erase_prob=1.0, blur_prob=0.0,
+        out = aug.augment(sample, np.random.default_rng(seed), AugmentConfig(erase_prob=1.0, blur_prob=0.0),
                           jitter_prob=0.0, scale_mode="intrinsics")
         np.testing.assert_allclose(project(KPTS, out["K"], out["R"], out["t"]), out["kpts_2d"], atol=1e-9)
         rendered = render_box_mask(out["K"], out["R"], out["t"], (H, W))
@@ -259,60 +260,41 @@ def test_augment_falls_back_when_too_little_stays_visible(sample):
     # A mask covering the whole image loses pixels under any shift: with min_visible=1 every draw
     # is rejected and the geometric warp is skipped.
     full = {**sample, "mask": np.ones((H, W), bool)}
-    out = aug.augment(full, np.random.default_rng(0), translate_frac=0.5, rotate_deg=(0.0, 0.0),
-                      scale_range=(1.0, 1.0), min_visible=1.0, erase_prob=0.0, blur_prob=0.0,
-                      jitter_prob=0.0)
+    out = aug.augment(full, np.random.default_rng(0), AugmentConfig(
+        translate_frac=0.5, rotate_deg=(0.0, 0.0), scale_range=(1.0, 1.0), erase_prob=0.0, blur_prob=0.0),
+        min_visible=1.0, jitter_prob=0.0)
     np.testing.assert_array_equal(out["image"], sample["image"])
     np.testing.assert_array_equal(out["t"], sample["t"])
     # With the default threshold every kept draw keeps at least half the expected pixels.
     for seed in range(5):
-        out = aug.augment(sample, np.random.default_rng(seed), translate_frac=0.4, erase_prob=0.0)
+        out = aug.augment(sample, np.random.default_rng(seed), AugmentConfig(translate_frac=0.4, erase_prob=0.0))
         assert out["mask"].sum() >= 0.5 * 0.8**2 * sample["mask"].sum()
 
 
-def test_augment_from_config_reads_fields(sample):
-    @dataclasses.dataclass
-    class Cfg:
-        erase_fraction: tuple = (0.1, 0.3)
-        erase_prob: float = 1.0
-        rotate_deg: tuple = (-5.0, 5.0)
-
-    a = aug.augment_from_config(sample, np.random.default_rng(2), Cfg())
-    b = aug.augment(sample, np.random.default_rng(2), erase_fraction=(0.1, 0.3), erase_prob=1.0,
-                    rotate_deg=(-5.0, 5.0))
+def test_augment_takes_the_config_and_defaults_to_its_defaults(sample):
+    a = aug.augment(sample, np.random.default_rng(2))
+    b = aug.augment(sample, np.random.default_rng(2), AugmentConfig())
     np.testing.assert_array_equal(a["image"], b["image"])
-    c = aug.augment_from_config(sample, np.random.default_rng(2), {"erase_prob": 1.0,
-                                                                  "erase_fraction": (0.1, 0.3),
-                                                                  "rotate_deg": (-5.0, 5.0)})
-    np.testing.assert_array_equal(a["image"], c["image"])
-
-    @dataclasses.dataclass
-    class Bad:
-        rotation_deg: tuple = (-5.0, 5.0)
-
-    with pytest.raises(ValueError, match="unknown option.*rotation_deg"):
-        aug.augment_from_config(sample, np.random.default_rng(2), Bad())
+    with pytest.raises(ValueError, match="AugmentConfig"):
+        aug.augment(sample, np.random.default_rng(2), {"erase_prob": 1.0})
 
 
-def test_augment_from_config_accepts_the_project_config(sample):
-    from sspe.config import AugmentConfig
-
-    cfg = AugmentConfig(erase_fraction=(0.1, 0.3), erase_prob=1.0)
-    a = aug.augment_from_config(sample, np.random.default_rng(4), cfg)
-    b = aug.augment(sample, np.random.default_rng(4), **dataclasses.asdict(cfg))
-    np.testing.assert_array_equal(a["image"], b["image"])
-
-
-def test_pose_update_of_the_project_config_reaches_the_warp(sample):
-    from sspe.config import AugmentConfig
-
-    for update in ("exact", "pnp"):
-        cfg = AugmentConfig(pose_update=update)
-        a = aug.augment_from_config(sample, np.random.default_rng(5), cfg)
-        b = aug.augment(sample, np.random.default_rng(5), **dataclasses.asdict(cfg))
-        np.testing.assert_array_equal(a["R"], b["R"])
-    exact = aug.augment_from_config(sample, np.random.default_rng(5), AugmentConfig(pose_update="exact"))
-    pnp = aug.augment_from_config(sample, np.random.default_rng(5), AugmentConfig(pose_update="pnp"))
+def test_augment_follows_each_field_of_the_config(sample):
+    """The config's fields reach the steps they name: erasing on/off, blur on/off, the pose update,
+    and a zero-range geometric warp leaves the pose untouched (independently of how augment reads
+    them: each case is checked against the step functions or the input)."""
+    still = AugmentConfig(scale_range=(1.0, 1.0), translate_frac=0.0, rotate_deg=(0.0, 0.0), erase_prob=0.0,
+                          blur_prob=0.0, brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0)
+    out = aug.augment(sample, np.random.default_rng(3), still)
+    np.testing.assert_array_equal(out["image"], sample["image"])
+    np.testing.assert_allclose(out["R"], sample["R"], atol=1e-12)
+    np.testing.assert_allclose(out["t"], sample["t"], atol=1e-9)
+    erased = aug.augment(sample, np.random.default_rng(3), dataclasses.replace(still, erase_prob=1.0))
+    assert erased["mask"].sum() < sample["mask"].sum()
+    blurred = aug.augment(sample, np.random.default_rng(3), dataclasses.replace(still, blur_prob=1.0))
+    assert blurred["image"][..., 2].std() < sample["image"][..., 2].std()
+    exact = aug.augment(sample, np.random.default_rng(5), AugmentConfig(pose_update="exact"))
+    pnp = aug.augment(sample, np.random.default_rng(5), AugmentConfig(pose_update="pnp"))
     assert not np.allclose(exact["R"], pnp["R"], atol=1e-9) or not np.allclose(exact["t"], pnp["t"], atol=1e-9)
 
 
@@ -371,20 +353,20 @@ def test_bad_inputs(sample):
         aug.warp_sample({**sample, "t": np.zeros(2)})
     with pytest.raises(ValueError, match=r"kpts_3d of shape \(n, 3\)"):
         aug.augment({**sample, "kpts_3d": np.zeros((9, 2))}, rng)
-    with pytest.raises(ValueError, match="erase_fraction with lo <= hi, got"):
-        aug.augment(sample, rng, erase_fraction=(0.9, 0.3))
-    with pytest.raises(ValueError, match="scale_range with lo <= hi"):
-        aug.augment(sample, rng, scale_range=(1.2, 0.8))
+    with pytest.raises(ValueError, match="erase_aspect with lo <= hi, got"):
+        aug.augment(sample, rng, erase_aspect=(3.0, 0.3))
+    with pytest.raises(ValueError, match="scale_mode"):
+        aug.augment(sample, rng, scale_mode="zoom")
     with pytest.raises(ValueError, match=r"erase_fraction inside \[0.0, 1.0\]"):
         aug.random_erase(sample["image"], sample["mask"], rng, fraction=(0.5, 1.5))
-    with pytest.raises(ValueError, match="erase_prob in"):
-        aug.augment(sample, rng, erase_prob=1.5)
-    with pytest.raises(ValueError, match="pose_update in"):
-        aug.augment(sample, rng, pose_update="affine")
+    with pytest.raises(ValueError, match="jitter_prob in"):
+        aug.augment(sample, rng, jitter_prob=1.5)
+    with pytest.raises(ValueError, match="min_visible in"):
+        aug.augment(sample, rng, min_visible=2.0)
     with pytest.raises(ValueError, match="expected scale > 0"):
         aug.warp_sample(sample, scale=0.0)
-    with pytest.raises(ValueError, match="pair of numbers"):
-        aug.augment(sample, rng, rotate_deg=30.0)
+    with pytest.raises(ValueError, match="max_tries >= 1"):
+        aug.augment(sample, rng, max_tries=0)
     with pytest.raises(ValueError, match="hue in"):
         aug.color_jitter(sample["image"], rng, hue=0.7)
     with pytest.raises(ValueError, match="in front of the camera"):
