@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["silhouette_cosine", "cosine_separation", "knn_purity", "tsne_embedding"]
+__all__ = ["silhouette_cosine", "cosine_separation", "knn_purity", "chance_purity", "keypoint_similarity",
+           "tsne_embedding", "check_labels"]
 
 
 def _check(features, labels=None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -36,10 +37,41 @@ def _check(features, labels=None) -> tuple[np.ndarray, np.ndarray | None]:
                          "zero vectors")
     if labels is None:
         return f, None
+    return f, check_labels(labels, f.shape[0])
+
+
+def check_labels(labels, n: int | None = None) -> np.ndarray:
+    """``labels`` as an integer array of shape (n,) (any N >= 2 when ``n`` is None); ValueError else."""
     y = np.asarray(labels)
-    if y.shape != (f.shape[0],) or not np.issubdtype(y.dtype, np.integer):
-        raise ValueError(f"expected integer labels of shape ({f.shape[0]},), got {y.shape} {y.dtype}")
-    return f, y
+    if y.ndim != 1 or len(y) < 2 or not np.issubdtype(y.dtype, np.integer) or (n is not None and len(y) != n):
+        raise ValueError(f"expected integer labels of shape ({n if n is not None else 'N >= 2'},), got "
+                         f"{y.shape} {y.dtype}")
+    return y
+
+
+def chance_purity(labels) -> float:
+    """Expected k-NN purity of neighbours drawn at random: sum_c n_c (n_c - 1) / (N (N - 1)); ~1/n if balanced."""
+    _, counts = np.unique(check_labels(labels), return_counts=True)
+    N = counts.sum()
+    return float((counts * (counts - 1)).sum() / (N * (N - 1)))
+
+
+def keypoint_similarity(features, labels) -> np.ndarray:
+    """(C, C) mean cosine similarity (Eq. 3) between features of label a and label b (a feature not with itself).
+
+    Args:
+        features: (N, D) non-zero features. labels: (N,) integer labels, C distinct, each at least twice.
+    """
+    f, y = _check(features, labels)
+    _, idx, counts = np.unique(y, return_inverse=True, return_counts=True)
+    if (counts < 2).any():
+        raise ValueError(f"expected at least 2 features per label, got counts {counts.tolist()}")
+    u = _unit(f)
+    onehot = np.eye(len(counts))[idx]  # (N, C)
+    sums = onehot.T @ (u @ u.T) @ onehot  # (C, C) sums of S over the label blocks
+    sums[np.diag_indices_from(sums)] -= counts  # drop S_jj = 1
+    pairs = np.outer(counts, counts) - np.diag(counts)
+    return sums / pairs
 
 
 def _unit(f: np.ndarray) -> np.ndarray:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from sklearn.metrics import silhouette_score
 
-from sspe.features import cosine_separation, knn_purity, silhouette_cosine, tsne_embedding
+from sspe.features import (chance_purity, cosine_separation, keypoint_similarity, knn_purity, silhouette_cosine,
+                           tsne_embedding)
 
 
 def cosine_distance(a, b):
@@ -160,3 +161,33 @@ def test_cosine_separation_is_zero_for_collapsed_features_and_two_for_opposite_c
         cosine_separation(np.ones((3, 2)), np.array([0, 0, 0]))
     with pytest.raises(ValueError, match="labels of shape"):
         cosine_separation(np.ones((3, 2)), np.array([0, 1]))
+
+
+def test_chance_purity_against_a_loop():
+    labels = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2])
+    loop = np.mean([(np.sum(labels == y) - 1) / (len(labels) - 1) for y in labels])
+    assert chance_purity(labels) == pytest.approx(loop)
+    assert chance_purity(np.repeat(np.arange(9), 200)) == pytest.approx(1 / 9, abs=1e-3)
+    with pytest.raises(ValueError, match="integer labels"):
+        chance_purity(np.array([0.5, 1.0]))
+
+
+def test_keypoint_similarity_against_a_loop():
+    rng = np.random.default_rng(0)
+    f, y = rng.normal(size=(15, 5)), np.array([2, 0, 1] * 5)
+    u = f / np.linalg.norm(f, axis=1, keepdims=True)
+    loop = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(3):
+            loop[a, b] = np.mean([u[i] @ u[j] for i in np.flatnonzero(y == a) for j in np.flatnonzero(y == b)
+                                  if i != j])
+    np.testing.assert_allclose(keypoint_similarity(f, y), loop, atol=1e-12)
+    with pytest.raises(ValueError, match="at least 2 features per label"):
+        keypoint_similarity(f[:4], np.array([0, 0, 1, 2]))
+    with pytest.raises(ValueError, match="non-zero"):
+        keypoint_similarity(np.zeros((4, 2)), np.array([0, 0, 1, 1]))
+    with pytest.raises(ValueError, match=r"shape \(15,\)"):
+        keypoint_similarity(f, y[:10])
+
+
+# --------------------------------------------------------------------------- tables and claims

@@ -25,12 +25,12 @@ from threadpoolctl import threadpool_limits
 
 from sspe.experiments.scales import SCALES
 from sspe.experiments.study_c import END_TO_END, VARIANTS, balanced_subsample, clustering_metrics, load_features
-from sspe.features import cosine_separation, tsne_embedding
+from sspe.features import chance_purity, check_labels, cosine_separation, keypoint_similarity, tsne_embedding
 from sspe.results import Estimate, Table, load_results
 from sspe.viz.constraints import keypoint_colours
 
 __all__ = ["COMMANDS", "CLAIM", "METRICS", "TsneSettings", "TSNE_SETTINGS", "tsne_settings", "FeatureStudy",
-           "load_study", "recompute_metrics", "differences", "chance_purity", "keypoint_similarity",
+           "load_study", "recompute_metrics", "differences",
            "metrics_table", "summary_table", "collapse_table", "sources_table", "claim_rows", "verdict_of", "reading", "embed",
            "plot_embedding", "plot_tsne", "plot_similarity", "plot_metrics"]
 
@@ -174,45 +174,6 @@ def differences(study: FeatureStudy, metric: str = "silhouette") -> np.ndarray:
     return np.array([study.metric(s, "SSPE-ours", metric) - study.metric(s, "SSPE-r", metric) for s in study.seeds])
 
 
-def _labels(labels, n: int | None = None) -> np.ndarray:
-    y = np.asarray(labels)
-    if y.ndim != 1 or len(y) < 2 or not np.issubdtype(y.dtype, np.integer) or (n is not None and len(y) != n):
-        raise ValueError(f"expected integer labels of shape ({n if n is not None else 'N >= 2'},), got "
-                         f"{y.shape} {y.dtype}")
-    return y
-
-
-def chance_purity(labels) -> float:
-    """Expected k-NN purity of neighbours drawn at random: sum_c n_c (n_c - 1) / (N (N - 1)); ~1/n if balanced."""
-    _, counts = np.unique(_labels(labels), return_counts=True)
-    N = counts.sum()
-    return float((counts * (counts - 1)).sum() / (N * (N - 1)))
-
-
-def keypoint_similarity(features, labels) -> np.ndarray:
-    """(C, C) mean cosine similarity (Eq. 3) between features of label a and label b (a feature not with itself).
-
-    Args:
-        features: (N, D) non-zero features. labels: (N,) integer labels, C distinct, each at least twice.
-    """
-    f = np.asarray(features, dtype=np.float64)
-    if f.ndim != 2 or len(f) < 2:
-        raise ValueError(f"expected features of shape (N, D) with N >= 2, got {f.shape}")
-    y = _labels(labels, len(f))
-    norms = np.linalg.norm(f, axis=1, keepdims=True)
-    if not np.isfinite(f).all() or (norms == 0).any():
-        raise ValueError("expected finite, non-zero features")
-    _, idx, counts = np.unique(y, return_inverse=True, return_counts=True)
-    if (counts < 2).any():
-        raise ValueError(f"expected at least 2 features per label, got counts {counts.tolist()}")
-    u = f / norms
-    onehot = np.eye(len(counts))[idx]  # (N, C)
-    sums = onehot.T @ (u @ u.T) @ onehot  # (C, C) sums of S over the label blocks
-    sums[np.diag_indices_from(sums)] -= counts  # drop S_jj = 1
-    pairs = np.outer(counts, counts) - np.diag(counts)
-    return sums / pairs
-
-
 # --------------------------------------------------------------------------- tables and claims
 
 
@@ -353,7 +314,7 @@ def embed(features, labels, settings: TsneSettings) -> tuple[np.ndarray, np.ndar
     if not isinstance(settings, TsneSettings):
         raise ValueError(f"expected TsneSettings, got {type(settings).__name__}")
     f = np.asarray(features)
-    y = _labels(labels, len(f))
+    y = check_labels(labels, len(f))
     keep = balanced_subsample(y, settings.per_keypoint, np.random.default_rng(settings.seed))
     with threadpool_limits(settings.threads):
         coords = tsne_embedding(f[keep], seed=settings.seed, perplexity=settings.perplexity,
@@ -366,7 +327,7 @@ def plot_embedding(ax: Axes, coords, labels, n_keypoints: int | None = None, tit
     xy = np.asarray(coords, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise ValueError(f"expected coords of shape (N, 2), got {xy.shape}")
-    y = _labels(labels, len(xy))
+    y = check_labels(labels, len(xy))
     n = int(y.max()) + 1 if n_keypoints is None else int(n_keypoints)
     if y.min() < 0 or y.max() >= n:
         raise ValueError(f"expected labels in [0, {n}), got [{y.min()}, {y.max()}]")

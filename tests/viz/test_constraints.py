@@ -13,6 +13,7 @@ import torch  # noqa: E402
 
 from sspe.losses import triplet_regularization  # noqa: E402
 from sspe.nn import PoseHead  # noqa: E402
+from sspe import probes as P  # noqa: E402
 from sspe.viz import constraints as C  # noqa: E402
 
 
@@ -23,7 +24,7 @@ def close_figures():
 
 
 def scenes(S=3, n=4, m=6, size=(32, 40), seed=0):
-    return C.synthetic_scenes(S, n, m, size, generator=torch.Generator().manual_seed(seed))
+    return P.synthetic_scenes(S, n, m, size, generator=torch.Generator().manual_seed(seed))
 
 
 def clustered(n=3, h=5, D=3, noise=0.05, seed=0):
@@ -48,10 +49,10 @@ def test_demo_settings():
 
 
 def test_camera_matrix():
-    K = C.camera_matrix((30, 50))
+    K = P.camera_matrix((30, 50))
     torch.testing.assert_close(K, torch.tensor([[50.0, 0, 24.5], [0, 50.0, 14.5], [0, 0, 1]]))
     with pytest.raises(ValueError, match="image_size"):
-        C.camera_matrix((4, 50))
+        P.camera_matrix((4, 50))
 
 
 def test_synthetic_scenes_vectors_point_at_their_keypoints():
@@ -77,11 +78,11 @@ def test_synthetic_scenes_reproducible_and_checked():
     torch.testing.assert_close(scenes(seed=3)["u"], scenes(seed=3)["u"])
     assert not torch.equal(scenes(seed=3)["u"], scenes(seed=4)["u"])
     with pytest.raises(ValueError, match="n_scenes"):
-        C.synthetic_scenes(0, 4, 6)
+        P.synthetic_scenes(0, 4, 6)
     with pytest.raises(ValueError, match="spread"):
-        C.synthetic_scenes(1, 4, 6, spread=0.0)
+        P.synthetic_scenes(1, 4, 6, spread=0.0)
     with pytest.raises(ValueError, match="image_size"):
-        C.synthetic_scenes(1, 4, 6, image_size=(32,))
+        P.synthetic_scenes(1, 4, 6, image_size=(32,))
 
 
 # --------------------------------------------------------------------------- probe
@@ -91,23 +92,23 @@ def test_ridge_probe_recovers_a_linear_map_like_numpy_lstsq():
     g = torch.Generator().manual_seed(0)
     X, Xt = torch.randn(200, 5, generator=g), torch.randn(50, 5, generator=g)
     A, b = torch.randn(5, 2, generator=g), torch.randn(2, generator=g)
-    err = C.ridge_probe(X, X @ A + b, Xt, Xt @ A + b, ridge=0.0)
+    err = P.ridge_probe(X, X @ A + b, Xt, Xt @ A + b, ridge=0.0)
     assert err.shape == (50,) and err.max() < 1e-5  # float32 targets
     Y, Yt = torch.randn(200, 2, generator=g), torch.randn(50, 2, generator=g)  # noisy: compare to numpy
     X1 = np.c_[X.numpy(), np.ones(200)]
     w = np.linalg.lstsq(X1, Y.numpy(), rcond=None)[0]
     expected = np.linalg.norm(np.c_[Xt.numpy(), np.ones(50)] @ w - Yt.numpy(), axis=1)
-    np.testing.assert_allclose(C.ridge_probe(X, Y, Xt, Yt, ridge=0.0).numpy(), expected, rtol=1e-4, atol=1e-6)
-    assert C.ridge_probe(X, Y, Xt, Yt, ridge=10.0).mean() > 0  # a penalty is accepted
+    np.testing.assert_allclose(P.ridge_probe(X, Y, Xt, Yt, ridge=0.0).numpy(), expected, rtol=1e-4, atol=1e-6)
+    assert P.ridge_probe(X, Y, Xt, Yt, ridge=10.0).mean() > 0  # a penalty is accepted
 
 
 def test_ridge_probe_bad_shapes():
     with pytest.raises(ValueError, match="train_x"):
-        C.ridge_probe(torch.zeros(4, 2), torch.zeros(4, 2), torch.zeros(3, 5), torch.zeros(3, 2))
+        P.ridge_probe(torch.zeros(4, 2), torch.zeros(4, 2), torch.zeros(3, 5), torch.zeros(3, 2))
     with pytest.raises(ValueError, match="train_y"):
-        C.ridge_probe(torch.zeros(4, 2), torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3, 2))
+        P.ridge_probe(torch.zeros(4, 2), torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3, 2))
     with pytest.raises(ValueError, match="ridge"):
-        C.ridge_probe(torch.zeros(4, 2), torch.zeros(4, 2), torch.zeros(3, 2), torch.zeros(3, 2), ridge=-1.0)
+        P.ridge_probe(torch.zeros(4, 2), torch.zeros(4, 2), torch.zeros(3, 2), torch.zeros(3, 2), ridge=-1.0)
 
 
 def test_keypoint_probe_pairs_beat_single_vectors():
@@ -116,21 +117,21 @@ def test_keypoint_probe_pairs_beat_single_vectors():
     for pairwise in (False, True):
         torch.manual_seed(0)
         head = PoseHead(3, 10, pairwise=pairwise, local_widths=(256, 256), global_widths=(8,))
-        errors[pairwise] = C.keypoint_probe(head, train, test)
+        errors[pairwise] = P.keypoint_probe(head, train, test)
         assert errors[pairwise].shape == (40 * 3 * (5 if pairwise else 10),)
         assert torch.isfinite(errors[pairwise]).all()
     assert errors[True].median() < errors[False].median()  # the pair fixes the keypoint, one vector cannot
     with pytest.raises(ValueError, match="PoseHead"):
-        C.keypoint_probe(torch.nn.Linear(4, 4), train, test)
+        P.keypoint_probe(torch.nn.Linear(4, 4), train, test)
     with pytest.raises(ValueError, match="synthetic_scenes"):
-        C.keypoint_probe(PoseHead(3, 10), {"u": train["u"]}, test)
+        P.keypoint_probe(PoseHead(3, 10), {"u": train["u"]}, test)
 
 
 def test_head_frame_keypoints_recounted_with_a_loop():
     s = scenes(S=3, n=4, m=6, size=(32, 40), seed=3)
     f = s["K"][0, 0].item()
     centroid, raw = PoseHead(4, 6, local_widths=(8,), global_widths=(8,)), PoseHead(4, 6, input_norm="none")
-    kpts, px = C.head_frame_keypoints(centroid, s)
+    kpts, px = P.head_frame_keypoints(centroid, s)
     assert kpts.shape == (3, 4, 2) and px.shape == (3,)
     for b in range(3):  # c and s of the scene's n*m sampled pixels, by hand
         xy = s["u"][b, :, :, :2].reshape(-1, 2).double()
@@ -140,11 +141,11 @@ def test_head_frame_keypoints_recounted_with_a_loop():
         for i in range(4):
             expected = (s["kpts_norm"][b, i].double() - c) / radius
             torch.testing.assert_close(kpts[b, i].double(), expected, rtol=1e-4, atol=1e-5)
-    kpts_raw, px_raw = C.head_frame_keypoints(raw, s)
+    kpts_raw, px_raw = P.head_frame_keypoints(raw, s)
     torch.testing.assert_close(kpts_raw, s["kpts_norm"])
     assert torch.all(px_raw == f)
     with pytest.raises(ValueError, match="PoseHead"):
-        C.head_frame_keypoints(torch.nn.Linear(4, 4), s)
+        P.head_frame_keypoints(torch.nn.Linear(4, 4), s)
 
 
 def test_keypoint_probe_of_the_default_head_follows_a_shift_and_zoom_of_each_scene():
@@ -165,7 +166,7 @@ def test_keypoint_probe_of_the_default_head_follows_a_shift_and_zoom_of_each_sce
     torch.manual_seed(0)
     head = PoseHead(3, 10, pairwise=True, local_widths=(32, 32), global_widths=(8,))
     (train_m, _), (test_m, a) = moved(train), moved(test)
-    plain, big = C.keypoint_probe(head, train, test), C.keypoint_probe(head, train_m, test_m)
+    plain, big = P.keypoint_probe(head, train, test), P.keypoint_probe(head, train_m, test_m)
     per_row = a[:, None, None].expand(20, 3, 5).reshape(-1).double()  # (S n h,): each row's scene zoom
     torch.testing.assert_close(big, per_row * plain, rtol=2e-3, atol=1e-3)
 
@@ -177,13 +178,13 @@ def test_keypoint_probe_of_the_default_head_follows_a_shift_and_zoom_of_each_sce
 def test_fit_triplet_lowers_the_term(mining):
     f = torch.nn.Parameter(torch.randn(1, 4, 6, 3, generator=torch.Generator().manual_seed(0)))
     start = triplet_regularization(f.detach(), 0.1, "hardest").item()
-    hist = C.fit_triplet([f], lambda: f, steps=80, lr=0.05, margin=0.1, mining=mining)
+    hist = P.fit_triplet([f], lambda: f, steps=80, lr=0.05, margin=0.1, mining=mining)
     assert hist["loss"].shape == hist["hardest"].shape == (80,)
     assert hist["hardest"][-1] < 0.5 * start
     if mining == "hardest":
         np.testing.assert_allclose(hist["loss"], hist["hardest"])
     with pytest.raises(ValueError, match="steps"):
-        C.fit_triplet([f], lambda: f, steps=0, lr=0.05)
+        P.fit_triplet([f], lambda: f, steps=0, lr=0.05)
 
 
 # --------------------------------------------------------------------------- plots

@@ -141,36 +141,6 @@ def test_differences(studies):
         vf.differences(head, "accuracy")
 
 
-def test_chance_purity_against_a_loop():
-    labels = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2])
-    loop = np.mean([(np.sum(labels == y) - 1) / (len(labels) - 1) for y in labels])
-    assert vf.chance_purity(labels) == pytest.approx(loop)
-    assert vf.chance_purity(np.repeat(np.arange(9), 200)) == pytest.approx(1 / 9, abs=1e-3)
-    with pytest.raises(ValueError, match="integer labels"):
-        vf.chance_purity(np.array([0.5, 1.0]))
-
-
-def test_keypoint_similarity_against_a_loop():
-    rng = np.random.default_rng(0)
-    f, y = rng.normal(size=(15, 5)), np.array([2, 0, 1] * 5)
-    u = f / np.linalg.norm(f, axis=1, keepdims=True)
-    loop = np.zeros((3, 3))
-    for a in range(3):
-        for b in range(3):
-            loop[a, b] = np.mean([u[i] @ u[j] for i in np.flatnonzero(y == a) for j in np.flatnonzero(y == b)
-                                  if i != j])
-    np.testing.assert_allclose(vf.keypoint_similarity(f, y), loop, atol=1e-12)
-    with pytest.raises(ValueError, match="at least 2 features per label"):
-        vf.keypoint_similarity(f[:4], np.array([0, 0, 1, 2]))
-    with pytest.raises(ValueError, match="non-zero"):
-        vf.keypoint_similarity(np.zeros((4, 2)), np.array([0, 0, 1, 1]))
-    with pytest.raises(ValueError, match=r"shape \(15,\)"):
-        vf.keypoint_similarity(f, y[:10])
-
-
-# --------------------------------------------------------------------------- tables and claims
-
-
 def test_metrics_table(studies):
     head = studies["heads"]
     table = vf.metrics_table(head)
