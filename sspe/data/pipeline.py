@@ -55,12 +55,12 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from sspe.config import Config
 from sspe.data import linemod
-from sspe.data.augment import augment, crop_and_resize
+from sspe.data.augment import augment, check_sample
 from sspe.data.targets import vector_field_targets
 from sspe.geometry import project_points
 
 __all__ = [
-    "letterbox", "mask_window", "object_window", "PoseDataset", "to_tensors", "collate",
+    "crop_and_resize", "letterbox", "mask_window", "object_window", "PoseDataset", "to_tensors", "collate",
     "add_targets", "EpochSampler", "worker_init", "make_loader",
 ]
 
@@ -335,3 +335,85 @@ def make_loader(dataset: PoseDataset, batch_size: int, num_workers: int = 0, ran
         persistent_workers=num_workers > 0, multiprocessing_context=context,
     )
     return loader, sampler
+
+
+# -- crop and resize (small-resolution training; letterbox and object_window use it) ---------------------------------------------------
+def crop_and_resize(
+    sample: Mapping,
+    out_hw: tuple[int, int],
+    center: tuple[float, float] | None = None,
+    scale: float | None = None,
+    *,
+    margin: float = 1.5,
+) -> dict:
+    """Crop a window around the object and resize it to ``out_hw``, adjusting K exactly.
+
+    The window, ``out_hw / scale`` source pixels (rounded to whole pixels) centred on ``center``, is
+    cut out (zero padding outside the image) and resized with ``cv2.resize`` (area averaging when
+    shrinking, bilinear when enlarging); the mask uses nearest neighbour at the same pixel centres.
+    The map from source to output pixels is the affine ``A``, and ``K' = A K`` with R, t unchanged.
+
+    Args:
+        sample: dict with ``image`` (H, W, 3) uint8, ``mask`` (H, W) bool, ``K``, ``R``, ``t`` and
+            optionally ``kpts_3d`` (n, 3) mm (then ``kpts_2d`` is returned).
+        out_hw: (height, width) of the output in pixels.
+        center: (x, y) window centre in source pixels; default the projected centre of the 3D
+            keypoints' bbox, or the centre of the mask's bbox without keypoints.
+        scale: output pixels per source pixel; default fits the object's extent (the 2D keypoints'
+            bbox, or the mask bbox) times ``margin`` into the shorter output side.
+        margin: extent multiplier for the default scale.
+
+    Returns:
+        New dict with ``image`` (out_h, out_w, 3), ``mask`` (out_h, out_w), ``K`` = A K, ``R``, ``t``
+        and ``kpts_2d`` when ``kpts_3d`` is given.
+    """
+    s = check_sample(sample, ("image", "mask", "K", "R", "t"))
+    try:
+        out_h, out_w = (int(v) for v in out_hw)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected out_hw as (height, width), got {out_hw!r}") from None
+    if out_h < 1 or out_w < 1:
+        raise ValueError(f"expected positive out_hw, got {out_hw}")
+    if center is None or scale is None:
+        if "kpts_3d" in s:
+            pts = project_points(s["kpts_3d"], s["K"], s["R"], s["t"])
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+        elif s["mask"].any():
+            ys, xs = np.nonzero(s["mask"])
+            lo, hi = np.array([xs.min(), ys.min()]), np.array([xs.max(), ys.max()])
+        else:
+            raise ValueError("crop_and_resize needs kpts_3d or a non-empty mask unless center and "
+                             "scale are given")
+        if center is None:
+            center = 0.5 * (lo + hi)
+        if scale is None:
+            if margin <= 0:
+                raise ValueError(f"expected margin > 0, got {margin}")
+            scale = min(out_h, out_w) / (margin * max(float(np.max(hi - lo)), 1.0))
+    cx, cy = (float(v) for v in center)
+    scale = float(scale)
+    if not scale > 0:
+        raise ValueError(f"expected scale > 0, got {scale}")
+    ws, hs = max(1, round(out_w / scale)), max(1, round(out_h / scale))
+    x0, y0 = round(cx - (ws - 1) / 2), round(cy - (hs - 1) / 2)
+
+    h, w = s["mask"].shape
+    crop = np.zeros((hs, ws, 3), np.uint8)
+    crop_mask = np.zeros((hs, ws), bool)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + ws, w), min(y0 + hs, h)
+    if sx0 < sx1 and sy0 < sy1:
+        crop[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = s["image"][sy0:sy1, sx0:sx1]
+        crop_mask[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = s["mask"][sy0:sy1, sx0:sx1]
+    fx, fy = out_w / ws, out_h / hs
+    interp = cv2.INTER_AREA if fx < 1 or fy < 1 else cv2.INTER_LINEAR
+    s["image"] = cv2.resize(crop, (out_w, out_h), interpolation=interp)
+    # Nearest source pixel of each output pixel centre: x_src = (x_out + 0.5) / fx - 0.5.
+    cols = np.minimum(((np.arange(out_w) + 0.5) / fx).astype(int), ws - 1)
+    rows = np.minimum(((np.arange(out_h) + 0.5) / fy).astype(int), hs - 1)
+    s["mask"] = crop_mask[rows[:, None], cols[None, :]]
+    # cv2.resize maps a crop pixel x_c to fx (x_c + 0.5) - 0.5, and x_c = x_src - x0.
+    A = np.array([[fx, 0, fx * (0.5 - x0) - 0.5], [0, fy, fy * (0.5 - y0) - 0.5], [0, 0, 1.0]])
+    s["K"] = A @ s["K"]  # K' = A K
+    if "kpts_3d" in s:
+        s["kpts_2d"] = project_points(s["kpts_3d"], s["K"], s["R"], s["t"])
+    return s

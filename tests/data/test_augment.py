@@ -10,6 +10,7 @@ import pytest
 
 from sspe.config import AugmentConfig
 from sspe.data import augment as aug
+from sspe.data.pipeline import crop_and_resize
 
 H, W = 240, 320
 K = np.array([[286.2, 0.0, 162.6], [0.0, 286.8, 121.0], [0.0, 0.0, 1.0]])
@@ -303,7 +304,7 @@ def test_augment_follows_each_field_of_the_config(sample):
 # ---------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("out_hw, scale", [((96, 128), 0.37), ((64, 64), None), ((90, 120), 1.7)])
 def test_crop_and_resize_consistent(sample, out_hw, scale):
-    out = aug.crop_and_resize(sample, out_hw, scale=scale)
+    out = crop_and_resize(sample, out_hw, scale=scale)
     assert out["image"].shape == (*out_hw, 3) and out["mask"].shape == out_hw
     np.testing.assert_allclose(project(KPTS, out["K"], out["R"], out["t"]), out["kpts_2d"], atol=1e-9)
     np.testing.assert_array_equal(out["R"], sample["R"])
@@ -318,23 +319,23 @@ def test_crop_and_resize_consistent(sample, out_hw, scale):
 
 def test_crop_and_resize_area_downscale_keeps_blob_positions():
     sample = make_sample(t=(0.0, 0.0, 350.0))  # larger object: blobs far apart
-    out = aug.crop_and_resize(sample, (120, 160), center=(160.0, 120.0), scale=0.5)
+    out = crop_and_resize(sample, (120, 160), center=(160.0, 120.0), scale=0.5)
     # A pure 2x area downscale: K' = A K with A = [[0.5, 0, 0.5 * (0.5 - x0) - 0.5], ...].
     assert out["K"][0, 0] == pytest.approx(0.5 * K[0, 0])
     inside = interior(out["kpts_2d"], (120, 160), 4)
     big = sample.copy()
     big["image"] = cv2.GaussianBlur(sample["image"], (0, 0), 2.0)  # blobs wider than 2 px
-    out = aug.crop_and_resize(big, (120, 160), center=(160.0, 120.0), scale=0.5)
+    out = crop_and_resize(big, (120, 160), center=(160.0, 120.0), scale=0.5)
     err = np.linalg.norm(blob_centroids(out["image"], out["kpts_2d"][inside], radius=3)
                          - out["kpts_2d"][inside], axis=1)
     assert err.max() < 0.5, err
 
 
 def test_crop_default_window_contains_object(sample):
-    out = aug.crop_and_resize(sample, (64, 64))
+    out = crop_and_resize(sample, (64, 64))
     assert out["mask"].sum() > 0.2 * 64 * 64 and not out["mask"][[0, -1]].any()
     no_kpts = {k: v for k, v in sample.items() if k != "kpts_3d"}
-    out = aug.crop_and_resize(no_kpts, (64, 64))
+    out = crop_and_resize(no_kpts, (64, 64))
     assert "kpts_2d" not in out and out["mask"].any()
 
 
@@ -372,9 +373,9 @@ def test_bad_inputs(sample):
     with pytest.raises(ValueError, match="in front of the camera"):
         aug.warp_sample({**sample, "t": np.array([0.0, 0.0, -500.0])})
     with pytest.raises(ValueError, match="out_hw"):
-        aug.crop_and_resize(sample, (0, 64))
+        crop_and_resize(sample, (0, 64))
     with pytest.raises(ValueError, match="kpts_3d or a non-empty mask"):
-        aug.crop_and_resize({**{k: v for k, v in sample.items() if k != "kpts_3d"},
+        crop_and_resize({**{k: v for k, v in sample.items() if k != "kpts_3d"},
                              "mask": np.zeros((H, W), bool)}, (64, 64))
     with pytest.raises(ValueError, match="expected sample to be a dict"):
         aug.augment([1, 2], rng)
