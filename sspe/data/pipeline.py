@@ -14,7 +14,7 @@ One model is trained per object (as PVNet, SSPE and the paper): :class:`PoseData
      whole-image pass - never the ground-truth pose. So that the network also knows that first
      view, a fraction ``train.full_view_prob`` of the training samples is letterboxed instead.
 
-   Both are :func:`sspe.data.augment.crop_and_resize`, with K adjusted exactly (``K' = A K``,
+   Both are :func:`crop_and_resize`, with K adjusted exactly (``K' = A K``,
    R and t unchanged), so 3D pose targets stay in the camera frame of the original image.
 
 2. **Keypoints**: ``kpts_3d`` from :meth:`BopDataset.keypoints` (bbox centre + farthest points).
@@ -77,7 +77,7 @@ def letterbox(sample: Mapping, out_hw: Sequence[int]) -> dict:
         out_hw: (height, width) of the network input.
 
     Returns:
-        :func:`~sspe.data.augment.crop_and_resize`'s dict (``kpts_2d`` with ``kpts_3d``).
+        :func:`crop_and_resize`'s dict (``kpts_2d`` with ``kpts_3d``).
     """
     h, w = np.asarray(sample["mask"]).shape
     out_h, out_w = (int(v) for v in out_hw)
@@ -122,7 +122,7 @@ def object_window(sample: Mapping, out_hw: Sequence[int], center: Sequence[float
     """Cut the square window of ``side`` source pixels centred at ``center`` and resize it to ``out_hw``.
 
     Returns:
-        :func:`~sspe.data.augment.crop_and_resize`'s dict (zero padding outside the image, K' = A K).
+        :func:`crop_and_resize`'s dict (zero padding outside the image, K' = A K).
     """
     if not side > 0:
         raise ValueError(f"expected a positive window side, got {side!r}")
@@ -337,7 +337,7 @@ def make_loader(dataset: PoseDataset, batch_size: int, num_workers: int = 0, ran
     return loader, sampler
 
 
-# -- crop and resize (small-resolution training; letterbox and object_window use it) ---------------------------------------------------
+# -- crop and resize (letterbox and object_window use it) ------------------------------------------
 def crop_and_resize(
     sample: Mapping,
     out_hw: tuple[int, int],
