@@ -1,0 +1,45 @@
+"""The training presets (scales) of :func:`sspe.config.make_config`: ``tiny`` (CI), ``cpu``,
+``cpu-e2e`` and ``paper``, as section overrides of the defaults (which are the paper's values).
+What each is for is in :mod:`sspe.config`; what a step of each costs is measured by
+``python -m sspe.bench train``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["PRESETS"]
+
+#: Per-preset section overrides of the defaults (which are the paper's values).
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    # CI: seconds. 64 x 64 input, a 16-channel ResNet-18, a few optimiser steps; the pose head
+    # keeps the paper's size (it costs little next to the backbone).
+    "tiny": {
+        "model": {"base_channels": 16},
+        "train": {"input_size": (64, 64), "batch_size": 2, "epochs": 1, "max_steps": 4, "crop": "object",
+                  "num_workers": 0, "log_every": 1, "ckpt_every": 2},
+    },
+    # The book's embedded default on a 2-core CPU: one model (one object, one variant) in about
+    # 15 minutes; python -m sspe.bench train measures its cost.
+    "cpu": {
+        "model": {"base_channels": 32},
+        "train": {"input_size": (128, 128), "batch_size": 8, "epochs": 12, "max_steps": 1500, "crop": "object",
+                  "num_workers": 1, "log_every": 20, "ckpt_every": 200},
+    },
+    # End-to-end training on 2 CPU cores: the shipped model's recipe (sspe.config).
+    "cpu-e2e": {
+        "model": {"base_channels": 32, "m_vectors": 64},
+        "loss": {"pose_unit_mm": 1000.0},
+        "train": {"input_size": (64, 64), "batch_size": 8, "epochs": 128, "max_steps": 16000, "crop": "object",
+                  "lr": 1e-3, "warmup_steps": 100, "augment_after_steps": 3000, "pose_after_steps": 4000,
+                  "cache_images": True, "eval_every": 500, "eval_images": 20, "eval_split": "test_lm",
+                  "first_pass_size": (256, 256),
+                  "num_workers": 1, "log_every": 20, "ckpt_every": 500},
+    },
+    # Section 3.1: 640 x 480, batch 32, 300 epochs, Adam 1e-3 /10 at 50/75/90 %, ResNet-18.
+    "paper": {
+        "model": {"base_channels": 64},
+        "train": {"input_size": (480, 640), "batch_size": 32, "epochs": 300, "crop": "full",
+                  "num_workers": 8, "ckpt_every": 1000},
+    },
+}
