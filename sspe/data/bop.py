@@ -35,10 +35,11 @@ from pathlib import Path
 from typing import Any, Iterable, NamedTuple
 
 import numpy as np
-from PIL import Image
 
 from sspe.data import linemod
-from sspe.provenance import atomic_write_json, read_json, sha256_file
+from sspe.data.bop_files import (int_key, numbers_of, read_dict, read_image, read_json_file, read_mask,
+                                read_model_mesh, select_keypoints, visib_from_masks)
+from sspe.provenance import atomic_write_json, sha256_file
 
 #: How to obtain a dataset; appended to the error raised for a missing root.
 GET_DATA_HINT = (
@@ -57,106 +58,6 @@ class BopSample(NamedTuple):
     gt_id: int  # position of the instance in scene_gt.json[im_id]
     obj_id: int
     visib_fract: float  # from scene_gt_info.json; NaN where that file is absent
-
-
-#: Appended to the error about an unreadable image or model file.
-_DAMAGED_HINT = ("restore the file; for the synthetic benchmark, rerun "
-                 "`python data_scripts/make_synthetic.py` on it with --verify")
-
-
-def read_image(path: str | os.PathLike, mode: str | None = None) -> np.ndarray:
-    """The pixels of an image file (``mode``, e.g. ``"RGB"``, converts them; None keeps the file's).
-
-    Raises:
-        FileNotFoundError: no such file. ValueError: the file cannot be decoded (empty, truncated,
-            not an image), naming the file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"missing image {path}")
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert(mode) if mode else im)
-    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as err:
-        raise ValueError(f"{path}: not a readable image ({str(err).strip() or type(err).__name__}); "
-                         f"{_DAMAGED_HINT}") from None
-
-
-def read_model_mesh(path: str | os.PathLike):
-    """The ``trimesh.Trimesh`` of a model file (mm, vertices as stored, not processed).
-
-    Raises:
-        FileNotFoundError: no such file. ValueError: the file cannot be parsed (empty, truncated,
-            not a mesh), naming the file.
-    """
-    import trimesh
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"missing model {path}")
-    try:
-        mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as err:  # noqa: BLE001 - trimesh raises ValueError, IndexError, struct.error, ...
-        raise ValueError(f"{path}: not a readable model ({str(err).strip() or type(err).__name__}); "
-                         f"{_DAMAGED_HINT}") from None
-    if len(mesh.vertices) == 0:
-        raise ValueError(f"{path}: not a readable model (no vertices); {_DAMAGED_HINT}")
-    return mesh
-
-
-def _read_json(path: Path) -> Any:
-    return read_json(path, f"missing BOP file {path}")
-
-
-def _read_dict(path: Path) -> dict:
-    data = _read_json(path)
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected an object keyed by id, got {type(data).__name__}")
-    return data
-
-
-def _numbers(path: Path, where: str, entry: Any, key: str, length: int) -> list:
-    """``entry[key]`` as a flat list of ``length`` finite numbers, or ValueError naming file and key."""
-    if not isinstance(entry, dict) or key not in entry:
-        raise ValueError(f"{path}: {where}: missing key {key!r}")
-    value = entry[key]
-    values = value if isinstance(value, list) else [value]
-    if not all(type(v) in (int, float) and math.isfinite(v) for v in values):
-        raise ValueError(f"{path}: {where}: key {key!r} must hold finite numbers, got {value!r}")
-    if len(values) != length:
-        raise ValueError(f"{path}: {where}: key {key!r} expected {length} numbers, got {len(values)}")
-    return values
-
-
-def _int_key(path: Path, key: str) -> int:
-    try:
-        return int(key)
-    except ValueError:
-        raise ValueError(f"{path}: key {key!r} is not an integer id") from None
-
-
-def _mask(path: Path) -> np.ndarray:
-    """(H, W) bool mask from a BOP mask png (non-zero is inside)."""
-    if not path.is_file():
-        raise FileNotFoundError(f"missing mask {path}")
-    arr = read_image(path)
-    return arr.any(axis=-1) if arr.ndim == 3 else arr > 0
-
-
-def _visib_from_masks(scene_dir: Path, im_id: int, gt_id: int) -> float:
-    """BOP's visib_fract, |visible mask| / |full silhouette|, from mask_visib/ and mask/ (NaN if absent)."""
-    full_path = scene_dir / "mask" / f"{im_id:06d}_{gt_id:06d}.png"
-    if not full_path.is_file():
-        return math.nan
-    n_full = int(_mask(full_path).sum())
-    n_visib = int(_mask(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png").sum())
-    return n_visib / n_full if n_full else 0.0
-
-
-def _select_keypoints(points: np.ndarray, n: int) -> np.ndarray:
-    from sspe.geometry import select_keypoints  # imported here: geometry is optional at index time
-
-    return np.asarray(select_keypoints(points, n=n), dtype=np.float64)
 
 
 class BopDataset:
@@ -251,7 +152,7 @@ class BopDataset:
         )
 
     def _read_targets(self, path: Path) -> set[tuple[int, int, int]]:
-        data = _read_json(path)
+        data = read_json_file(path)
         if not isinstance(data, list):
             raise ValueError(f"{path}: expected a list of targets, got {type(data).__name__}")
         out = set()
@@ -288,10 +189,10 @@ class BopDataset:
         for scene_id, scene_dir in scenes.items():
             gt_path, cam_path = scene_dir / "scene_gt.json", scene_dir / "scene_camera.json"
             info_path = scene_dir / "scene_gt_info.json"
-            scene_gt, scene_cam = _read_dict(gt_path), _read_dict(cam_path)
-            scene_info = _read_dict(info_path) if info_path.is_file() else None
-            for key in sorted(scene_gt, key=lambda k: _int_key(gt_path, k)):
-                im_id, instances, cam = _int_key(gt_path, key), scene_gt[key], None
+            scene_gt, scene_cam = read_dict(gt_path), read_dict(cam_path)
+            scene_info = read_dict(info_path) if info_path.is_file() else None
+            for key in sorted(scene_gt, key=lambda k: int_key(gt_path, k)):
+                im_id, instances, cam = int_key(gt_path, key), scene_gt[key], None
                 if not isinstance(instances, list):
                     raise ValueError(f"{gt_path}: image {key!r}: expected a list of instances")
                 infos = None if scene_info is None else scene_info.get(key)
@@ -300,16 +201,16 @@ class BopDataset:
                                      "as in scene_gt.json")
                 for gt_id, inst in enumerate(instances):
                     where = f"image {key!r} instance {gt_id}"
-                    oid = int(_numbers(gt_path, where, inst, "obj_id", 1)[0])
+                    oid = int(numbers_of(gt_path, where, inst, "obj_id", 1)[0])
                     annotated.add(oid)
                     if (wanted_obj is not None and oid != wanted_obj) or (
                         target_set is not None and (scene_id, im_id, oid) not in target_set
                     ):
                         continue
                     if infos is not None:
-                        visib = float(_numbers(info_path, where, infos[gt_id], "visib_fract", 1)[0])
+                        visib = float(numbers_of(info_path, where, infos[gt_id], "visib_fract", 1)[0])
                     elif self.min_visib_fract > 0:  # the slow path: read the masks now
-                        visib = _visib_from_masks(scene_dir, im_id, gt_id)
+                        visib = visib_from_masks(scene_dir, im_id, gt_id)
                         if math.isnan(visib):
                             raise ValueError(f"min_visib_fract={self.min_visib_fract} needs visib_fract, but "
                                              f"{info_path} and {scene_dir / 'mask'} are both absent")
@@ -320,12 +221,12 @@ class BopDataset:
                     if cam is None:
                         if key not in scene_cam:
                             raise ValueError(f"{cam_path}: missing image {key!r} (listed in {gt_path.name})")
-                        cam = _numbers(cam_path, f"image {key!r}", scene_cam[key], "cam_K", 9) + (
-                            _numbers(cam_path, f"image {key!r}", scene_cam[key], "depth_scale", 1)
+                        cam = numbers_of(cam_path, f"image {key!r}", scene_cam[key], "cam_K", 9) + (
+                            numbers_of(cam_path, f"image {key!r}", scene_cam[key], "depth_scale", 1)
                             if "depth_scale" in scene_cam[key] else [1.0]
                         )
-                    R = _numbers(gt_path, where, inst, "cam_R_m2c", 9)  # row-major 3 x 3
-                    t = _numbers(gt_path, where, inst, "cam_t_m2c", 3)  # mm
+                    R = numbers_of(gt_path, where, inst, "cam_R_m2c", 9)  # row-major 3 x 3
+                    t = numbers_of(gt_path, where, inst, "cam_t_m2c", 3)  # mm
                     samples.append(BopSample(scene_id, im_id, gt_id, oid, visib))
                     rows.append(R + t + cam)
         self.samples: list[BopSample] = samples
@@ -364,13 +265,13 @@ class BopDataset:
         s = self.samples[index]
         scene_dir = self.split_dir / f"{s.scene_id:06d}"
         image = read_image(self.image_path(s.scene_id, s.im_id), "RGB").astype(np.uint8, copy=False)  # (H, W, 3)
-        mask = _mask(scene_dir / "mask_visib" / f"{s.im_id:06d}_{s.gt_id:06d}.png")  # (H, W)
+        mask = read_mask(scene_dir / "mask_visib" / f"{s.im_id:06d}_{s.gt_id:06d}.png")  # (H, W)
         if mask.shape != image.shape[:2]:
             raise ValueError(f"mask of scene {s.scene_id} image {s.im_id} gt {s.gt_id} has shape "
                              f"{mask.shape}, the image {image.shape[:2]}")
         visib = s.visib_fract
         if math.isnan(visib):  # no scene_gt_info.json: from the masks, NaN without mask/
-            visib = _visib_from_masks(scene_dir, s.im_id, s.gt_id)
+            visib = visib_from_masks(scene_dir, s.im_id, s.gt_id)
         sample = {
             "image": image, "mask": mask, "K": self._K[index].copy(), "R": self._R[index].copy(),
             "t": self._t[index].copy(), "obj_id": s.obj_id, "scene_id": s.scene_id, "im_id": s.im_id,
@@ -436,8 +337,8 @@ class BopDataset:
         oid = self._parse_obj(obj_id)
         if self._models_info is None:
             path = self.root / "models" / "models_info.json"
-            data = _read_dict(path)
-            self._models_info = {_int_key(path, k): v for k, v in data.items()}
+            data = read_dict(path)
+            self._models_info = {int_key(path, k): v for k, v in data.items()}
         if oid not in self._models_info:
             raise ValueError(f"object {oid} not in {self.root / 'models' / 'models_info.json'}; "
                              f"it lists {sorted(self._models_info)}")
@@ -457,7 +358,7 @@ class BopDataset:
         oid = self._parse_obj(obj_id)
         if source != "models_info":
             return linemod.reference_diameter_mm(oid, source)
-        return float(_numbers(self.root / "models" / "models_info.json", f"object {oid}",
+        return float(numbers_of(self.root / "models" / "models_info.json", f"object {oid}",
                               self.models_info(oid), "diameter", 1)[0])
 
     def is_symmetric(self, obj_id: int | str) -> bool:
@@ -486,7 +387,7 @@ class BopDataset:
         digest = sha256_file(model_path) if self.cache_keypoints else None
         kpts = self._read_keypoint_cache(cache_path, n, digest) if self.cache_keypoints else None
         if kpts is None:
-            kpts = _select_keypoints(self.model_points(oid), n)
+            kpts = select_keypoints(self.model_points(oid), n)
             if kpts.shape != (n, 3):
                 raise ValueError(f"select_keypoints returned shape {kpts.shape}, expected ({n}, 3)")
             if self.cache_keypoints and os.access(cache_path.parent, os.W_OK):

@@ -91,7 +91,7 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Raises:
         FileNotFoundError: no such file. ValueError: not a readable PLY, naming the file.
     """
-    from sspe.data.bop import read_model_mesh
+    from sspe.data.bop_files import read_model_mesh
 
     mesh = read_model_mesh(path)
     colors = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.uint8)

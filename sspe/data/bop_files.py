@@ -1,0 +1,119 @@
+"""The files of a BOP dataset, one at a time: images, model meshes, the JSON annotation files and
+masks, each read with an error that names the file and what was expected (:class:`sspe.data.bop.BopDataset`
+indexes and serves them).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from sspe.provenance import read_json
+
+__all__ = ["DAMAGED_HINT", "read_image", "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key",
+           "read_mask", "visib_from_masks", "select_keypoints"]
+
+
+#: Appended to the error about an unreadable image or model file.
+DAMAGED_HINT = ("restore the file; for the synthetic benchmark, rerun "
+                 "`python data_scripts/make_synthetic.py` on it with --verify")
+
+
+def read_image(path: str | os.PathLike, mode: str | None = None) -> np.ndarray:
+    """The pixels of an image file (``mode``, e.g. ``"RGB"``, converts them; None keeps the file's).
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: the file cannot be decoded (empty, truncated,
+            not an image), naming the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing image {path}")
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert(mode) if mode else im)
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as err:
+        raise ValueError(f"{path}: not a readable image ({str(err).strip() or type(err).__name__}); "
+                         f"{DAMAGED_HINT}") from None
+
+
+def read_model_mesh(path: str | os.PathLike):
+    """The ``trimesh.Trimesh`` of a model file (mm, vertices as stored, not processed).
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: the file cannot be parsed (empty, truncated,
+            not a mesh), naming the file.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing model {path}")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as err:  # noqa: BLE001 - trimesh raises ValueError, IndexError, struct.error, ...
+        raise ValueError(f"{path}: not a readable model ({str(err).strip() or type(err).__name__}); "
+                         f"{DAMAGED_HINT}") from None
+    if len(mesh.vertices) == 0:
+        raise ValueError(f"{path}: not a readable model (no vertices); {DAMAGED_HINT}")
+    return mesh
+
+
+def read_json_file(path: Path) -> Any:
+    return read_json(path, f"missing BOP file {path}")
+
+
+def read_dict(path: Path) -> dict:
+    data = read_json_file(path)
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected an object keyed by id, got {type(data).__name__}")
+    return data
+
+
+def numbers_of(path: Path, where: str, entry: Any, key: str, length: int) -> list:
+    """``entry[key]`` as a flat list of ``length`` finite numbers, or ValueError naming file and key."""
+    if not isinstance(entry, dict) or key not in entry:
+        raise ValueError(f"{path}: {where}: missing key {key!r}")
+    value = entry[key]
+    values = value if isinstance(value, list) else [value]
+    if not all(type(v) in (int, float) and math.isfinite(v) for v in values):
+        raise ValueError(f"{path}: {where}: key {key!r} must hold finite numbers, got {value!r}")
+    if len(values) != length:
+        raise ValueError(f"{path}: {where}: key {key!r} expected {length} numbers, got {len(values)}")
+    return values
+
+
+def int_key(path: Path, key: str) -> int:
+    try:
+        return int(key)
+    except ValueError:
+        raise ValueError(f"{path}: key {key!r} is not an integer id") from None
+
+
+def read_mask(path: Path) -> np.ndarray:
+    """(H, W) bool mask from a BOP mask png (non-zero is inside)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"missing mask {path}")
+    arr = read_image(path)
+    return arr.any(axis=-1) if arr.ndim == 3 else arr > 0
+
+
+def visib_from_masks(scene_dir: Path, im_id: int, gt_id: int) -> float:
+    """BOP's visib_fract, |visible mask| / |full silhouette|, from mask_visib/ and mask/ (NaN if absent)."""
+    full_path = scene_dir / "mask" / f"{im_id:06d}_{gt_id:06d}.png"
+    if not full_path.is_file():
+        return math.nan
+    n_full = int(read_mask(full_path).sum())
+    n_visib = int(read_mask(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png").sum())
+    return n_visib / n_full if n_full else 0.0
+
+
+def select_keypoints(points: np.ndarray, n: int) -> np.ndarray:
+    from sspe.geometry import select_keypoints  # imported here: geometry is optional at index time
+
+    return np.asarray(select_keypoints(points, n=n), dtype=np.float64)
