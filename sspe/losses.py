@@ -21,7 +21,7 @@ from sspe.config import LossConfig
 
 __all__ = [
     "segmentation_loss", "vector_loss", "pose_loss", "unit_cube_points", "triplet_regularization",
-    "total_loss",
+    "cosine_similarity", "cosine_matrix", "total_loss",
 ]
 
 
@@ -165,9 +165,19 @@ def pose_loss(
     return _masked_batch_mean(dist.mean(dim=1), valid)
 
 
-def _cosine(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Eq. (3): cosine similarity over the last dimension."""
-    return (F.normalize(a, dim=-1, eps=1e-8) * F.normalize(b, dim=-1, eps=1e-8)).sum(-1)
+def cosine_similarity(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Eq. (3), S(a, b) = a . b / (|a| |b|), over the last dimension (broadcast over the others)."""
+    return (_unit(a) * _unit(b)).sum(-1)
+
+
+def cosine_matrix(features: torch.Tensor) -> torch.Tensor:
+    """Eq. (3) for every pair: (..., N, D) -> (..., N, N), S_jk = S(f_j, f_k)."""
+    f = _unit(features)
+    return f @ f.transpose(-1, -2)
+
+
+def _unit(x: torch.Tensor) -> torch.Tensor:
+    return F.normalize(x, dim=-1, eps=1e-8)  # x / max(|x|, 1e-8): a zero feature stays zero
 
 
 def triplet_regularization(
@@ -206,8 +216,7 @@ def triplet_regularization(
     B, n, h, D = features.shape
     features = features.to(torch.promote_types(features.dtype, torch.float32))  # cosines in >= fp32
     if mining == "hardest":
-        f = F.normalize(features, dim=-1, eps=1e-8).reshape(B, n * h, D)
-        S = f @ f.transpose(1, 2)  # (B, N, N) Eq. (3) for all pairs, N = n h
+        S = cosine_matrix(features.reshape(B, n * h, D))  # (B, N, N) Eq. (3) for all pairs, N = n h
         group = torch.arange(n, device=features.device).repeat_interleave(h)  # (N,) keypoint of each feature
         same = group[:, None] == group[None, :]
         eye = torch.eye(n * h, dtype=torch.bool, device=features.device)
@@ -226,8 +235,8 @@ def triplet_regularization(
         flat = features.reshape(B, n * h, D)
         f_pos = torch.gather(flat, 1, (i * h + pos).reshape(B, -1, 1).expand(B, n * h, D))
         f_neg = torch.gather(flat, 1, (j * h + d).reshape(B, -1, 1).expand(B, n * h, D))
-        s_pos = _cosine(flat, f_pos)  # (B, N)
-        s_neg = _cosine(flat, f_neg)  # (B, N)
+        s_pos = cosine_similarity(flat, f_pos)  # (B, N)
+        s_neg = cosine_similarity(flat, f_neg)  # (B, N)
     hinge = torch.relu(s_neg - s_pos + margin)  # Eq. (2)
     return _masked_batch_mean(hinge.mean(dim=1), valid)
 

@@ -354,3 +354,22 @@ def test_total_loss_variants_choose_terms():
         terms["pose"], pose_loss(outputs["R"], outputs["translation"], batch["R"], batch["t"], unit_cube_points()))
     with pytest.raises(ValueError, match="kpts_3d"):
         total_loss(outputs, no_kpts, make_config("SSPE-ours", "tiny").loss)
+
+
+def test_cosine_of_eq3_against_a_loop_and_its_gradient():
+    from sspe.losses import cosine_matrix, cosine_similarity
+
+    g = torch.Generator().manual_seed(3)
+    f = torch.randn(2, 5, 4, generator=g, dtype=torch.float64)
+    S = cosine_matrix(f)
+    for b in range(2):
+        for j in range(5):
+            for k in range(5):
+                loop = float(f[b, j] @ f[b, k] / (f[b, j].norm() * f[b, k].norm()))
+                assert float(S[b, j, k]) == pytest.approx(loop, abs=1e-12)
+                assert float(cosine_similarity(f[b, j], f[b, k])) == pytest.approx(loop, abs=1e-12)
+    assert float(cosine_similarity(torch.zeros(4, dtype=torch.float64), f[0, 0])) == 0.0  # a zero feature
+    a = torch.randn(3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(cosine_similarity, (a, b))
+    assert torch.autograd.gradcheck(cosine_matrix, (a,))

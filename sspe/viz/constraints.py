@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from matplotlib.axes import Axes
 
+from sspe.losses import cosine_matrix
 from sspe.voting import line_intersections
 
 __all__ = [
@@ -244,8 +245,7 @@ def plot_similarity_matrix(ax: Axes, features: torch.Tensor, title: str | None =
     """
     f = _check_grouped(features)
     n, h, D = f.shape
-    unit = F.normalize(f.reshape(n * h, D), dim=1)
-    image = ax.imshow((unit @ unit.T).numpy(), cmap="RdBu_r", vmin=-1, vmax=1, interpolation="nearest")
+    image = ax.imshow(cosine_matrix(f.reshape(n * h, D)).numpy(), cmap="RdBu_r", vmin=-1, vmax=1, interpolation="nearest")
     for k in range(1, n):
         ax.axhline(k * h - 0.5, color="k", lw=0.5)
         ax.axvline(k * h - 0.5, color="k", lw=0.5)
