@@ -57,6 +57,7 @@ from tqdm.auto import tqdm
 
 from sspe import cli, metrics
 from sspe.checkpoint import load_checkpoint
+from sspe.metrics import ADD_THRESHOLD, PROJ2D_THRESHOLD_PX
 from sspe.config import Config
 from sspe.data import linemod
 from sspe.data.bop import BopDataset
@@ -71,8 +72,6 @@ from sspe.voting import voting_pnp
 __all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset_of", "model_check",
            "image_indices"]
 
-ADD_THRESHOLD = 0.1
-PROJ2D_THRESHOLD_PX = 5.0
 #: Largest difference in mm between the checkpoint's keypoints and the dataset's that still counts
 #: as the same object (they are written as float64; this absorbs a JSON round trip).
 KEYPOINT_TOLERANCE_MM = 1e-6

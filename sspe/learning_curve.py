@@ -137,7 +137,7 @@ class CurveProbe:
 
     def measure(self, model, cfg, device: torch.device) -> dict:
         """The curve's metrics of ``model`` (an :class:`~sspe.nn.SSPEModel`) now (module docstring)."""
-        from sspe.evaluate import ADD_THRESHOLD
+        from sspe.metrics import ADD_THRESHOLD
 
         was_training = model.training
         state = ckpt_io.rng_state()

@@ -27,6 +27,8 @@ __all__ = [
     "proj_2d",
     "rotation_error_deg",
     "translation_error",
+    "ADD_THRESHOLD",
+    "PROJ2D_THRESHOLD_PX",
     "is_correct_add",
     "is_correct_proj2d",
     "recall_summary",
@@ -34,6 +36,12 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- input checks
+
+
+#: The paper's success criterion (Section 3.3): ADD(-S) below 10 % of the object's diameter.
+ADD_THRESHOLD = 0.1
+#: The 2D projection criterion reported beside it: mean reprojection error below 5 px.
+PROJ2D_THRESHOLD_PX = 5.0
 
 
 def _array(x: Any, name: str) -> np.ndarray:
@@ -231,7 +239,7 @@ def _errors(error: Any, name: str) -> np.ndarray:
     return e
 
 
-def is_correct_add(error: Any, diameter: Any, threshold: float = 0.1) -> bool | np.ndarray:
+def is_correct_add(error: Any, diameter: Any, threshold: float = ADD_THRESHOLD) -> bool | np.ndarray:
     """Whether ADD(-S) errors are below ``threshold`` times the diameter (ADD0.1d: 10 %).
 
     Args:
@@ -252,7 +260,7 @@ def is_correct_add(error: Any, diameter: Any, threshold: float = 0.1) -> bool | 
     return bool(correct) if correct.ndim == 0 else correct
 
 
-def is_correct_proj2d(error_px: Any, threshold: float = 5.0) -> bool | np.ndarray:
+def is_correct_proj2d(error_px: Any, threshold: float = PROJ2D_THRESHOLD_PX) -> bool | np.ndarray:
     """Whether 2D projection errors are below ``threshold`` pixels (strict), scalar or array."""
     e = _errors(error_px, "error_px")
     if not (np.isfinite(threshold) and threshold > 0):
@@ -271,8 +279,8 @@ def _record_value(record: Mapping[str, Any], key: str, index: int) -> float:
 def recall_summary(
     records: Iterable[Mapping[str, Any]],
     symmetric_ids: Iterable[int] | None = None,
-    add_threshold: float = 0.1,
-    proj2d_threshold: float = 5.0,
+    add_threshold: float = ADD_THRESHOLD,
+    proj2d_threshold: float = PROJ2D_THRESHOLD_PX,
 ) -> dict[str, Any]:
     """Summarise per-image errors into per-object and mean recall percentages (the paper's tables).
 

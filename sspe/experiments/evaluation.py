@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from sspe.geometry import project_points
-from sspe.metrics import add, add_s, proj_2d, recall_summary, rotation_error_deg, translation_error
+from sspe.metrics import (ADD_THRESHOLD, PROJ2D_THRESHOLD_PX, add, add_s, proj_2d, recall_summary, rotation_error_deg,
+                          translation_error)
 from sspe.nn.pose_head import PoseHead
 from sspe.nn.sampling import gather_direction_vectors, sample_pixels
 from sspe.simulate import SimulatorConfig, simulate_crop
@@ -37,8 +38,6 @@ from sspe.experiments.instances import Instances, ObjectModel
 __all__ = ["field_rng", "instance_generator", "image_record", "SimulatedField", "simulated_fields", "head_inputs", "evaluate_heads",
            "sampled_field", "evaluate_voting", "method_result"]
 
-ADD_THRESHOLD = 0.1
-PROJ2D_THRESHOLD_PX = 5.0
 
 
 def field_rng(seed: int, split: str, ids) -> np.random.Generator:
