@@ -216,14 +216,15 @@ def _vote_image(mask, vectors, n_hypotheses, inlier_cos, max_rounds, confidence,
     best_counts = best_counts.clamp_min(0)
     kpts = torch.where(found[:, None], best_hyp, nan_kpts)
     if refine and bool(found.any()):
-        inliers = _inlier_mask(kpts.nan_to_num(0.0), pixels, d, inlier_cos, valid)
+        inliers = inlier_mask(kpts.nan_to_num(0.0), pixels, d, inlier_cos, valid)
         refined, ok = least_squares_intersection(pixels, d, inliers & found[:, None])
         kpts = torch.where(ok[:, None], refined.to(dtype), kpts)
     return kpts, best_counts
 
 
-def _inlier_mask(points, pixels, directions, inlier_cos, valid):
-    """(n, m) bool: pixel i is an inlier of point k (the test of :func:`count_inliers`)."""
+def inlier_mask(points, pixels, directions, inlier_cos, valid):
+    """(n, m) bool: pixel i votes for point k, the test of :func:`count_inliers` (points (n, 2),
+    pixels (m, 2), directions (n, m, 2) unit, valid (n, m) bool)."""
     e = points[:, None, :] - pixels[None]  # (n, m, 2)
     return _points_at(e[..., 0], e[..., 1], directions[..., 0], directions[..., 1],
                       inlier_cos) & valid

@@ -28,7 +28,7 @@ from torch import nn
 
 from sspe.geometry import project_points
 from sspe.viz.data import _int, as_image, as_mask, overlay_masks, set_view
-from sspe.voting import count_inliers, line_intersections
+from sspe.voting import count_inliers, inlier_mask, line_intersections
 
 __all__ = [
     "LIVE_STEPS", "architecture_summary", "format_summary", "field_to_rgb", "direction_wheel",
@@ -302,9 +302,8 @@ def voting_hypotheses(mask, vectors, n_hypotheses: int = 128, inlier_cos: float 
     counts = count_inliers(hyp[None], pixels, dirs[None], inlier_cos)[0]  # (h,)
     best_inliers = np.zeros(m, dtype=bool)
     if hyp.shape[0]:
-        e = hyp[int(counts.argmax())] - pixels  # (m, 2) from each pixel to the best hypothesis
-        dot = (e * dirs).sum(1)
-        best_inliers = ((dot > 0) & (dot * dot > inlier_cos ** 2 * (e * e).sum(1))).numpy()
+        best = hyp[int(counts.argmax())][None]  # (1, 2)
+        best_inliers = inlier_mask(best, pixels, dirs[None], inlier_cos, torch.ones(1, m, dtype=torch.bool))[0].numpy()
     return {"hypotheses": hyp.numpy(), "counts": counts.numpy(), "pixels": pixels.numpy(),
             "best_inliers": best_inliers}
 
