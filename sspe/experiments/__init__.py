@@ -25,37 +25,13 @@ from sspe.experiments import head_design, study_a, study_b, study_c, study_d
 __all__ = ["STUDIES"]
 
 
-def _run_a(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return study_a.run(ctx, workers, variants=variants, objects=objects, seeds=seeds)
-
-
-def _run_b(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return study_b.run(ctx, workers, objects=objects, variants=variants, seeds=seeds)
-
-
-def _run_c(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return study_c.run(ctx, workers, seeds=seeds)
-
-
-def _run_d(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return study_d.run(ctx, workers, options=variants, objects=objects, seeds=seeds)
-
-
-def _run_design(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return head_design.run(ctx, workers, options=variants, objects=objects, seeds=seeds)
-
-
-def _run_triplet(ctx, workers=1, objects=None, seeds=None, variants=None):
-    return head_design.run_triplet(ctx, workers, options=variants, objects=objects, seeds=seeds)
-
-
-#: Study letter -> (what it shows, runner ``(ctx, workers, objects, seeds, variants) -> files``), in
-#: the order ``all`` runs them.
+#: Study letter -> (what it shows, its ``run(ctx, workers, *, objects, seeds, variants) -> files``, one
+#: signature for every study), in the order ``all`` runs them.
 STUDIES = {
-    "a": ("pose estimators on simulated correspondences (Table 2, Table 1's columns)", _run_a),
-    "b": ("end to end at the CPU preset, beside voting + PnP on the same vectors", _run_b),
-    "c": ("feature clustering by keypoint (Figure 2)", _run_c),
-    "d": ("paper vs authors' code options (SSPE-ours)", _run_d),
-    "design": ("the pose head's design, one change at a time", _run_design),
-    "triplet": ("the triplet term's balance against the pose loss, and the feature collapse", _run_triplet),
+    "a": ("pose estimators on simulated correspondences (Table 2, Table 1's columns)", study_a.run),
+    "b": ("end to end at the CPU preset, beside voting + PnP on the same vectors", study_b.run),
+    "c": ("feature clustering by keypoint (Figure 2)", study_c.run),
+    "d": ("paper vs authors' code options (SSPE-ours)", study_d.run),
+    "design": ("the pose head's design, one change at a time", head_design.run),
+    "triplet": ("the triplet term's balance against the pose loss, and the feature collapse", head_design.run_triplet),
 }

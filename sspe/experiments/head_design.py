@@ -72,9 +72,9 @@ HEAD_DESIGN = OptionStudy(STUDY, "Head design", OPTIONS, objects_field="design_o
                           baseline_word="default", labels=("change better", "default better"))
 
 
-def run(ctx, workers: int = 1, options=None, objects=None, seeds=None) -> list[str]:
-    """Run the head-design study (resumable) and return the files written."""
-    return study_d.run(ctx, workers, options, objects, seeds, study=HEAD_DESIGN)
+def run(ctx, workers: int = 1, *, objects=None, seeds=None, variants=None) -> list[str]:
+    """Run the head-design study (resumable) and return the files written (``variants``: its rows)."""
+    return study_d.run(ctx, workers, objects=objects, seeds=seeds, variants=variants, study=HEAD_DESIGN)
 
 
 def table(results, split: str = "test_lm", metric: str = "add_recall"):
@@ -111,9 +111,9 @@ TRIPLET = OptionStudy(TRIPLET_STUDY, "Triplet term", TRIPLET_OPTIONS, objects_fi
                       baseline_word="default", labels=("change better", "default better"), feature_split="test_lm")
 
 
-def run_triplet(ctx, workers: int = 1, options=None, objects=None, seeds=None) -> list[str]:
-    """Run the triplet study (resumable) and return the files written."""
-    return study_d.run(ctx, workers, options, objects, seeds, study=TRIPLET)
+def run_triplet(ctx, workers: int = 1, *, objects=None, seeds=None, variants=None) -> list[str]:
+    """Run the triplet study (resumable) and return the files written (``variants``: its rows)."""
+    return study_d.run(ctx, workers, objects=objects, seeds=seeds, variants=variants, study=TRIPLET)
 
 
 _TRIPLET_METRICS = {"cosine_separation": "separation, all images", "cosine_separation_per_image": "separation, per image"}

@@ -136,8 +136,8 @@ def jobs(ctx: StudyContext, variants=None, objects=None, seeds=None) -> list:
             for obj in (ctx.scale.objects if objects is None else objects)]
 
 
-def run(ctx: StudyContext, workers: int = 1, variants=None, objects=None, seeds=None) -> list[str]:
-    """Run Study A (resumable) and return the files written."""
+def run(ctx: StudyContext, workers: int = 1, *, objects=None, seeds=None, variants=None) -> list[str]:
+    """Run Study A (resumable) and return the files written (the signature of every study's ``run``)."""
     start = time.perf_counter()
     files = run_jobs(jobs(ctx, variants, objects, seeds), workers, ctx.progress,
                      desc="Study A (object x seed)")

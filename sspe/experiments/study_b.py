@@ -328,7 +328,7 @@ def jobs(ctx: StudyContext, objects=None, variants=None, seeds=None) -> list:
     return [(run_model, (ctx, obj, v, seed)) for seed in seeds for obj in objects for v in variants]
 
 
-def run(ctx: StudyContext, workers: int = 1, objects=None, variants=None, seeds=None) -> list[str]:
+def run(ctx: StudyContext, workers: int = 1, *, objects=None, seeds=None, variants=None) -> list[str]:
     """Run Study B (resumable) and return the files written."""
     start = time.perf_counter()
     files = run_jobs(jobs(ctx, objects, variants, seeds), workers, ctx.progress,

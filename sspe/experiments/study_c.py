@@ -189,8 +189,16 @@ def jobs(ctx: StudyContext, seeds=None) -> list:
     return [(run_seed, (ctx, int(s))) for s in (ctx.scale.seeds if seeds is None else seeds)]
 
 
-def run(ctx: StudyContext, workers: int = 1, seeds=None) -> list[str]:
-    """Run Study C (resumable) and return the files written."""
+def run(ctx: StudyContext, workers: int = 1, *, objects=None, seeds=None, variants=None) -> list[str]:
+    """Run Study C (resumable) and return the files written. It compares :data:`VARIANTS` on the
+    scale's ``feature_object``: a selection (``objects``, ``variants``) without that object or
+    without both variants leaves it out (a note says so), as ``all --objects ...`` expects."""
+    left_out = ((objects is not None and ctx.scale.feature_object not in objects)
+                or (variants is not None and not set(VARIANTS) <= set(variants)))
+    if left_out:
+        if ctx.progress:
+            print(f"Study C: not run (it needs {ctx.scale.feature_object} and {', '.join(VARIANTS)} in the selection)")
+        return []
     files = run_jobs(jobs(ctx, seeds), workers, ctx.progress, desc="Study C (seeds)")
     if ctx.progress:
         print(f"Study C: {len(files)} files written under {ctx.study_dir(STUDY)}")

@@ -206,11 +206,12 @@ def jobs(ctx: StudyContext, options=None, objects=None, seeds=None, study: Optio
     return [(fn, (ctx, obj, int(seed), options)) for seed in seeds for obj in objects]
 
 
-def run(ctx: StudyContext, workers: int = 1, options=None, objects=None, seeds=None,
+def run(ctx: StudyContext, workers: int = 1, *, objects=None, seeds=None, variants=None,
         study: OptionStudy = PAPER_VS_CODE) -> list[str]:
-    """Run an option study (default Study D; resumable) and return the files written."""
+    """Run an option study (default Study D; resumable) and return the files written; ``variants``
+    are its option rows (``--variants``; default all)."""
     start = time.perf_counter()
-    files = run_jobs(jobs(ctx, options, objects, seeds, study), workers, ctx.progress,
+    files = run_jobs(jobs(ctx, variants, objects, seeds, study), workers, ctx.progress,
                      desc=f"{study.title} (object x seed)")
     if ctx.progress:
         print(f"{study.title}: {len(files)} result files written in {time.perf_counter() - start:.1f} s "

@@ -388,3 +388,27 @@ def test_gap_table_recounts_the_files(quick):
     other = dict(files["SSPE-lc_test_lmo_seed0.json"], dataset="other-simulated")
     with pytest.raises(ValueError, match="one setting"):
         gap_table([*load_results_dir(out / "study_a"), other], "test_lmo")
+
+
+def test_every_study_has_one_run_signature():
+    import inspect
+
+    from sspe.experiments import STUDIES
+
+    for name, (_, run) in STUDIES.items():
+        params = inspect.signature(run).parameters
+        assert list(params)[:2] == ["ctx", "workers"], name
+        keyword = {k for k, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
+        assert {"objects", "seeds", "variants"} <= keyword, (name, keyword)
+
+
+def test_study_c_leaves_itself_out_of_a_selection_without_its_object_or_variants(tmp_path):
+    from sspe.experiments import study_c
+    from sspe.experiments.common import StudyContext
+    from sspe.experiments.scales import study_scale
+
+    ctx = StudyContext(data=tmp_path, out=tmp_path / "out", work=tmp_path / "work", scale=study_scale("quick"),
+                       command="python -m sspe.experiments c", progress=False)
+    assert study_c.run(ctx, objects=["ape"] if ctx.scale.feature_object != "ape" else ["can"]) == []
+    assert study_c.run(ctx, variants=["SSPE-r"]) == []
+    assert not (tmp_path / "out").exists()  # nothing was computed or written
