@@ -72,3 +72,27 @@ def test_incomplete_folder_is_refused(monkeypatch, tmp_path):
     with pytest.raises(FileNotFoundError, match=r"incomplete \(no \.complete marker\).*`make data`"):
         scale.data_root()
     assert scale.data_root(check=False) == tmp_path.resolve()
+
+
+def test_book_scales_hold_every_live_demonstration_size():
+    from sspe.config import PRESETS
+    from sspe.experiments.scales import SCALES
+
+    assert set(scale.BOOK_SCALES) == {"tiny", "cpu"} <= set(PRESETS)  # one vocabulary with the presets
+    tiny, cpu = scale.book_scale("tiny"), scale.book_scale("cpu")
+    for s in (tiny, cpu):
+        assert s.study_scale in SCALES and s.live_steps >= 2
+        assert s.constraints.probe_vectors % 2 == 0 and s.constraints.mlp_vectors % 2 == 0  # pairs
+        assert 1 <= s.augmentation.panels <= s.augmentation.statistic_draws
+    assert tiny.constraints.probe_scenes <= cpu.constraints.probe_scenes
+    assert tiny.tsne.per_keypoint == 40 and cpu.tsne.per_keypoint is None  # cpu: the whole file
+    assert tiny.teaching_steps is None and cpu.teaching_steps < PRESETS["cpu"]["train"]["max_steps"]
+    with pytest.raises(ValueError, match="book scale"):
+        scale.book_scale("paper")
+
+
+def test_book_scale_follows_sspe_quick(monkeypatch):
+    monkeypatch.setenv(scale.QUICK_ENV, "1")
+    assert scale.book_scale().name == "tiny"
+    monkeypatch.setenv(scale.QUICK_ENV, "0")
+    assert scale.book_scale().name == "cpu"

@@ -9,13 +9,12 @@ or the whole letterboxed image (:mod:`sspe.data.pipeline`). This module draws su
 * :func:`plot_sample`, :func:`plot_sample_grid`: samples with the mask outline, the 2D keypoints and
   the 3D keypoints projected by the pose, e.g. several augmentation draws per row;
 * :func:`plot_input_views`: the dataset image with the object window, then the input views;
-* :data:`DEMO`: the sizes of the training chapter's augmentation figures.
+* the sizes of the training chapter's augmentation figures are :attr:`sspe.scale.BookScale.augmentation`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -25,19 +24,7 @@ from matplotlib.patches import Rectangle
 
 from sspe.geometry import project_points
 
-__all__ = ["TrainingDemo", "DEMO", "keypoint_residual_px", "plot_sample", "plot_sample_grid", "plot_input_views"]
-
-
-@dataclass(frozen=True)
-class TrainingDemo:
-    """Sizes of the training chapter's augmentation figures (cheap at every scale): ``panels``
-    draws shown per row, ``statistic_draws`` random-erasing draws behind the erased-pixel numbers."""
-
-    panels: int = 5
-    statistic_draws: int = 200
-
-
-DEMO = TrainingDemo()
+__all__ = ["keypoint_residual_px", "plot_sample", "plot_sample_grid", "plot_input_views"]
 
 
 def keypoint_residual_px(sample: Mapping) -> np.ndarray:

@@ -9,13 +9,12 @@ train and fit, are in :mod:`sspe.probes`).
 Global constraint (Sec. 2.2). :func:`plot_feature_geometry` and :func:`plot_similarity_matrix` show
 features grouped by keypoint, before and after :func:`sspe.probes.fit_triplet`.
 
-The sizes of the book's live demos are in :data:`DEMO_SETTINGS`, one entry per scale.
+The sizes of the book's live demos are :attr:`sspe.scale.BookScale.constraints`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -27,57 +26,9 @@ from sspe.losses import cosine_matrix
 from sspe.voting import line_intersections
 
 __all__ = [
-    "DemoSettings", "DEMO_SETTINGS", "demo_settings", "keypoint_colours", "plot_vector_field",
+    "keypoint_colours", "plot_vector_field",
     "plot_line_constraint", "plot_feature_geometry", "plot_similarity_matrix",
 ]
-
-
-@dataclass(frozen=True)
-class DemoSettings:
-    """Sizes of the live demos of the constraint chapters (small: they run at every book build).
-
-    Attributes:
-        image_size: (H, W) of the synthetic scenes in pixels.
-        probe_scenes: scenes for fitting the probe, and as many again for testing it.
-        probe_vectors: direction vectors per keypoint and scene in the probe (even).
-        probe_width_factors: Phi_s widths tried, as multiples of the config's widths.
-        triplet_features: features per keypoint (h) in the free-feature triplet demo.
-        triplet_dim: their dimension D.
-        triplet_steps, triplet_lr: Adam steps and learning rate of the free-feature demo.
-        mlp_scenes: scenes of the Phi_s triplet demo; mlp_vectors: vectors per keypoint there (even);
-            mlp_steps, mlp_lr: its Adam schedule.
-        outlier_points: outlier fractions tried (evenly from 0 to the simulator's largest) in the
-            demo of batch-hard mining on features with outlier pairs.
-    """
-
-    image_size: tuple = (64, 64)
-    probe_scenes: int = 200
-    probe_vectors: int = 20
-    probe_width_factors: tuple = (0.25, 1.0, 4.0, 8.0)
-    triplet_features: int = 16
-    triplet_dim: int = 3
-    triplet_steps: int = 300
-    triplet_lr: float = 0.05
-    mlp_scenes: int = 4
-    mlp_vectors: int = 40
-    mlp_steps: int = 150
-    mlp_lr: float = 1e-3
-    outlier_points: int = 7
-
-
-#: Demo sizes per scale (:func:`sspe.scale.scale_name`): ``tiny`` for CI, ``cpu`` for the book.
-DEMO_SETTINGS: dict[str, DemoSettings] = {
-    "tiny": DemoSettings(probe_scenes=60, probe_width_factors=(0.25, 1.0, 4.0), triplet_steps=150,
-                         mlp_scenes=2, mlp_steps=60, outlier_points=4),
-    "cpu": DemoSettings(),
-}
-
-
-def demo_settings(scale: str) -> DemoSettings:
-    """The demo sizes of scale ``scale`` (``"tiny"`` or ``"cpu"``)."""
-    if scale not in DEMO_SETTINGS:
-        raise ValueError(f"expected scale in {list(DEMO_SETTINGS)}, got {scale!r}")
-    return DEMO_SETTINGS[scale]
 
 
 # --------------------------------------------------------------------------- synthetic direction vectors

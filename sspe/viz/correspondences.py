@@ -31,16 +31,12 @@ from sspe.viz.data import _int, as_image, as_mask, overlay_masks, set_view
 from sspe.voting import count_inliers, inlier_mask, line_intersections
 
 __all__ = [
-    "LIVE_STEPS", "architecture_summary", "format_summary", "field_to_rgb", "direction_wheel",
+    "architecture_summary", "format_summary", "field_to_rgb", "direction_wheel",
     "plot_vector_field", "plot_field_panels", "voting_hypotheses", "plot_voting", "BOX_EDGES",
     "box_corners", "plot_pose_boxes",
 ]
 
 
-#: Steps of the correspondences chapter's live run of ``python -m sspe.train`` (PVNet variant, one
-#: object), per scale: a small fraction of the presets' schedules, so that the page builds in under a
-#: minute (tiny) or two (cpu) on two CPU cores; the full runs are ``train.max_steps`` / ``train.epochs``.
-LIVE_STEPS: dict[str, int] = {"tiny": 300, "cpu": 150}
 
 
 # --------------------------------------------------------------------------- architecture

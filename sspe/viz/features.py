@@ -6,7 +6,7 @@ stores such features and scores them in feature space (:mod:`sspe.features`). Th
 (:func:`load_study`: Study A's heads, or Study B's end-to-end models under ``end_to_end/``), recomputes and
 tabulates the scores, picks the claim "pairwise features cluster better" from :func:`sspe.results.claims`
 and words it (:func:`reading`), and draws the t-SNE panels, the keypoint similarity matrices and the scores
-per seed. The t-SNE sizes per scale are in :data:`TSNE_SETTINGS`.
+per seed. The t-SNE sizes per scale are :attr:`sspe.scale.BookScale.tsne`.
 """
 
 from __future__ import annotations
@@ -27,9 +27,10 @@ from sspe.experiments.scales import SCALES
 from sspe.experiments.study_c import END_TO_END, VARIANTS, balanced_subsample, clustering_metrics, load_features
 from sspe.features import chance_purity, check_labels, cosine_separation, keypoint_similarity, tsne_embedding
 from sspe.results import Estimate, Table, load_results
+from sspe.scale import TsneSettings
 from sspe.viz.constraints import keypoint_colours
 
-__all__ = ["COMMANDS", "CLAIM", "METRICS", "TsneSettings", "TSNE_SETTINGS", "tsne_settings", "FeatureStudy",
+__all__ = ["COMMANDS", "CLAIM", "METRICS", "FeatureStudy",
            "load_study", "recompute_metrics", "differences",
            "metrics_table", "summary_table", "collapse_table", "sources_table", "claim_rows", "verdict_of", "reading", "embed",
            "plot_embedding", "plot_tsne", "plot_similarity", "plot_metrics"]
@@ -43,38 +44,6 @@ METRICS = {"silhouette": "silhouette", "knn_purity": "k-NN purity"}
 _FEATURES = {"SSPE-r": r"local $\Phi_s(u_{ik})$", "SSPE-ours": r"pairwise $\Phi_s([u_{ik}, u_{il}])$"}
 _VERDICTS = ("reproduced", "not reproduced", "inconclusive", "no data")
 _DROPPED = ("claim", "comparison", "levels (%)")  # columns of sspe.results.claims that claim_rows leaves out
-
-
-@dataclass(frozen=True)
-class TsneSettings:
-    """Cost of the book's t-SNE pictures.
-
-    Attributes:
-        per_keypoint: features per keypoint embedded (a balanced random subsample of the file's).
-        perplexity: t-SNE perplexity. max_iter: its iterations. seed: subsample and t-SNE seed.
-        threads: BLAS/OpenMP threads of t-SNE (None: the libraries' default). On shared cores one
-            thread is many times faster for a few thousand points than several contending ones.
-    """
-
-    per_keypoint: int
-    perplexity: float = 30.0
-    max_iter: int = 1000
-    seed: int = 0
-    threads: int | None = 1
-
-
-#: t-SNE sizes per scale (:func:`sspe.scale.scale_name`): ``tiny`` embeds a subsample, ``cpu`` all.
-TSNE_SETTINGS: dict[str, TsneSettings] = {
-    "tiny": TsneSettings(per_keypoint=40, max_iter=300),
-    "cpu": TsneSettings(per_keypoint=SCALES["cpu"].feature_per_keypoint),
-}
-
-
-def tsne_settings(scale: str) -> TsneSettings:
-    """The t-SNE sizes of scale ``scale`` (``"tiny"`` or ``"cpu"``)."""
-    if scale not in TSNE_SETTINGS:
-        raise ValueError(f"expected scale in {list(TSNE_SETTINGS)}, got {scale!r}")
-    return TSNE_SETTINGS[scale]
 
 
 @dataclass(frozen=True)
@@ -315,7 +284,8 @@ def embed(features, labels, settings: TsneSettings) -> tuple[np.ndarray, np.ndar
         raise ValueError(f"expected TsneSettings, got {type(settings).__name__}")
     f = np.asarray(features)
     y = check_labels(labels, len(f))
-    keep = balanced_subsample(y, settings.per_keypoint, np.random.default_rng(settings.seed))
+    keep = (np.arange(len(y)) if settings.per_keypoint is None  # all of them
+            else balanced_subsample(y, settings.per_keypoint, np.random.default_rng(settings.seed)))
     with threadpool_limits(settings.threads):
         coords = tsne_embedding(f[keep], seed=settings.seed, perplexity=settings.perplexity,
                                 max_iter=settings.max_iter)

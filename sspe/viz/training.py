@@ -8,7 +8,7 @@ and Adam at 1e-3 divided by 10 after 50, 75 and 90 % of the data. This module dr
   (:func:`sspe.runlog.read_log`), raw and weighted by the lambdas of Eq. (7);
 * :func:`lr_curve`, :func:`plot_lr_schedule`: the step-based schedule of :func:`sspe.schedule.lr_factor`;
 * :func:`preset_table`: the presets of :mod:`sspe.config` side by side;
-* :data:`TEACHING_STEPS`, :func:`teaching_run`: the length of the book's live training run;
+* :func:`teaching_run`: the length of the book's live training run (:attr:`sspe.scale.BookScale.teaching_steps`);
 * :data:`CURVE_PANELS`, :func:`plot_learning_curve`: a run's learning curve (``curve.jsonl``,
   :mod:`sspe.learning_curve`) against training time, with the targets drawn.
 """
@@ -27,19 +27,14 @@ import sspe.config as sspe_config
 from sspe.config import Config, LossConfig, TrainConfig
 from sspe.results import Table
 from sspe.runlog import TERMS
+from sspe.scale import BOOK_SCALES
 from sspe.schedule import lr_factor
 
 __all__ = [
-    "TEACHING_STEPS", "TeachingRun", "teaching_run", "CODE_EPOCHS", "WEIGHTS", "weighted_terms",
+    "TeachingRun", "teaching_run", "CODE_EPOCHS", "WEIGHTS", "weighted_terms",
     "plot_loss_curves", "CURVE_PANELS", "plot_learning_curve", "lr_curve", "plot_lr_schedule", "PRESET_FIELDS", "preset_table",
 ]
 
-#: Optimiser steps of the book's live run of ``python -m sspe.train`` per preset: None runs the whole
-#: preset (``tiny``: ``train.max_steps`` steps, seconds); a number stops the preset's run after that
-#: many steps (``--stop-after-steps``), so the run is the first part of the real one, schedule
-#: included. ``cpu``: about 0.7 CPU-seconds per step of 8 images at 1 thread (``sspe.config``),
-#: so about 1-2 minutes on the 2 shared cores of the build machine.
-TEACHING_STEPS: dict[str, int | None] = {"tiny": None, "cpu": 80}
 
 #: Epochs of the schedule in the authors' committed config (the rate halved every 20 epochs).
 CODE_EPOCHS = 240
@@ -72,18 +67,19 @@ class TeachingRun:
 
 
 def teaching_run(config: Config) -> TeachingRun:
-    """The live run's length for ``config``'s preset (:data:`TEACHING_STEPS`).
+    """The live run's length for ``config``'s preset (:attr:`sspe.scale.BookScale.teaching_steps`).
 
     Raises:
         ValueError: the preset has no teaching length (``paper``) or no ``train.max_steps``.
     """
     if not isinstance(config, Config):
         raise ValueError(f"expected a Config, got {type(config).__name__}")
-    if config.preset not in TEACHING_STEPS or config.train.max_steps is None:
-        raise ValueError(f"expected a config of preset {sorted(TEACHING_STEPS)} with train.max_steps, got preset "
+    if config.preset not in BOOK_SCALES or config.train.max_steps is None:
+        raise ValueError(f"expected a config of preset {sorted(BOOK_SCALES)} with train.max_steps, got preset "
                          f"{config.preset!r} (max_steps {config.train.max_steps!r})")
     total = config.train.max_steps
-    steps = total if TEACHING_STEPS[config.preset] is None else min(total, TEACHING_STEPS[config.preset])
+    limit = BOOK_SCALES[config.preset].teaching_steps
+    steps = total if limit is None else min(total, limit)
     if steps < 2:
         raise ValueError(f"expected at least 2 steps for a run that is interrupted and resumed, got {steps}")
     return TeachingRun(steps=steps, interrupt_at=steps // 2, preset_steps=total)

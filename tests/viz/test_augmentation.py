@@ -36,10 +36,6 @@ def sample(seed=0):
     return {"image": image, "mask": mask, "K": K, "R": R, "t": t, "kpts_3d": kpts_3d, "kpts_2d": kpts_2d}
 
 
-def test_demo_sizes():
-    assert A.DEMO.panels >= 1 and A.DEMO.statistic_draws >= A.DEMO.panels
-
-
 def test_keypoint_residual_zero_for_exact_and_positive_for_pnp():
     s = sample()
     assert A.keypoint_residual_px(s).max() < 1e-9

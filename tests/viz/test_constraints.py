@@ -38,16 +38,6 @@ def clustered(n=3, h=5, D=3, noise=0.05, seed=0):
 # --------------------------------------------------------------------------- settings and scenes
 
 
-def test_demo_settings():
-    assert set(C.DEMO_SETTINGS) == {"tiny", "cpu"}
-    for name in C.DEMO_SETTINGS:
-        s = C.demo_settings(name)
-        assert s.probe_vectors % 2 == 0 and s.mlp_vectors % 2 == 0  # pairs need an even number of vectors
-    assert C.demo_settings("tiny").probe_scenes <= C.demo_settings("cpu").probe_scenes
-    with pytest.raises(ValueError, match="scale"):
-        C.demo_settings("paper")
-
-
 def test_camera_matrix():
     K = P.camera_matrix((30, 50))
     torch.testing.assert_close(K, torch.tensor([[50.0, 0, 24.5], [0, 50.0, 14.5], [0, 0, 1]]))

@@ -18,10 +18,11 @@ from sspe.config import make_config  # noqa: E402
 from sspe.experiments import study_c  # noqa: E402
 from sspe.experiments.scales import SCALES  # noqa: E402
 from sspe.results import Estimate, Table, claims  # noqa: E402
+from sspe.scale import TsneSettings  # noqa: E402
 from sspe.viz import features as vf  # noqa: E402
 
 N_KPT, PER_IMAGE, IMAGES = 4, 6, 2
-SMALL = vf.TsneSettings(per_keypoint=5, max_iter=250)
+SMALL = TsneSettings(per_keypoint=5, max_iter=250)
 
 
 @pytest.fixture(autouse=True)
@@ -69,15 +70,6 @@ def studies(folder):
 
 
 # --------------------------------------------------------------------------- settings and loading
-
-
-def test_tsne_settings():
-    assert set(vf.TSNE_SETTINGS) == {"tiny", "cpu"}
-    tiny, cpu = vf.tsne_settings("tiny"), vf.tsne_settings("cpu")
-    assert tiny.per_keypoint < cpu.per_keypoint and tiny.max_iter < cpu.max_iter
-    assert cpu.per_keypoint == SCALES["cpu"].feature_per_keypoint  # the whole file at the cpu scale
-    with pytest.raises(ValueError, match="expected scale"):
-        vf.tsne_settings("paper")
 
 
 def test_load_study(folder, studies):

@@ -15,6 +15,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from sspe.config import LossConfig, PRESETS, make_config  # noqa: E402
 from sspe.results import Table  # noqa: E402
 from sspe.runlog import read_log  # noqa: E402
+from sspe.scale import book_scale  # noqa: E402
 from sspe.viz import training as T  # noqa: E402
 
 
@@ -49,7 +50,7 @@ def test_teaching_run_lengths():
     assert tiny.steps == tiny.preset_steps == PRESETS["tiny"]["train"]["max_steps"]  # the whole tiny preset
     assert not tiny.stops_early and tiny.interrupt_at == tiny.steps // 2
     cpu = T.teaching_run(make_config("SSPE-ours", preset="cpu"))
-    assert cpu.steps == T.TEACHING_STEPS["cpu"] < cpu.preset_steps and cpu.stops_early
+    assert cpu.steps == book_scale("cpu").teaching_steps < cpu.preset_steps and cpu.stops_early
     assert 1 <= cpu.interrupt_at < cpu.steps
 
 
