@@ -5,8 +5,9 @@ Runs ``jupyter-book build <book> -W -n --keep-going --all`` (every chapter execu
 cell or any Sphinx warning fails the build), prints ``[3/10] 03_correspondences ... 42 s`` as each
 chapter finishes executing, and on failure names every broken chapter with the traceback that myst-nb
 saved in ``_build/html/reports/<chapter>.err.log``. Before the build it checks that each chapter will
-actually be executed (a MyST notebook with jupytext ``format_name: myst``); after it, that no built
-page loads anything from another host and that every local file a page loads exists.
+actually be executed (a MyST notebook with jupytext ``format_name: myst``). That the built pages
+load nothing from another host is checked by the book's tests (``tests/book``: a static scan of
+every page and headless Chromium without network).
 
 Usage::
 
@@ -31,9 +32,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from html.parser import HTMLParser
 from pathlib import Path
-from urllib.parse import unquote, urlsplit
 
 import yaml
 
@@ -151,127 +150,6 @@ def read_chapters(book: Path) -> list[Chapter]:
 
 
 # --------------------------------------------------------------------------------------------------
-# The offline check of the built pages
-
-_NON_LOADING_RELS = {"canonical", "alternate", "author", "license", "help", "search", "index", "next", "prev"}
-_LOAD_ATTRS = {
-    "script": ("src",), "img": ("src", "srcset"), "source": ("src", "srcset"), "iframe": ("src",),
-    "video": ("src", "poster"), "audio": ("src",), "track": ("src",), "embed": ("src",),
-    "object": ("data",), "image": ("href", "xlink:href"), "use": ("href", "xlink:href"), "input": ("src",),
-}
-_CSS_URL = re.compile(r"""url\(\s*['"]?([^'")\s]+)|@import\s+(?:url\()?\s*['"]([^'"]+)""")
-_TEXT_URL = re.compile(r"""(?:https?|wss?)://[^\s'"<>)]+""")
-_NAMESPACE_HOSTS = ("www.w3.org",)
-# Folders of the build that hold assets, not pages (the themes copy template macros into _static).
-_NOT_PAGES = {"_static", "_sources", "_images", "reports"}
-
-
-def _is_remote(url: str) -> bool:
-    url = url.strip()
-    return url.startswith("//") or urlsplit(url).scheme.lower() in {"http", "https", "ftp", "ws", "wss"}
-
-
-def _is_local_file(url: str) -> bool:
-    url = url.strip()
-    return bool(url) and not url.startswith("#") and not _is_remote(url) and not urlsplit(url).scheme
-
-
-class _PageScanner(HTMLParser):
-    """Collects what a page asks the browser to load: ``(description, url)`` pairs."""
-
-    def __init__(self):
-        super().__init__(convert_charrefs=True)
-        self.loads: list[tuple[str, str]] = []
-        self.inline: list[tuple[str, str]] = []  # (tag, text) of <script> and <style> bodies
-        self._open: str | None = None
-        self._buffer: list[str] = []
-
-    def handle_starttag(self, tag, attrs):
-        attr = {k.lower(): (v or "") for k, v in attrs}
-        if tag == "link" and attr.get("href"):
-            rels = set(attr.get("rel", "").lower().split())
-            if not rels or not rels <= _NON_LOADING_RELS:
-                self.loads.append((f"<link rel={attr.get('rel', '')!r}>", attr["href"]))
-        for name in _LOAD_ATTRS.get(tag, ()):
-            value = attr.get(name, "")
-            urls = [part.split()[0] for part in value.split(",") if part.strip()] if name == "srcset" else [value]
-            self.loads.extend((f"<{tag} {name}>", url) for url in urls if url)
-        if "style" in attr:
-            self.loads.extend((f"<{tag} style>", m.group(1) or m.group(2)) for m in _CSS_URL.finditer(attr["style"]))
-        if tag in ("script", "style"):
-            self._open, self._buffer = tag, []
-
-    def handle_endtag(self, tag):
-        if tag == self._open:
-            self.inline.append((tag, "".join(self._buffer)))
-            self._open = None
-
-    def handle_data(self, data):
-        if self._open:
-            self._buffer.append(data)
-
-
-def _css_loads(css: Path, seen: set[Path]) -> list[tuple[str, str, Path]]:
-    """``(description, url, base)`` of what a local stylesheet loads, following local ``@import``."""
-    if css in seen or not css.is_file():
-        return []
-    seen.add(css)
-    found = []
-    for match in _CSS_URL.finditer(css.read_text(encoding="utf8", errors="replace")):
-        url = match.group(1) or match.group(2)
-        if url.startswith("data:"):
-            continue
-        found.append((f"url() in {css.name}", url, css.parent))
-        if match.group(2) and _is_local_file(url):
-            found.extend(_css_loads((css.parent / unquote(urlsplit(url).path)).resolve(), seen))
-    return found
-
-
-def check_offline(html_dir: Path) -> list[str]:
-    """Problems that would stop the built book from working offline.
-
-    Scans every page for what it loads (scripts, stylesheets, images, fonts and other media, frames,
-    ``url()`` in inline and linked CSS, URLs in inline scripts); links in text (``<a href>``) are fine.
-
-    Args:
-        html_dir: the built HTML folder (``_build/html``).
-
-    Returns:
-        One line per problem: a load from another host, or a local file a page loads that is missing.
-        Empty when the book is self-contained.
-    """
-    html_dir = Path(html_dir)
-    if not html_dir.is_dir():
-        raise FileNotFoundError(f"expected a built HTML folder at {html_dir}")
-    problems, css_seen = [], set()
-    for page in sorted(html_dir.rglob("*.html")):
-        rel = page.relative_to(html_dir).as_posix()
-        if rel.split("/")[0] in _NOT_PAGES:
-            continue
-        scanner = _PageScanner()
-        scanner.feed(page.read_text(encoding="utf8", errors="replace"))
-        loads = [(what, url, page.parent) for what, url in scanner.loads]
-        for tag, text in scanner.inline:
-            if tag == "style":
-                loads.extend(("<style> url()", m.group(1) or m.group(2), page.parent) for m in _CSS_URL.finditer(text))
-            else:
-                for url in _TEXT_URL.findall(text):
-                    if urlsplit(url).hostname not in _NAMESPACE_HOSTS:
-                        problems.append(f"{rel}: inline <script> names an outside host: {url}")
-        for what, url, base in list(loads):
-            if what.startswith("<link") and _is_local_file(url) and urlsplit(url).path.endswith(".css"):
-                loads.extend(_css_loads((base / unquote(urlsplit(url).path)).resolve(), css_seen))
-        for what, url, base in loads:
-            if _is_remote(url):
-                problems.append(f"{rel}: {what} loads from an outside host: {url}")
-            elif _is_local_file(url):
-                target = (base / unquote(urlsplit(url).path)).resolve()
-                if not target.exists():
-                    problems.append(f"{rel}: {what} loads a missing file: {url}")
-    return sorted(set(problems))
-
-
-# --------------------------------------------------------------------------------------------------
 # Running the build
 
 
@@ -287,7 +165,6 @@ class BuildResult:
         executed: docname -> seconds for chapters that executed without error.
         failed: docname -> traceback text (from reports/*.err.log, else the log) of broken chapters.
         warnings: Sphinx warnings and errors other than the execution failures.
-        offline_problems: see :func:`check_offline` (only run after a successful build).
         log_tail: the last lines of the log (shown when the build died without a named cause).
     """
 
@@ -298,12 +175,11 @@ class BuildResult:
     executed: dict[str, float] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
-    offline_problems: list[str] = field(default_factory=list)
     log_tail: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return self.returncode == 0 and not self.failed and not self.offline_problems
+        return self.returncode == 0 and not self.failed
 
 
 def _format_seconds(seconds: float) -> str:
@@ -518,8 +394,6 @@ def build_book(book: Path, output: Path, *, quick: bool = False, timeout: float 
             result.failed[name] = "(no traceback saved: the build stopped while this chapter executed; see below)"
     if result.returncode != 0 and not result.failed and not result.warnings:
         result.log_tail = list(log_tail)
-    if result.returncode == 0 and not result.failed:
-        result.offline_problems = check_offline(html_dir)
     return result
 
 
@@ -536,10 +410,6 @@ def report(result: BuildResult, echo=print) -> None:
     if result.warnings:
         echo("\nwarnings (the build treats each as an error):")
         for line in result.warnings:
-            echo(f"  {line}")
-    if result.offline_problems:
-        echo("\nthe built pages are not self-contained (the book must work offline):")
-        for line in result.offline_problems:
             echo(f"  {line}")
     if result.log_tail:
         echo("\nlast lines of the build log:")

@@ -1,6 +1,7 @@
 """Fixtures of the book tests.
 
-* ``driver``: ``scripts/build_book.py`` imported as a module (its chapter and offline checks).
+* ``driver``: ``scripts/build_book.py`` imported as a module (its chapter checks; the offline scan is
+  :mod:`tests.book.html`).
 * ``quick_book`` (session): the real book built ONCE at the tiny scale (``--quick``) by the driver,
   into a temporary folder so that the source tree stays clean. It holds the driver's exit status and
   output, so a test can show which chapter broke; ``built_html`` is its HTML folder and fails the

@@ -19,7 +19,6 @@ import re
 import shutil
 import subprocess
 from dataclasses import dataclass
-from html.parser import HTMLParser
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
 from xml.etree import ElementTree
@@ -29,6 +28,7 @@ import pytest
 from PIL import Image
 
 from .conftest import BOOK, load_driver
+from .html import Node, offline_problems, parse_html
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run", "--hide-scrollbars"]
@@ -50,76 +50,6 @@ def _toc_pages() -> list[str]:
 
 PAGES = _toc_pages()
 SCREENSHOT_PAGES = ["index"] + [name for name in PAGES if "results" in name.rsplit("/", 1)[-1]]
-
-
-# --------------------------------------------------------------------------------------------------
-# A small DOM (the standard library's HTML parser; Chromium's --dump-dom output is well formed)
-
-_VOID = {"area", "base", "br", "col", "embed", "hr", "img", "input", "link", "meta", "param", "source",
-         "track", "wbr"}
-
-
-class Node:
-    """An element: ``tag``, ``attrs``, ``children`` (nodes and strings)."""
-
-    def __init__(self, tag: str, attrs: dict, parent: Node | None):
-        self.tag, self.attrs, self.parent = tag, attrs, parent
-        self.children: list = []
-
-    @property
-    def classes(self) -> set[str]:
-        return set((self.attrs.get("class") or "").split())
-
-    def iter(self, tag: str | None = None):
-        if tag is None or self.tag == tag:
-            yield self
-        for child in self.children:
-            if isinstance(child, Node):
-                yield from child.iter(tag)
-
-    def find(self, tag: str) -> Node | None:
-        return next(self.iter(tag), None)
-
-    def text(self, hidden: set[str] = frozenset()) -> str:
-        parts = []
-        for child in self.children:
-            if isinstance(child, str):
-                parts.append(child)
-            elif child.tag not in hidden:
-                parts.append(child.text(hidden))
-        return "".join(parts)
-
-
-class _TreeBuilder(HTMLParser):
-    def __init__(self):
-        super().__init__(convert_charrefs=True)
-        self.root = self.current = Node("#document", {}, None)
-
-    def handle_starttag(self, tag, attrs):
-        node = Node(tag, dict(attrs), self.current)
-        self.current.children.append(node)
-        if tag not in _VOID:
-            self.current = node
-
-    def handle_startendtag(self, tag, attrs):
-        self.current.children.append(Node(tag, dict(attrs), self.current))
-
-    def handle_endtag(self, tag):
-        node = self.current
-        while node is not None and node.tag != tag:
-            node = node.parent
-        if node is not None and node.parent is not None:
-            self.current = node.parent
-
-    def handle_data(self, data):
-        self.current.children.append(data)
-
-
-def parse_html(text: str) -> Node:
-    builder = _TreeBuilder()
-    builder.feed(text)
-    builder.close()
-    return builder.root
 
 
 # --------------------------------------------------------------------------------------------------
@@ -271,12 +201,12 @@ def page_problems(docname: str, html_dir: Path, dom: Node, requests: list[str]) 
 # Tests
 
 
-def test_no_page_loads_from_an_outside_host(built_html, driver):
-    problems = driver.check_offline(built_html)
+def test_no_page_loads_from_an_outside_host(built_html):
+    problems = offline_problems(built_html)
     assert problems == [], "built pages load from outside hosts or miss files:\n" + "\n".join(problems)
 
 
-def test_offline_check_catches_remote_and_missing_loads(tmp_path, driver):
+def test_offline_check_catches_remote_and_missing_loads(tmp_path):
     (tmp_path / "_static").mkdir()
     (tmp_path / "_static" / "ok.css").write_text("body { background: url('ok.png') }")
     (tmp_path / "_static" / "ok.png").write_bytes(b"png")
@@ -292,7 +222,7 @@ def test_offline_check_catches_remote_and_missing_loads(tmp_path, driver):
         '<script>const URL = "https://unpkg.com/thebe";</script></head>'
         '<body><img srcset="a.png 1x, //img.example.org/b.png 2x"><img src="_images/missing.png">'
         '<div style="background: url(https://bg.example.org/c.png)"></div></body></html>')
-    problems = driver.check_offline(tmp_path)
+    problems = offline_problems(tmp_path)
     assert problems == sorted([
         "bad.html: <script src> loads from an outside host: https://cdn.example.org/x.js",
         "bad.html: url() in fonts.css loads from an outside host: https://fonts.example.org/a.css",
