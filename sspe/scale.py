@@ -197,7 +197,7 @@ class BookScale:
 
 #: The book's scales: ``tiny`` for CI (``SSPE_QUICK=1``), ``cpu`` for the embedded default.
 BOOK_SCALES: dict[str, BookScale] = {
-    "tiny": BookScale("tiny", study_scale="quick", live_steps=300, teaching_steps=None,
+    "tiny": BookScale("tiny", study_scale="tiny", live_steps=300, teaching_steps=None,
                       constraints=DemoSettings(probe_scenes=60, probe_width_factors=(0.25, 1.0, 4.0), triplet_steps=150,
                                                mlp_scenes=2, mlp_steps=60, outlier_points=4),
                       tsne=TsneSettings(per_keypoint=40, max_iter=300)),

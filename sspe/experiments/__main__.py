@@ -67,8 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data", required=True, help="BOP dataset root, e.g. data/synth/cpu")
     parser.add_argument("--out", default="book/results", help="results root (default book/results)")
     parser.add_argument("--work", default="runs/experiments", help="cache root (default runs/experiments)")
-    parser.add_argument("--quick", action="store_true", help="the 'quick' scale: seconds (CI)")
-    parser.add_argument("--scale", choices=sorted(SCALES), default=None, help="scale (default cpu, or quick)")
+    parser.add_argument("--quick", action="store_true", help="the 'tiny' scale: seconds (CI)")
+    parser.add_argument("--scale", choices=sorted(SCALES), default=None, help="scale (default cpu; tiny with --quick)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--objects", help="comma-separated objects (default: the scale's)")
     parser.add_argument("--seeds", help="comma-separated seeds (default: the scale's)")
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.quick and args.scale not in (None, "quick"):
+    if args.quick and args.scale not in (None, "tiny"):
         parser.error(f"--quick contradicts --scale {args.scale}")
     if args.workers < 1:
         parser.error(f"--workers: expected a positive integer, got {args.workers}")
@@ -111,7 +111,7 @@ def _main(args, argv: list[str]) -> int:
     if missing:
         raise FileNotFoundError(f"--data {data} has no split(s) {missing}; it has "
                                 f"{sorted(p.name for p in data.iterdir() if p.is_dir())}")
-    scale = study_scale("quick" if args.quick else (args.scale or "cpu"))
+    scale = study_scale("tiny" if args.quick else (args.scale or "cpu"))
     command = shlex.join(["python", "-m", "sspe.experiments", *argv])
     with contextlib.ExitStack() as owned:
         for folder in dict.fromkeys(Path(f).resolve() for f in (args.out, args.work)):

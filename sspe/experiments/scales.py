@@ -1,4 +1,4 @@
-"""Sizes of the simulated-correspondence studies: ``quick`` (seconds, CI), ``cpu`` (the book),
+"""Sizes of the simulated-correspondence studies: ``tiny`` (seconds, CI; on the tiny benchmark), ``cpu`` (the book),
 ``cpu-long`` (Study A's long subset) and ``gpu`` (Study B on one GPU).
 
 ``cpu``: Study A's full grid (5 variants x 8 objects x 3 seeds, plus the reference rows) with heads
@@ -89,7 +89,7 @@ class StudyScale:
 
 
 SCALES: dict[str, StudyScale] = {
-    "quick": StudyScale("quick", "tiny", objects=("holepuncher",), seeds=(0,), steps=6, batch_size=4,
+    "tiny": StudyScale("tiny", "tiny", objects=("holepuncher",), seeds=(0,), steps=6, batch_size=4,
                         m_vectors=16, max_test_images=4, eval_batch=4, feature_images=2,
                         feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,), design_seeds=(0,),
                         b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2),

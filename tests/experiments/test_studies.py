@@ -1,4 +1,4 @@
-"""End-to-end tests of the studies' command line at the quick scale on a generated tiny benchmark:
+"""End-to-end tests of the studies' command line at the tiny scale on a generated tiny benchmark:
 valid result files, resume, the table builders, the feature files, the worker pool."""
 
 import json
@@ -36,7 +36,7 @@ def snapshot(folder):
 
 def test_quick_run_writes_valid_results(quick):
     _, out, _, _ = quick
-    a = sorted((out / "study_a" / "quick" / "holepuncher").glob("*.json"))
+    a = sorted((out / "study_a" / "tiny" / "holepuncher").glob("*.json"))
     names = sorted(f"{v}_{s}_seed0.json" for v in (*VARIANTS, "reference") for s in ("test_lm", "test_lmo"))
     assert [p.name for p in a] == names
     refs = [load_results(p) for p in a if p.name.startswith("reference_")]
@@ -49,7 +49,7 @@ def test_quick_run_writes_valid_results(quick):
         assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny-simulated"
         assert set(r["methods"]) == {r["variant"], "PVNet"} and r["config"]["preset"] == "tiny"
         assert r["config"]["variant"] == r["variant"] and r["config"]["model"]["m_vectors"] == 16
-        assert r["experiment"]["study"] == "study_a" and r["experiment"]["scale"] == "quick"
+        assert r["experiment"]["study"] == "study_a" and r["experiment"]["scale"] == "tiny"
         assert "--quick" in r["provenance"]["command"] and r["provenance"]["command"].startswith("python -m")
         assert r["methods"]["PVNet"]["summary"]["n_images"] == r["experiment"]["test_instances"] <= 4
     # every variant of a split was scored on the same instances, with the same voting baseline
@@ -66,7 +66,7 @@ def test_quick_run_writes_valid_results(quick):
 
 def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(quick):
     _, out, work, _ = quick
-    b = sorted((out / "study_b" / "quick" / "holepuncher").glob("SSPE-*.json"))
+    b = sorted((out / "study_b" / "tiny" / "holepuncher").glob("SSPE-*.json"))
     assert [p.name for p in b] == sorted(f"{v}_{s}_seed0.json" for v in ("SSPE-r", "SSPE-ours")
                                          for s in ("test_lm", "test_lmo"))
     for path in b:
@@ -80,19 +80,19 @@ def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(q
         head, vote = (r["methods"][k]["per_image"] for k in (r["variant"], "PVNet"))
         assert [(x["scene_id"], x["im_id"]) for x in head] == [(x["scene_id"], x["im_id"]) for x in vote]
         assert len(head) == 2
-    curve = load_results(out / "study_b" / "quick" / "holepuncher" / "training_SSPE-r_seed0.json")
+    curve = load_results(out / "study_b" / "tiny" / "holepuncher" / "training_SSPE-r_seed0.json")
     assert curve["study"] == "training_curve" and curve["payload"]["every"] == 10
-    (run,) = [d for d in (work / "study_b" / "quick" / "holepuncher").iterdir() if d.name.startswith("SSPE-r_")]
+    (run,) = [d for d in (work / "study_b" / "tiny" / "holepuncher").iterdir() if d.name.startswith("SSPE-r_")]
     logged = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
     assert curve["payload"]["step"] == [logged[-1]["step"]]  # 4 steps: one (short) bin
     assert curve["payload"]["vector"] == [pytest.approx(np.mean([r["vector"] for r in logged]), abs=1e-6)]
-    field = np.load(out / "study_b" / "quick" / "holepuncher" / "field_SSPE-ours_seed0.npz")
+    field = np.load(out / "study_b" / "tiny" / "holepuncher" / "field_SSPE-ours_seed0.npz")
     h, w = field["image"].shape[:2]
     assert field["predicted"].shape == field["simulated"].shape == (9, 2, h, w) and field["mask_gt"].any()
     norms = np.linalg.norm(field["simulated"].astype(np.float32), axis=1)[:, field["mask_gt"]]
     np.testing.assert_allclose(norms, 1.0, atol=2e-3)  # unit vectors on the true mask of the view
     assert not field["simulated"][:, :, ~field["mask_gt"]].any()
-    runs = sorted(p.parent.name for p in (work / "study_b" / "quick").rglob("run.json"))
+    runs = sorted(p.parent.name for p in (work / "study_b" / "tiny").rglob("run.json"))
     assert len(runs) == 2 and runs[0].startswith("SSPE-ours_seed0_") and runs[1].startswith("SSPE-r_seed0_")
 
 
@@ -115,8 +115,8 @@ def test_every_file_of_a_run_records_the_provenance_taken_at_its_start(quick, tm
 
 def test_study_d_paper_row_is_study_a_ours(quick):
     _, out, _, _ = quick
-    a = load_results(out / "study_a" / "quick" / "holepuncher" / "SSPE-ours_test_lmo_seed0.json")
-    d = load_results(out / "study_d" / "quick" / "holepuncher" / "paper_test_lmo_seed0.json")
+    a = load_results(out / "study_a" / "tiny" / "holepuncher" / "SSPE-ours_test_lmo_seed0.json")
+    d = load_results(out / "study_d" / "tiny" / "holepuncher" / "paper_test_lmo_seed0.json")
     assert a["methods"]["SSPE-ours"]["per_image"] == d["methods"]["SSPE-ours [paper]"]["per_image"]
 
 
@@ -125,8 +125,8 @@ def test_rerun_resumes(quick):
     before, heads = snapshot(out), snapshot(work / "heads")
     assert main(argv) == 0
     assert snapshot(out) == before  # every file was valid: nothing rewritten
-    victims = [out / "study_a" / "quick" / "holepuncher" / "SSPE-lc_test_lm_seed0.json",
-               out / "study_d" / "quick" / "holepuncher" / "schedule=code_test_lmo_seed0.json"]
+    victims = [out / "study_a" / "tiny" / "holepuncher" / "SSPE-lc_test_lm_seed0.json",
+               out / "study_d" / "tiny" / "holepuncher" / "schedule=code_test_lmo_seed0.json"]
     victims[0].unlink()
     victims[1].write_text("{not json")
     assert main(argv) == 0
@@ -136,7 +136,7 @@ def test_rerun_resumes(quick):
     load_results(victims[1])
     assert snapshot(work / "heads") == heads  # the heads came from the cache
     trained = snapshot(work / "study_b")
-    victim = out / "study_b" / "quick" / "holepuncher" / "SSPE-r_test_lmo_seed0.json"
+    victim = out / "study_b" / "tiny" / "holepuncher" / "SSPE-r_test_lmo_seed0.json"
     victim.unlink()
     assert main(argv) == 0 and victim.is_file()
     assert snapshot(work / "study_b") == trained  # re-evaluated, not retrained
@@ -173,7 +173,7 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
     from sspe.experiments.head_design import TRIPLET_OPTIONS
 
     _, out, _, _ = quick
-    folder = out / "triplet" / "quick" / "holepuncher"
+    folder = out / "triplet" / "tiny" / "holepuncher"
     names = sorted(f"{o.replace('/', '_')}_{s}_seed0.json" for o in TRIPLET_OPTIONS for s in ("test_lm", "test_lmo"))
     assert sorted(p.name for p in folder.glob("*.json")) == names
     for path in folder.glob("*.json"):
@@ -181,7 +181,7 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
         assert ("feature_clustering" in r["experiment"]) == (r["split"] == "test_lm"), path.name
     # the default row is Study C's SSPE-ours head on the same fields: the same metrics, computed apart
     default = load_results(folder / "SSPE-ours_default_test_lm_seed0.json")["experiment"]["feature_clustering"]
-    (c,) = [r for r in load_results_dir(out / "study_c" / "quick") if r["dataset"].endswith("-simulated")]
+    (c,) = [r for r in load_results_dir(out / "study_c" / "tiny") if r["dataset"].endswith("-simulated")]
     for metric in ("silhouette", "knn_purity", "cosine_separation", "cosine_separation_per_image"):
         assert default[metric] == pytest.approx(c["payload"][metric]["SSPE-ours"], abs=1e-12), metric
     assert default["n_features"] == c["payload"]["n_features"]["SSPE-ours"]
@@ -208,7 +208,7 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
 @pytest.mark.parametrize("sub", ["", "end_to_end"])
 def test_feature_files_reproduce_the_metrics(quick, sub):
     _, out, _, _ = quick
-    folder = out / "study_c" / "quick" / sub
+    folder = out / "study_c" / "tiny" / sub
     (result,) = [r for r in load_results_dir(folder) if r["dataset"].endswith("-simulated") == (sub == "")]
     payload = result["payload"]
     for variant, name in payload["features_files"].items():
@@ -296,12 +296,12 @@ def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, c
     import torch
 
     data, out, work, argv = quick
-    heads = {p: p.read_bytes() for p in (work / "heads" / "quick" / "holepuncher").glob("SSPE-lc_seed0_*.pt")}
+    heads = {p: p.read_bytes() for p in (work / "heads" / "tiny" / "holepuncher").glob("SSPE-lc_seed0_*.pt")}
     for head in heads:  # Study A's and the option studies' SSPE-lc heads
         torch.save({"state_dict": NotAWeight(), "stats": "{}"}, head)  # not weights-only loadable
         with pytest.raises(Exception, match="Weights only load failed"):
             torch.load(head, weights_only=True)
-    result = out / "study_a" / "quick" / "holepuncher" / "SSPE-lc_test_lm_seed0.json"
+    result = out / "study_a" / "tiny" / "holepuncher" / "SSPE-lc_test_lm_seed0.json"
     result.unlink()
     try:
         assert main(["a", *argv[1:]]) == 0
@@ -318,7 +318,7 @@ def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, c
             head.write_bytes(blob)
 
 
-@pytest.mark.parametrize("name", ["quick", "cpu", "gpu"])
+@pytest.mark.parametrize("name", ["tiny", "cpu", "gpu"])
 def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
     from sspe.experiments.common import StudyContext
     from sspe.experiments.scales import study_scale
@@ -376,7 +376,7 @@ def test_gap_table_recounts_the_files(quick):
     _, out, _, _ = quick
     table = gap_table(out / "study_a", "test_lmo")
     assert [r[0] for r in table.rows] == list(GAP_ROWS)
-    files = {p.name: load_results(p) for p in (out / "study_a" / "quick" / "holepuncher").glob("*_test_lmo_seed0.json")}
+    files = {p.name: load_results(p) for p in (out / "study_a" / "tiny" / "holepuncher").glob("*_test_lmo_seed0.json")}
     ref = files["reference_test_lmo_seed0.json"]["methods"]
     want = {"SSPE-lc": files["SSPE-lc_test_lmo_seed0.json"]["methods"]["SSPE-lc"],
             "keypoint head": ref["keypoint head"], "PVNet": ref["PVNet"]}
@@ -407,7 +407,7 @@ def test_study_c_leaves_itself_out_of_a_selection_without_its_object_or_variants
     from sspe.experiments.common import StudyContext
     from sspe.experiments.scales import study_scale
 
-    ctx = StudyContext(data=tmp_path, out=tmp_path / "out", work=tmp_path / "work", scale=study_scale("quick"),
+    ctx = StudyContext(data=tmp_path, out=tmp_path / "out", work=tmp_path / "work", scale=study_scale("tiny"),
                        command="python -m sspe.experiments c", progress=False)
     assert study_c.run(ctx, objects=["ape"] if ctx.scale.feature_object != "ape" else ["can"]) == []
     assert study_c.run(ctx, variants=["SSPE-r"]) == []

@@ -46,7 +46,7 @@ def source(seed, spread):
 
 def write(root, seeds=(0, 1, 2), dataset="synthetic-test-simulated", subdir=None, spreads=(1.0, 0.1)):
     """Study C files written by the study's own writer: SSPE-r (spread 1) clusters worse than SSPE-ours."""
-    ctx = SimpleNamespace(study_dir=lambda study: root / study / "quick", scale=SCALES["quick"],
+    ctx = SimpleNamespace(study_dir=lambda study: root / study / "tiny", scale=SCALES["tiny"],
                           run_provenance=lambda: {"command": "test", "date": "2026-01-01",
                                                   "git": {"commit": "0123456789abcdef", "dirty": False}})
     configs = {v: make_config(v, "tiny").to_dict() for v in study_c.VARIANTS}
@@ -54,7 +54,7 @@ def write(root, seeds=(0, 1, 2), dataset="synthetic-test-simulated", subdir=None
         sources = {v: source(s + 10 * i, spread) for i, (v, spread) in enumerate(zip(study_c.VARIANTS, spreads))}
         study_c.clustering_study(ctx, "holepuncher", 12, np.arange(3 * IMAGES).reshape(IMAGES, 3), "test_lm", s,
                                  sources, dataset, configs, "test features", subdir=subdir)
-    return root / "study_c" / "quick"
+    return root / "study_c" / "tiny"
 
 
 @pytest.fixture
@@ -78,7 +78,7 @@ def test_load_study(folder, studies):
     assert head.dataset == "synthetic-test-simulated" and e2e.dataset == "synthetic-test"
     assert head.n_keypoints == N_KPT and e2e.folder == folder / study_c.END_TO_END
     f = head.features[1]["SSPE-ours"]
-    per = SCALES["quick"].feature_per_keypoint
+    per = SCALES["tiny"].feature_per_keypoint
     assert f["features"].shape == (N_KPT * per, 16) and np.bincount(f["labels"]).tolist() == [per] * N_KPT
     assert head.metric(1, "SSPE-ours", "silhouette") == head.results[1]["payload"]["silhouette"]["SSPE-ours"]
 
