@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import json
 import math
 import signal
 import sys
@@ -210,7 +211,7 @@ class Trainer:
             "steps_per_epoch": self.steps_per_epoch, "total_steps": self.total_steps,
             "world_size": info.world_size, "device": str(device), "amp": amp, "threads": torch.get_num_threads(),
             "resumed_from": self.resumed_from, "size_prior_mm": self.size_prior_mm, "status": "running",
-            "provenance": provenance(command)}
+            "history": self._history(), "provenance": provenance(command)}
         if self.probe is not None:
             self.run_info["curve"] = {"file": CURVE_FILE, "split": self.probe.split, "every": tc.eval_every,
                                       "instances": self.probe.ids}
@@ -223,6 +224,24 @@ class Trainer:
             atomic_write_json(out / "config.json", cfg.to_dict())
             atomic_write_json(out / "run.json", self.run_info)
         self.started = time.time()
+
+    def _history(self) -> list[dict]:
+        """The earlier invocations whose steps this run continues (empty for a new run): for each,
+        the steps it contributed (``from_step`` to ``to_step``, the checkpoint resumed from), its
+        command, git state, date and status, from the run.json it left (a run resumed several times
+        keeps them all, so the commits behind every step stay on record)."""
+        if self.resumed_from is None:
+            return []
+        try:
+            earlier = json.loads((self.out / "run.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return [{"from_step": None, "to_step": self.resumed_from, "command": None, "git": None, "date": None,
+                     "status": "unknown (no readable run.json)"}]
+        prov = earlier.get("provenance") or {}
+        return [*earlier.get("history", []),
+                {"from_step": earlier.get("resumed_from") or 0, "to_step": self.resumed_from,
+                 "command": earlier.get("command"), "git": prov.get("git"), "date": prov.get("date"),
+                 "status": earlier.get("status")}]
 
     def _restore(self, resume: bool, new_settings: bool = False) -> None:
         if self.last.exists() and not resume:

@@ -518,6 +518,10 @@ def test_train_function_matches_the_command_line_and_records_an_equivalent_comma
     rest = train.train(cfg, synth_root, OBJECT, tmp_path / "fn", threads=1, resume=True)
     assert (rest.status, rest.step, rest.total_steps, rest.resumed_from) == ("finished", 4, 4, 2)
     assert rest.run["status"] == "finished" and rest.run == json.loads((tmp_path / "fn" / "run.json").read_text())
+    assert first.run["history"] == []  # the steps 0-2 of the first call stay on record after the resume
+    (earlier,) = rest.run["history"]
+    assert (earlier["from_step"], earlier["to_step"], earlier["status"]) == (0, 2, "stopped")
+    assert earlier["command"] == first.run["command"] and earlier["git"] == first.run["provenance"]["git"]
     command = rest.run["command"].split()
     assert command[:3] == ["python", "-m", "sspe.train"] and "--set=train.lr=0.002" in command
     args = train.build_parser().parse_args(command[3:])
