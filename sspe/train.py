@@ -28,10 +28,10 @@ before that step, the segmentation and vector terms alone); decoded images cache
 
 On CUDA, bf16 autocast (fp16 with loss scaling where bf16 is unsupported) and channels-last
 (``train.amp``, ``train.channels_last``); on a CPU, float32. ``OUT`` receives ``config.json``,
-``run.json`` (command, versions, hardware, status, and ``history``: the earlier invocations a resumed run continues), ``log.jsonl`` (every loss term of every step),
+``run.json`` (command, versions, hardware, status, and ``history``: the earlier invocations a
+resumed run continues), ``log.jsonl`` (every loss term of every step, :mod:`sspe.runlog`),
 ``curve.jsonl`` (with ``train.eval_every``) and ``last.pt`` (every ``train.ckpt_every`` steps, at the
-end, on SIGTERM / Ctrl-C), see
-:mod:`sspe.checkpoint`. ``--resume`` continues from ``OUT/last.pt``; on a CPU an interrupted and
+end, on SIGTERM / Ctrl-C, :mod:`sspe.checkpoint`). ``--resume`` continues from ``OUT/last.pt``; on a CPU an interrupted and
 resumed run ends with exactly the weights of an uninterrupted one, because every random draw
 depends only on (seed, step) or (seed, epoch, sample) and all states are restored.
 
