@@ -31,9 +31,10 @@ On CUDA, bf16 autocast (fp16 with loss scaling where bf16 is unsupported) and ch
 ``run.json`` (command, versions, hardware, status, and ``history``: the earlier invocations a
 resumed run continues), ``log.jsonl`` (every loss term of every step, :mod:`sspe.runlog`),
 ``curve.jsonl`` (with ``train.eval_every``) and ``last.pt`` (every ``train.ckpt_every`` steps, at the
-end, on SIGTERM / Ctrl-C, :mod:`sspe.checkpoint`). ``--resume`` continues from ``OUT/last.pt``; on a CPU an interrupted and
-resumed run ends with exactly the weights of an uninterrupted one, because every random draw
-depends only on (seed, step) or (seed, epoch, sample) and all states are restored.
+end, on SIGTERM / Ctrl-C, :mod:`sspe.checkpoint`). ``--resume`` continues from ``OUT/last.pt``; on
+a CPU an interrupted and resumed run ends with exactly the weights of an uninterrupted one,
+because every random draw depends only on (seed, step) or (seed, epoch, sample) and all states
+are restored.
 
 One run owns ``OUT`` (:func:`sspe.rundir.lock_folder`): a second process started on it exits with
 status 2, naming the first one's pid, and touches nothing; the owner first removes the
