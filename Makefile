@@ -73,9 +73,11 @@ model: $(STAMP)
 	$(PY) -m sspe.export --checkpoint $(MODEL_RUN)/last.pt --out $(MODEL) --data $(SYNTH)/cpu \
 		--check-data $(SYNTH)/tiny --set train.first_pass_size=[256,256]
 
-# The model benchmark read by the speed chapter (run it on a quiet machine).
+# The benchmarks the book reads (run them on a quiet machine): the model's speed (chapter 9) and a
+# training step of each CPU preset (chapter 6; on the cpu benchmark).
 bench: $(STAMP)
 	$(PY) -m sspe.bench model --out book/results/bench/model.json
+	$(PY) -m sspe.bench train --data $(SYNTH)/cpu --out book/results/bench/train.json
 
 clean-book:
 	rm -rf book/_build
