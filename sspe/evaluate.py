@@ -57,7 +57,6 @@ from tqdm.auto import tqdm
 
 from sspe import cli, metrics
 from sspe.checkpoint import load_checkpoint
-from sspe.metrics import ADD_THRESHOLD, PROJ2D_THRESHOLD_PX
 from sspe.config import Config
 from sspe.data import linemod
 from sspe.data.bop import BopDataset
@@ -261,36 +260,16 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     return result
 
 
-def _errors(points, K, R, t, R_gt, t_gt, symmetric: bool, valid: bool) -> dict:
-    if not valid:
-        return {"add": math.inf, "proj2d": math.inf, "rot": math.inf, "trans": math.inf}
-    return {"add": (metrics.add_s if symmetric else metrics.add)(points, R, t, R_gt, t_gt),
-            "proj2d": metrics.proj_2d(points, K, R, t, R_gt, t_gt),
-            "rot": metrics.rotation_error_deg(R, R_gt), "trans": metrics.translation_error(t, t_gt)}
-
-
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
 def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool, source: str, time_key: str) -> dict:
-    metric_records = [{"obj_id": obj_id, "diameter": diameter, "add_s" if symmetric else "add": r["_add"],
-                       "proj2d_error": r["_proj2d"]} for r in records]
-    s = metrics.recall_summary(metric_records, symmetric_ids=[obj_id] if symmetric else [],
-                               add_threshold=ADD_THRESHOLD, proj2d_threshold=PROJ2D_THRESHOLD_PX)["per_object"][obj_id]
-    valid = [r for r in records if r["valid"]]
-
-    def mean(key: str) -> float | None:
-        return float(np.mean([r[key] for r in valid])) if valid else None
-
+    """:func:`sspe.metrics.method_summary` plus the mean time per image and its parts."""
     parts = ("time_prep_s", "time_network_s", time_key)
-    return {"add_recall": s["recall"], "proj2d_recall": s["proj2d_recall"], "metric": s["metric"],
-            "n_images": len(records), "n_invalid": s["n_invalid"], "mean_rot_err_deg": mean("rot_err_deg"),
-            "mean_trans_err_mm": mean("trans_err_mm"),
+    return {**metrics.method_summary(records, obj_id, diameter, symmetric, source),
             "time_per_image_s": float(np.mean([sum(r[p] for p in parts) for r in records])) if records else None,
-            "time_breakdown_s": {p[5:-2]: float(np.mean([r[p] for r in records])) if records else None for p in parts},
-            "diameter_mm": diameter, "diameter_source": source, "add_threshold": ADD_THRESHOLD,
-            "proj2d_threshold_px": PROJ2D_THRESHOLD_PX}
+            "time_breakdown_s": {p[5:-2]: float(np.mean([r[p] for r in records])) if records else None for p in parts}}
 
 
 def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_source: str = "models_info",
@@ -325,20 +304,17 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         oracle = s["mask"] if model.config.sample_test == "gt" else None
         pred = predict(model, cfg, s["image"], s["K"], kpts_3d, dev, head_gen, vote_gen, oracle)
         for key, (R, t, valid) in pred["methods"].items():
-            e = _errors(points, s["K"], R, t, s["R"], s["t"], symmetric, valid)
             records[key].append({
                 "scene_id": s["scene_id"], "im_id": s["im_id"], "gt_id": s["gt_id"],
-                "visib_fract": _finite(s["visib_fract"]), "add_error_mm": _finite(e["add"]),
-                "proj2d_px": _finite(e["proj2d"]), "rot_err_deg": _finite(e["rot"]),
-                "trans_err_mm": _finite(e["trans"]), "valid": bool(valid), "_add": e["add"], "_proj2d": e["proj2d"],
+                "visib_fract": _finite(s["visib_fract"]),
+                **metrics.pose_record(points, s["K"], R, t, s["R"], s["t"], symmetric, valid=bool(valid)),
                 "time_prep_s": pred["times"]["prep"], "time_network_s": pred["times"]["network"],
                 f"time_{key}_s": pred["times"][key],
             })
     methods = {}
     for key, recs in records.items():
         summary = _summary(recs, obj_id, diameter, symmetric, diameter_source, f"time_{key}_s")
-        methods[names[key]] = {"summary": summary,
-                               "per_image": [{k: v for k, v in r.items() if not k.startswith("_")} for r in recs]}
+        methods[names[key]] = {"summary": summary, "per_image": recs}
     prov = provenance(command)
     prov["wall_time_s"] = round(time.time() - start, 3)
     return {

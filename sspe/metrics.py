@@ -13,6 +13,7 @@ projections). Poses map model to camera coordinates, ``X_c = R X_m + t``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -27,6 +28,8 @@ __all__ = [
     "proj_2d",
     "rotation_error_deg",
     "translation_error",
+    "pose_record",
+    "method_summary",
     "ADD_THRESHOLD",
     "PROJ2D_THRESHOLD_PX",
     "is_correct_add",
@@ -362,3 +365,45 @@ def recall_summary(
         "proj2d_threshold": float(proj2d_threshold),
         "symmetric_ids": sorted(symmetric),
     }
+
+
+# --------------------------------------------------------------------------- result files
+def pose_record(points: Any, K: Any, R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, symmetric: bool,
+                valid: bool = True) -> dict[str, Any]:
+    """The error fields of one per-image record of :mod:`sspe.results`: ``add_error_mm`` (ADD-S
+    when ``symmetric``, else ADD), ``proj2d_px``, ``rot_err_deg``, ``trans_err_mm`` (None where not
+    finite) and ``valid``. An estimate that is marked invalid, missing (``R_est`` None) or not finite
+    is invalid, with every error None."""
+    record = {"add_error_mm": None, "proj2d_px": None, "rot_err_deg": None, "trans_err_mm": None, "valid": False}
+    if not valid or R_est is None or not (np.isfinite(R_est).all() and np.isfinite(t_est).all()):
+        return record
+    errors = {"add_error_mm": (add_s if symmetric else add)(points, R_est, t_est, R_gt, t_gt),
+              "proj2d_px": proj_2d(points, K, R_est, t_est, R_gt, t_gt),
+              "rot_err_deg": rotation_error_deg(R_est, R_gt), "trans_err_mm": translation_error(t_est, t_gt)}
+    record.update({k: float(v) if math.isfinite(v) else None for k, v in errors.items()}, valid=True)
+    return record
+
+
+def method_summary(records: Iterable[Mapping[str, Any]], obj_id: int, diameter: float, symmetric: bool,
+                   diameter_source: str = "models_info") -> dict[str, Any]:
+    """The ``summary`` of one method in a results file from its per-image records (:func:`pose_record`
+    fields): recalls at :data:`ADD_THRESHOLD` and :data:`PROJ2D_THRESHOLD_PX` with invalid images as
+    failures (:func:`recall_summary`), the mean rotation and translation errors over the valid ones,
+    and the thresholds and diameter used. Timing fields are the caller's."""
+    records = list(records)
+    valid = [r for r in records if r["valid"]]
+    summary = {"add_recall": 0.0, "proj2d_recall": None, "metric": "ADD-S" if symmetric else "ADD",
+               "n_images": len(records), "n_invalid": len(records) - len(valid),
+               "mean_rot_err_deg": float(np.mean([r["rot_err_deg"] for r in valid])) if valid else None,
+               "mean_trans_err_mm": float(np.mean([r["trans_err_mm"] for r in valid])) if valid else None,
+               "diameter_mm": float(diameter), "diameter_source": diameter_source,
+               "add_threshold": ADD_THRESHOLD, "proj2d_threshold_px": PROJ2D_THRESHOLD_PX}
+    if records:
+        rows = [{"obj_id": obj_id, "diameter": diameter,
+                 ("add_s" if symmetric else "add"): r["add_error_mm"] if r["valid"] and r["add_error_mm"] is not None
+                 else math.inf,
+                 "proj2d_error": r["proj2d_px"] if r["valid"] and r["proj2d_px"] is not None else math.inf}
+                for r in records]
+        per = recall_summary(rows, symmetric_ids=[obj_id] if symmetric else [])["per_object"][obj_id]
+        summary.update(add_recall=per["recall"], proj2d_recall=per["proj2d_recall"], n_invalid=per["n_invalid"])
+    return summary

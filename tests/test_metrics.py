@@ -303,3 +303,26 @@ class TestShapes:
             rotation_error_deg(np.eye(3), np.ones(9))
         with pytest.raises(ValueError, match=r"t_est of shape \(3,\) or \(3, 1\), got \(2,\)"):
             translation_error(np.zeros(2), np.zeros(3))
+
+
+def test_pose_record_and_method_summary_against_a_loop():
+    from sspe.metrics import method_summary, pose_record
+
+    rng = np.random.default_rng(4)
+    points = rng.normal(scale=40.0, size=(50, 3))
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1.0]])
+    R_gt, t_gt = np.eye(3), np.array([10.0, -5.0, 700.0])
+    diameter = float(np.max(np.linalg.norm(points[:, None] - points[None], axis=-1)))
+    shifts = [0.0, 3.0, 0.05 * diameter, 0.2 * diameter]
+    records = [pose_record(points, K, R_gt, t_gt + [dx, 0, 0], R_gt, t_gt, symmetric=False) for dx in shifts]
+    records.append(pose_record(points, K, None, None, R_gt, t_gt, symmetric=False))  # no estimate
+    records.append(pose_record(points, K, R_gt, t_gt, R_gt, t_gt, symmetric=False, valid=False))  # marked invalid
+    for dx, r in zip(shifts, records):
+        assert r["valid"] and r["add_error_mm"] == pytest.approx(dx) and r["trans_err_mm"] == pytest.approx(dx)
+    assert [r["valid"] for r in records[4:]] == [False, False] and records[4]["add_error_mm"] is None
+    s = method_summary(records, 7, diameter, symmetric=False)
+    correct = sum(1 for dx in shifts if dx < 0.1 * diameter)  # the loop: ADD < 0.1 d, invalid ones fail
+    assert s["add_recall"] == pytest.approx(100.0 * correct / len(records))
+    assert (s["n_images"], s["n_invalid"], s["metric"]) == (6, 2, "ADD")
+    assert s["mean_trans_err_mm"] == pytest.approx(np.mean(shifts))
+    assert method_summary([], 7, diameter, symmetric=True)["add_recall"] == 0.0

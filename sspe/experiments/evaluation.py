@@ -26,8 +26,7 @@ import numpy as np
 import torch
 
 from sspe.geometry import project_points
-from sspe.metrics import (ADD_THRESHOLD, PROJ2D_THRESHOLD_PX, add, add_s, proj_2d, recall_summary, rotation_error_deg,
-                          translation_error)
+from sspe.metrics import method_summary, pose_record
 from sspe.nn.pose_head import PoseHead
 from sspe.nn.sampling import gather_direction_vectors, sample_pixels
 from sspe.simulate import SimulatorConfig, simulate_crop
@@ -90,42 +89,18 @@ def simulated_fields(obj: ObjectModel, inst: Instances, seed: int, sim: Simulato
 
 
 def image_record(obj: ObjectModel, inst: Instances, i: int, R_est, t_est) -> dict:
-    """Per-image record of :mod:`sspe.results` (errors None when invalid)."""
+    """Per-image record of :mod:`sspe.results` (errors None when invalid, :func:`sspe.metrics.pose_record`)."""
     scene, im, gt = (int(v) for v in inst.ids[i])
     visib = float(inst.visib_fract[i])
-    record = {"scene_id": scene, "im_id": im, "gt_id": gt,
-              "visib_fract": visib if math.isfinite(visib) else None, "add_error_mm": None,
-              "proj2d_px": None, "rot_err_deg": None, "trans_err_mm": None, "valid": False}
-    if R_est is None or not (np.isfinite(R_est).all() and np.isfinite(t_est).all()):
-        return record
-    R, t = inst.R[i], inst.t[i]
-    metric = add_s if obj.symmetric else add
-    proj = proj_2d(obj.points, inst.K[i], R_est, t_est, R, t)
-    record.update(add_error_mm=metric(obj.points, R_est, t_est, R, t),
-                  proj2d_px=proj if math.isfinite(proj) else None,
-                  rot_err_deg=rotation_error_deg(R_est, R), trans_err_mm=translation_error(t_est, t),
-                  valid=True)
-    return record
+    return {"scene_id": scene, "im_id": im, "gt_id": gt, "visib_fract": visib if math.isfinite(visib) else None,
+            **pose_record(obj.points, inst.K[i], R_est, t_est, inst.R[i], inst.t[i], obj.symmetric)}
 
 
 def method_result(obj: ObjectModel, records: list[dict], seconds: float) -> dict:
-    """``{"summary": ..., "per_image": records}`` of one method (recalls count invalid images as failures)."""
-    rows = [{"obj_id": obj.obj_id, "diameter": obj.diameter,
-             ("add_s" if obj.symmetric else "add"): r["add_error_mm"] if r["valid"] else math.inf,
-             "proj2d_error": r["proj2d_px"] if r["proj2d_px"] is not None else math.inf} for r in records]
-    valid = [r for r in records if r["valid"]]
-    summary = {"add_recall": 0.0, "proj2d_recall": None, "metric": "ADD-S" if obj.symmetric else "ADD",
-               "n_images": len(records), "n_invalid": len(records) - len(valid),
-               "mean_rot_err_deg": float(np.mean([r["rot_err_deg"] for r in valid])) if valid else None,
-               "mean_trans_err_mm": float(np.mean([r["trans_err_mm"] for r in valid])) if valid else None,
-               "time_per_image_s": seconds / len(records) if records else None,
-               "diameter_mm": obj.diameter, "diameter_source": "models_info",
-               "add_threshold": ADD_THRESHOLD, "proj2d_threshold_px": PROJ2D_THRESHOLD_PX}
-    if rows:
-        s = recall_summary(rows, symmetric_ids=[obj.obj_id] if obj.symmetric else [],
-                           add_threshold=ADD_THRESHOLD, proj2d_threshold=PROJ2D_THRESHOLD_PX)
-        per = s["per_object"][obj.obj_id]
-        summary.update(add_recall=per["recall"], proj2d_recall=per["proj2d_recall"])
+    """``{"summary": ..., "per_image": records}`` of one method (:func:`sspe.metrics.method_summary`;
+    recalls count invalid images as failures)."""
+    summary = method_summary(records, obj.obj_id, obj.diameter, obj.symmetric)
+    summary["time_per_image_s"] = seconds / len(records) if records else None
     return {"summary": summary, "per_image": records}
 
 
