@@ -12,3 +12,5 @@ chapters:
   - file: 09_speed
   - file: 10_real_data
   - file: paper_vs_code
+  - file: notation
+  - file: references
