@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from sspe.experiments import head_design, study_a, study_b, study_c, study_d
 
-__all__ = ["STUDIES"]
+__all__ = ["STUDIES", "STUDY_NAMES", "study_key"]
 
 
 #: Study letter -> (what it shows, its ``run(ctx, workers, *, objects, seeds, variants) -> files``, one
@@ -35,3 +35,16 @@ STUDIES = {
     "design": ("the pose head's design, one change at a time", head_design.run),
     "triplet": ("the triplet term's balance against the pose loss, and the feature collapse", head_design.run_triplet),
 }
+
+#: Names that say what each study is; the letters (the keys of :data:`STUDIES`, and the result
+#: folders ``study_a`` ... ``study_d``) stay valid everywhere.
+STUDY_NAMES = {"heads": "a", "end-to-end": "b", "features": "c", "paper-vs-code": "d", "head-design": "design",
+               "triplet": "triplet"}
+
+
+def study_key(name: str) -> str:
+    """The key of :data:`STUDIES` for a study's name or letter (``"heads"`` or ``"a"`` -> ``"a"``)."""
+    key = STUDY_NAMES.get(name, name)
+    if key not in STUDIES:
+        raise ValueError(f"unknown study {name!r}; expected one of {[*STUDY_NAMES, *STUDIES]}")
+    return key

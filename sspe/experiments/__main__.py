@@ -1,7 +1,8 @@
-"""``python -m sspe.experiments {a,b,c,d,design,triplet,all} --data ROOT --out book/results/ [--quick] [--workers N]``.
+"""``python -m sspe.experiments STUDY --data ROOT --out book/results/ [--quick] [--workers N]``.
 
-Runs the experiments of the "Experiments" issue on a BOP dataset (the synthetic benchmark by
-default) and writes :mod:`sspe.results` files under ``--out``; caches that are not results
+STUDY is ``heads``, ``end-to-end``, ``features``, ``paper-vs-code``, ``head-design``, ``triplet`` or
+``all`` (the letters ``a``-``d`` and ``design`` name the same studies). Runs them on a BOP dataset
+(the synthetic benchmark by default) and writes :mod:`sspe.results` files under ``--out``; caches that are not results
 (instance crops, trained heads, voting results) go under ``--work``. Every study resumes: rerun the
 same command after an interruption. ``all`` runs A, B, C and D in that order (C and D reuse A's trained heads).
 
@@ -22,7 +23,7 @@ from pathlib import Path
 from sspe import cli
 from sspe.config import VARIANTS
 from sspe.data.linemod import object_name
-from sspe.experiments import STUDIES
+from sspe.experiments import STUDIES, STUDY_NAMES, study_key
 from sspe.experiments.common import StudyContext
 from sspe.experiments.scales import SCALES, study_scale
 from sspe.provenance import provenance
@@ -63,7 +64,9 @@ def _variant_names(studies: list[str]) -> list[str]:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sspe.experiments", description=__doc__.splitlines()[0])
-    parser.add_argument("study", choices=[*STUDIES, "all"], help="which study; 'all' runs every one in order")
+    parser.add_argument("study", choices=[*STUDY_NAMES, *[s for s in STUDIES if s not in STUDY_NAMES], "all"],
+                        help="which study (a name, or its letter a-d; 'all' runs every one in order): "
+                             + "; ".join(f"{name} ({key}): {STUDIES[key][0]}" for name, key in STUDY_NAMES.items()))
     parser.add_argument("--data", required=True, help="BOP dataset root, e.g. data/synth/cpu")
     parser.add_argument("--out", default="book/results", help="results root (default book/results)")
     parser.add_argument("--work", default="runs/experiments", help="cache root (default runs/experiments)")
@@ -99,7 +102,7 @@ def _main(args, argv: list[str]) -> int:
         raise FileNotFoundError(f"--data {data} does not exist; generate the synthetic benchmark with "
                                 f"`python data_scripts/make_synthetic.py --preset {'tiny' if args.quick else 'cpu'} "
                                 f"--out {data}`")
-    studies = list(STUDIES) if args.study == "all" else [args.study]
+    studies = list(STUDIES) if args.study == "all" else [study_key(args.study)]
     selection = {"objects": _list(args.objects, object_name, "--objects"),
                  "seeds": _list(args.seeds, _seed, "--seeds"), "variants": _list(args.variants, str, "--variants")}
     valid = _variant_names(studies)

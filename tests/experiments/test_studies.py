@@ -412,3 +412,12 @@ def test_study_c_leaves_itself_out_of_a_selection_without_its_object_or_variants
     assert study_c.run(ctx, objects=["ape"] if ctx.scale.feature_object != "ape" else ["can"]) == []
     assert study_c.run(ctx, variants=["SSPE-r"]) == []
     assert not (tmp_path / "out").exists()  # nothing was computed or written
+
+
+def test_studies_have_names_that_say_what_they_are_and_keep_their_letters():
+    from sspe.experiments import STUDIES, STUDY_NAMES, study_key
+
+    assert set(STUDY_NAMES.values()) == set(STUDIES)  # every study has a name
+    assert study_key("heads") == study_key("a") == "a" and study_key("paper-vs-code") == "d"
+    with pytest.raises(ValueError, match="unknown study 'e'"):
+        study_key("e")
