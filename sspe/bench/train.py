@@ -11,7 +11,9 @@ preset with a two-phase schedule (``train.pose_after_steps``) gets a second row 
 triplet terms and the augmentation on from step 0 (``phase 2``); its estimated run time is
 ``pose_after_steps x phase 1 + (max_steps - pose_after_steps) x phase 2`` (learning-curve points,
 start-up and the image cache excluded). Learning-curve points and checkpoints are switched off
-during the measurement (they are not training steps). The JSON records the load average before
+during the measurement (they are not training steps), and the samples are loaded in the training
+process (``train.num_workers = 0``, the image cache off), so a row is the whole cost of a step on
+that many threads; a run with a loader worker moves the loading to another core. The JSON records the load average before
 and after: on a shared machine the wall clock also counts time spent waiting for a core, so
 timings taken under load are upper bounds.
 """
@@ -132,7 +134,7 @@ def cost_table(result: dict):
                      minutes.get(f"{r['preset']}@{r['threads']}") if r["phase"] == 1 else None])
     prov = result["provenance"]
     notes = [f"{result['settings']['timed_steps']} timed steps of {result['settings']['variant']} on the "
-             f"{result['settings']['object']} per row (python -m sspe.bench train, the loader included; "
+             f"{result['settings']['object']} per row (python -m sspe.bench train; loading in the training process, "
              f"learning-curve points and checkpoints off), torch {prov['versions']['torch']}, load average "
              f"{prov['load_average_before'][0]:.1f} before and {prov['load_average_after'][0]:.1f} after "
              "(on a shared machine the wall clock counts waiting for a core: upper bounds). The run's minutes "
