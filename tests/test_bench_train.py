@@ -20,7 +20,7 @@ def test_quick_run_writes_rows_from_the_training_log(synth_root, tmp_path, capsy
     assert 0 < row["cpu_s_per_step_median"] and 0 < row["s_per_step_median"] < row["wall_s_with_start_up"]
     assert row["ms_per_image_median"] == pytest.approx(1000 * row["s_per_step_median"] / row["batch_size"])
     table = bench_train.cost_table(result)
-    assert table.rows[0][0] == "tiny" and table.rows[0][-1] == result["estimated_training_minutes"]["tiny@1"]
+    assert table.rows[0][0] == "tiny" and table.rows[0][-1] == f"{result['estimated_training_minutes']['tiny@1']:.1f}"
     assert "tiny phase 1" in capsys.readouterr().out
 
 

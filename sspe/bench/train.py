@@ -131,7 +131,8 @@ def cost_table(result: dict):
         rows.append([f"{r['preset']}{phase}", r["threads"], f"{r['input_size'][0]} x {r['input_size'][1]}",
                      r["base_channels"], r["batch_size"], round(r["s_per_step_median"], 3),
                      round(r["cpu_s_per_step_median"], 3), round(r["ms_per_image_median"]),
-                     minutes.get(f"{r['preset']}@{r['threads']}") if r["phase"] == 1 else None])
+                     f"{minutes[key]:.1f}" if r["phase"] == 1 and (key := f"{r['preset']}@{r['threads']}") in minutes
+                     else None])
     prov = result["provenance"]
     notes = [f"{result['settings']['timed_steps']} timed steps of {result['settings']['variant']} on the "
              f"{result['settings']['object']} per row (python -m sspe.bench train; loading in the training process, "
