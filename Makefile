@@ -11,10 +11,11 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long check-results bench model
+.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long check-results bench model
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
+	@echo "make book-student - the book without the exercises' solutions (for a course)"
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
 	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long: one study)"
@@ -42,6 +43,10 @@ data: $(STAMP)
 
 book: $(STAMP) data
 	SSPE_DATA=$(abspath $(SYNTH_DIR)) $(PY) scripts/build_book.py
+
+# The book without the exercises' solutions, for a course (HTML in book/_build/student/_build/html).
+book-student: $(STAMP) data
+	SSPE_DATA=$(abspath $(SYNTH_DIR)) $(PY) scripts/student_book.py
 
 # Regenerate the result files under book/results/ (SSPE_QUICK=1: the seconds-long quick scale).
 RESULTS_FLAGS := $(if $(filter 1,$(SSPE_QUICK)),--quick,)
