@@ -355,3 +355,14 @@ def test_a_results_file_that_is_not_utf8_is_named(tmp_path):
     path.write_bytes(b'{"schema": "\xe9"}')
     with pytest.raises(ValueError, match=f"{path}: not UTF-8 text"):
         res.load_results(path)
+
+
+def test_a_comparison_with_both_sides_at_the_floor_gets_no_verdict():
+    # lc beats rp by 1 point in every pair, but both stay below the floor: no verdict
+    low = [evaluation(v, o, s, {v: value + 0.1 * s}) for o in OBJS for s in SEEDS
+           for v, value in (("SSPE-lc", 3.0), ("SSPE-rp", 2.0))]
+    row = res.claims(low).row("pairs beat single vectors")
+    assert row["our effect"].ci_low > 0 and row["verdict"] == res.AT_THE_FLOOR
+    high = [evaluation(v, o, s, {v: value + 0.1 * s}) for o in OBJS for s in SEEDS
+            for v, value in (("SSPE-lc", res.FLOOR_RECALL + 1.0), ("SSPE-rp", 2.0))]
+    assert res.claims(high).row("pairs beat single vectors")["verdict"] == "reproduced"  # one side above it

@@ -20,7 +20,8 @@ from scipy import stats
 from sspe.results.paper import CLAIMS, OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
 from sspe.results.schema import load_results_dir, validate_results
 
-__all__ = ["Estimate", "Table", "is_occluded", "preset_label", "table1", "table2", "verdict", "claims"]
+__all__ = ["Estimate", "Table", "is_occluded", "preset_label", "table1", "table2", "verdict", "claims", "FLOOR_RECALL",
+           "AT_THE_FLOOR"]
 
 # --------------------------------------------------------------------------- statistics and tables
 @dataclass(frozen=True)
@@ -243,6 +244,12 @@ def table2(results, part: str | None = "occluded") -> Table:
                                                 "[95 % t-interval of the mean]."], show_ci=True)
 
 
+#: Recall (%) below which both sides of a comparison are "at the floor": their difference is noise
+#: about nothing learned, so the claims table says so instead of giving a verdict.
+FLOOR_RECALL = 5.0
+AT_THE_FLOOR = f"both at the floor (< {FLOOR_RECALL:g} %)"
+
+
 def verdict(est: Estimate | None) -> str:
     """``reproduced`` if the interval excludes 0 on the positive side (the paper's direction), ``not
     reproduced`` if it excludes 0 on the negative side, ``inconclusive`` otherwise; ``no data``."""
@@ -302,9 +309,9 @@ def claims(results) -> Table:
             if diffs:
                 found = True
                 est = Estimate.of(diffs)
-                levels = f"{_level(cols[a], cols[b]):.1f} / {_level(cols[b], cols[a]):.1f}"
-                rows.append([name, f"{better} − {worse}", "/".join(setting), paper_effect, est, est.n, levels,
-                             verdict(est)])
+                la, lb = _level(cols[a], cols[b]), _level(cols[b], cols[a])
+                rows.append([name, f"{better} − {worse}", "/".join(setting), paper_effect, est, est.n,
+                             f"{la:.1f} / {lb:.1f}", AT_THE_FLOOR if max(la, lb) < FLOOR_RECALL else verdict(est)])
         if not found:
             rows.append([name, f"{better} − {worse}", part, paper_effect, None, 0, "–", "no data"])
     sil = _silhouettes(res)
@@ -318,8 +325,9 @@ def claims(results) -> Table:
                  float(PAPER["claims"]["lmo_gain_over_previous_best_percent"]), None, 0, "–", "no data"])
     notes = ["Effect: mean paired difference over objects x seeds (recall points; silhouette units for "
              "clustering), ± sample std, [95 % t-interval]. 'reproduced' needs the interval above 0.",
-             "Levels: the mean recall of each side over the same pairs (better / worse); where both are "
-             "near 0 the comparison says little.",
+             f"Levels: the mean recall of each side over the same pairs (better / worse); where both are "
+             f"below {FLOOR_RECALL:g} % the row says '{AT_THE_FLOOR}' instead of a verdict: neither side "
+             "has learned the task, so their difference says nothing about the claim.",
              "Our PVNet is voting + PnP on the same network's vectors, not PVNet's published model.",
              "DPVR is not part of this companion, so its claim has no data."]
     return Table("Claims of the paper", ["claim", "comparison", "setting", "paper effect", "our effect",
