@@ -20,7 +20,8 @@ import numpy as np
 from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, validate_results,
                           verdict)
 
-__all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table"]
+__all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average",
+           "bottom_line", "E2E_VOTING_TARGET"]
 
 
 def median_error_pct(method: dict) -> float:
@@ -176,3 +177,83 @@ def gap_table(results, split: str = "test_lm", rows: tuple = GAP_ROWS) -> Table:
     return Table(f"Heads against the references ({split})", ["method", "ADD(-S) recall (%)",
                                                               "median error (% d)"], table_rows, notes,
                  show_ci=True)
+
+
+#: The ADD(-S) recall (%) of voting on the shipped end-to-end model's own fields that the ``cpu-e2e``
+#: recipe aims at; below it the end-to-end question stays open.
+E2E_VOTING_TARGET = 20.0
+_ABLATION = ("pairs beat single vectors", "the triplet term helps", "stronger masking helps")
+_HEADLINE = "ours beats two-stage PVNet on the occluded set"
+
+
+def object_average(results, split: str, method_of) -> dict[str, float]:
+    """{method: object-averaged ADD(-S) recall (%), mean over the seeds} of the evaluation files on
+    ``split``; ``method_of(r)`` lists the methods of a file to count (e.g. its variant and voting)."""
+    per: dict = defaultdict(lambda: defaultdict(list))  # method -> object -> recalls over seeds
+    for r in _load(results):
+        if r["split"] != split or "option" in r.get("experiment", {}):
+            continue
+        for m in method_of(r):
+            if m in r["methods"]:
+                per[m][r["object"]].append(r["methods"][m]["summary"]["add_recall"])
+    return {m: float(np.mean([np.mean(v) for v in objs.values()])) for m, objs in per.items()}
+
+
+def _heads_row(label: str, results) -> list | None:
+    if not results:
+        return None
+    heads = {}
+    for split in ("test_lm", "test_lmo"):
+        heads[split] = object_average(results, split, lambda r: [r["variant"], "PVNet"])
+    best = {split: max((m for m in avg if m != "PVNet" and m in CLAIM_VARIANTS), key=avg.get, default=None)
+            for split, avg in heads.items()}
+    if None in best.values():
+        return None
+    cells = "; ".join(f"{split}: best head {best[split]} {heads[split][best[split]]:.1f} %, voting "
+                      f"{heads[split]['PVNet']:.1f} %" for split in heads)
+    behind = [heads[s]["PVNet"] - heads[s][best[s]] for s in heads]
+    status = ("learned; behind voting by " + " / ".join(f"{b:.1f}" for b in behind) + " points"
+              if max(behind) > 0 else "learned; at or above voting")
+    return [label, cells, status]
+
+
+CLAIM_VARIANTS = ("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours")
+
+
+def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, model_metrics: dict | None = None) -> Table:
+    """Five rows: what the result files say about the paper's method in this setting.
+
+    Args:
+        study_a: Study A's evaluation files at the ``cpu`` scale (heads on simulated fields).
+        study_a_long: its long subset (``cpu-long``), may be empty.
+        claims_table: :func:`sspe.results.claims` of the same files (the ablation and headline rows).
+        model_metrics: the shipped end-to-end model's ``all_test_lm`` metrics (its record).
+    """
+    rows = []
+    for label, res in (("Do the pose heads learn? (Study A, cpu: simulated fields)", study_a),
+                       ("With a longer budget? (Study A's long subset: m = 64, 4x the steps)", study_a_long)):
+        row = _heads_row(label, res)
+        rows.append(row or [label, "not measured", "open"])
+    verdicts = {}
+    if claims_table is not None:
+        for r in claims_table.rows:
+            verdicts.setdefault(r[0], []).append(r[-1])
+    ablation = [f"{name}: {', '.join(verdicts.get(name, ['no data']))}" for name in _ABLATION]
+    n_rep = sum("reproduced" in verdicts.get(name, []) for name in _ABLATION)
+    rows.append(["Table 2's ablation (test_lmo)", "; ".join(ablation), f"{n_rep} of {len(_ABLATION)} reproduced"])
+    headline = ", ".join(verdicts.get(_HEADLINE, ["no data"]))
+    rows.append(["Table 1's headline: the learned head beats two-stage voting", headline,
+                 "reproduced" if headline == "reproduced" else "not reproduced" if "not reproduced" in headline
+                 else "open"])
+    if model_metrics:
+        m = model_metrics
+        rows.append(["End to end on a CPU (the shipped model, holepuncher)",
+                     f"{m['n_images']} {m['split']} images: head {m['head_add_recall']:.1f} %, voting on its fields "
+                     f"{m['add_recall']:.1f} %, mask IoU {m['mask_iou']:.2f}, vector angle {m['angle_deg']:.1f} deg",
+                     "open: voting below " + f"{E2E_VOTING_TARGET:g} %" if m["add_recall"] < E2E_VOTING_TARGET
+                     else "voting usable"])
+    else:
+        rows.append(["End to end on a CPU", "no shipped model", "open"])
+    return Table("The bottom line (computed from the result files)", ["question", "what the files say", "status"],
+                 rows, notes=["ADD(-S) 0.1 d recall, object-averaged, mean over seeds; voting is RANSAC voting + "
+                              "PnP on the same fields. On the synthetic benchmark, on a CPU: not LINEMOD."])

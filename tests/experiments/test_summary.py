@@ -104,3 +104,39 @@ def test_option_rows_name_their_own_effect_where_the_study_labels_do_not_fit():
     assert study_d._effect(down, False, row.labels) == "batch-hard better"  # lower error is better
     assert study_d._effect(flat, True, row.labels) == "no detectable difference"
     assert study_d._effect(Estimate.of([1.0]), True, row.labels) == "–"
+
+
+def _evaluation(variant, obj, seed, split, recalls):
+    """An evaluation payload whose methods have these ADD(-S) recalls (%)."""
+    r = payload(variant, obj, seed, [1.0], voting=[1.0], split=split)
+    for name, recall in recalls.items():
+        r["methods"][name]["summary"]["add_recall"] = recall
+    return r
+
+
+def test_bottom_line_rows_from_the_files():
+    from sspe.experiments.summary import bottom_line, object_average
+    from sspe.results import Table
+
+    files = []
+    for obj, base in (("can", 60.0), ("duck", 40.0)):
+        for seed in (0, 1):
+            for split, drop in (("test_lm", 0.0), ("test_lmo", 20.0)):
+                for variant, off in (("SSPE-m", 0.0), ("SSPE-ours", 5.0)):
+                    files.append(_evaluation(variant, obj, seed, split,
+                                             {variant: base - drop + off + seed, "PVNet": base - drop + 30.0}))
+    avg = object_average(files, "test_lm", lambda r: [r["variant"]])
+    # the loop: per object the mean over seeds, then the mean over objects
+    assert avg["SSPE-ours"] == pytest.approx(np.mean([np.mean([60 + 5 + s for s in (0, 1)]),
+                                                     np.mean([40 + 5 + s for s in (0, 1)])]))
+    claims = Table("c", ["claim", "verdict"], [["pairs beat single vectors", "reproduced"],
+                                               ["ours beats two-stage PVNet on the occluded set", "not reproduced"]])
+    metrics = {"n_images": 100, "split": "test_lm", "head_add_recall": 6.0, "add_recall": 1.0, "mask_iou": 0.68,
+               "angle_deg": 17.4}
+    t = bottom_line(files, [], claims, metrics)
+    assert len(t.rows) == 5
+    heads = t.rows[0]
+    assert "best head SSPE-ours 55.5 %" in heads[1] and "voting 80.0 %" in heads[1] and heads[2].startswith("learned")
+    assert t.rows[1][1:] == ["not measured", "open"]
+    assert t.rows[2][2] == "1 of 3 reproduced" and t.rows[3][2] == "not reproduced"
+    assert t.rows[4][2] == "open: voting below 20 %" and "head 6.0 %" in t.rows[4][1]
