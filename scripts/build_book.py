@@ -417,14 +417,19 @@ def report(result: BuildResult, echo=print) -> None:
             echo(f"  {line}")
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def build_parser(description: str, output_help: str) -> argparse.ArgumentParser:
+    """The command line of a book build (this script's and ``student_book.py``'s)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--book", type=Path, default=REPO / "book", help="book folder (default: book/)")
-    parser.add_argument("--output", type=Path, default=None,
-                        help="folder that receives _build/ (default: the book folder)")
+    parser.add_argument("--output", type=Path, default=None, help=output_help)
     parser.add_argument("--quick", action="store_true", help="tiny scale: set SSPE_QUICK=1")
     parser.add_argument("--timeout", type=float, default=None, help="seconds for the whole build")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser(__doc__.split("\n\n")[0],
+                        "folder that receives _build/ (default: the book folder)").parse_args(argv)
     try:
         result = build_book(args.book, args.output or args.book, quick=args.quick, timeout=args.timeout)
     except (FileNotFoundError, ValueError) as exc:

@@ -17,7 +17,6 @@ Exit status: 0 when the book built cleanly, 1 otherwise (as ``build_book.py``).
 
 from __future__ import annotations
 
-import argparse
 import re
 import shutil
 import sys
@@ -76,13 +75,9 @@ def prepare(book: Path, output: Path) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--book", type=Path, default=REPO / "book", help="book folder (default: book/)")
-    parser.add_argument("--output", type=Path, default=None,
-                        help="folder for the stripped copy and its _build/ (default: book/_build/student)")
-    parser.add_argument("--quick", action="store_true", help="tiny scale: set SSPE_QUICK=1")
-    parser.add_argument("--timeout", type=float, default=None, help="seconds for the whole build")
-    args = parser.parse_args(argv)
+    args = build_book.build_parser(
+        __doc__.split("\n\n")[0],
+        "folder for the stripped copy and its _build/ (default: book/_build/student)").parse_args(argv)
     output = args.output or args.book / "_build" / "student"
     try:
         count = prepare(args.book, output)

@@ -65,8 +65,8 @@ from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_override
 from sspe.data import linemod
 from sspe.distributed import resolve_device
 from sspe.rundir import lock_folder
-from sspe.trainer import (UNTRACKED_SETTINGS, NonFiniteLoss, RunSummary, SignalStop, Trainer, setting_changes,
-                          size_prior)
+from sspe.trainer import (UNTRACKED_SETTINGS, NonFiniteLoss, RunSummary, SignalStop, Trainer, flat_config,
+                          setting_changes, size_prior)
 
 __all__ = ["train", "RunSummary", "NonFiniteLoss", "main", "build_parser", "parse_overrides", "equivalent_command",
            "STOP_ENV", "UNTRACKED_SETTINGS", "setting_changes", "size_prior"]
@@ -118,18 +118,14 @@ def equivalent_command(config: Config, data, object: str | int, out, *, resume: 
     """The ``python -m sspe.train`` command line that trains what :func:`train` was called with:
     the preset and variant, and a ``--set`` for every field that differs from the preset's."""
     base = make_config(config.variant, config.preset).to_dict()
-    sets = [f"--set={key}={json.dumps(value)}" for key, value in _fields(config.to_dict()).items()
-            if _fields(base).get(key) != value]
+    preset_fields = flat_config(base)
+    sets = [f"--set={key}={json.dumps(value)}" for key, value in flat_config(config.to_dict()).items()
+            if preset_fields.get(key) != value]
     return ["python", "-m", "sspe.train", "--preset", config.preset, "--variant", config.variant,
             "--object", str(object), "--data", str(data), "--out", str(out), *sets,
             *(["--resume"] if resume else []), *(["--new-settings"] if new_settings else []),
             *(["--device", device] if device != "auto" else []),
             *(["--threads", str(threads)] if threads is not None else [])]
-
-
-def _fields(config: dict) -> dict:
-    return {f"{section}.{key}": value for section, values in config.items() if isinstance(values, dict)
-            for key, value in values.items()}
 
 
 def train(config: Config, data: str | os.PathLike, object: str | int, out: str | os.PathLike, *,

@@ -38,7 +38,7 @@ from sspe.rundir import clean_temporaries
 from sspe.runlog import LOG_FILE, TERMS, LogWriter, truncate_log
 from sspe.schedule import lr_factor
 
-__all__ = ["Trainer", "RunSummary", "NonFiniteLoss", "SignalStop", "setting_changes", "size_prior",
+__all__ = ["Trainer", "RunSummary", "NonFiniteLoss", "SignalStop", "flat_config", "setting_changes", "size_prior",
            "UNTRACKED_SETTINGS"]
 
 #: Config fields that do not change what a run computes (progress display, loader processes, how
@@ -79,17 +79,17 @@ class RunSummary:
         return self.out / "last.pt"
 
 
+def flat_config(config: dict) -> dict:
+    """``{"train.lr": 0.001, ...}``: the fields of a :meth:`Config.to_dict`, keyed as ``--set`` names them."""
+    return {f"{section}.{key}": value for section, values in config.items() if isinstance(values, dict)
+            for key, value in values.items()}
+
+
 def setting_changes(saved: dict, current: dict) -> list[str]:
     """The settings of ``current`` that differ from ``saved`` (two :meth:`Config.to_dict`), but for
     :data:`UNTRACKED_SETTINGS`: ``["train.lr 0.001 (checkpoint) vs 0.5 (this run)", ...]``."""
-    def flat(config: dict) -> dict:
-        out = {"variant": config.get("variant")}
-        for section, values in config.items():
-            if isinstance(values, dict):
-                out.update({f"{section}.{key}": value for key, value in values.items()})
-        return out
-
-    before, after = flat(saved), flat(current)
+    before = {"variant": saved.get("variant"), **flat_config(saved)}
+    after = {"variant": current.get("variant"), **flat_config(current)}
     return [f"{key} {before.get(key)!r} (checkpoint) vs {after.get(key)!r} (this run)"
             for key in sorted(set(before) | set(after))
             if key not in UNTRACKED_SETTINGS and before.get(key) != after.get(key)]

@@ -4,6 +4,17 @@ Speed and memory targets live here, not in timed tests. Each sub-benchmark is a 
 package exposing ``main(argv) -> int``; it prints a table and writes JSON.
 """
 
+def write_result(path, result: dict) -> None:
+    """Write a benchmark's result JSON to ``path`` (atomically, its folder made) and say so."""
+    from pathlib import Path
+
+    from sspe.provenance import atomic_write_json
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, result, indent=2)
+    print(f"wrote {path}")
+
+
 SUITES = {
     "data": "sspe.bench.data",
     "model": "sspe.bench.model",

@@ -35,7 +35,8 @@ from sspe.data.linemod import LINEMOD_K
 from sspe.geometry import project_points
 from sspe.metrics import rotation_error_deg, translation_error
 from sspe import cli
-from sspe.provenance import atomic_write_json, provenance
+from sspe.bench import write_result
+from sspe.provenance import provenance
 from sspe.rundir import check_output_file
 from sspe.geometry import PnPFailure, solve_pnp
 from sspe.voting import ransac_voting
@@ -281,6 +282,5 @@ def _main(args, argv) -> int:
     result = run(args.quick, args.repeats, args.device, args.threads, argv)
     print(format_table(result))
     if args.out is not None:
-        atomic_write_json(args.out, result, indent=2)
-        print(f"wrote {args.out}")
+        write_result(args.out, result)
     return 0

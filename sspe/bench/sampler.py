@@ -35,7 +35,8 @@ import torch
 
 from sspe.data.linemod import LINEMOD_K
 from sspe.geometry import project_points
-from sspe.provenance import atomic_write_json, provenance
+from sspe.bench import write_result
+from sspe.provenance import provenance
 
 BATCH = 32
 M_VALUES = (16, 64)
@@ -162,7 +163,5 @@ def main(argv=None) -> int:
     result = run(args.quick, args.repeats, argv)
     print(format_table(result))
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(args.out, result, indent=2)
-        print(f"wrote {args.out}")
+        write_result(args.out, result)
     return 0

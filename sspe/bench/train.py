@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sspe.provenance import atomic_write_json, provenance
+from sspe.bench import write_result
+from sspe.provenance import provenance
 
 OBJECT = "holepuncher"
 VARIANT = "SSPE-ours"
@@ -182,9 +183,7 @@ def main(argv=None) -> int:
         result = run(args.data, tuple(p.strip() for p in args.presets.split(",")), threads, steps, args.quick, argv)
         print(format_table(result))
         if args.out is not None:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(args.out, result, indent=2)
-            print(f"wrote {args.out}")
+            write_result(args.out, result)
         return 0
 
     return cli.run("sspe.bench train", go)

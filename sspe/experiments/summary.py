@@ -17,6 +17,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from sspe.experiments.scales import ABLATION_VARIANTS
+
 from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, validate_results,
                           verdict)
 
@@ -205,7 +207,7 @@ def _heads_row(label: str, results) -> list | None:
     heads = {}
     for split in ("test_lm", "test_lmo"):
         heads[split] = object_average(results, split, lambda r: [r["variant"], "PVNet"])
-    best = {split: max((m for m in avg if m != "PVNet" and m in CLAIM_VARIANTS), key=avg.get, default=None)
+    best = {split: max((m for m in avg if m != "PVNet" and m in ABLATION_VARIANTS), key=avg.get, default=None)
             for split, avg in heads.items()}
     if None in best.values():
         return None
@@ -215,9 +217,6 @@ def _heads_row(label: str, results) -> list | None:
     status = ("learned; behind voting by " + " / ".join(f"{b:.1f}" for b in behind) + " points"
               if max(behind) > 0 else "learned; at or above voting")
     return [label, cells, status]
-
-
-CLAIM_VARIANTS = ("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours")
 
 
 def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, model_metrics: dict | None = None) -> Table:
