@@ -75,6 +75,10 @@ __all__ = ["main", "build_parser", "load_model", "predict", "evaluate", "dataset
 #: as the same object (they are written as float64; this absorbs a JSON round trip).
 KEYPOINT_TOLERANCE_MM = 1e-6
 
+#: Where the second pass's window comes from (:func:`predict`): the first pass ("pred", the
+#: pipeline) or the ground-truth mask ("gt", an oracle diagnostic, recorded as such).
+WINDOWS = ("pred", "gt")
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sspe.evaluate", description=__doc__.splitlines()[0])
@@ -88,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--dataset-name", default=None, help="label in the results (default: from the root)")
     p.add_argument("--seed", type=int, default=None, help="seed of pixel draws and RANSAC (default: the run's)")
+    p.add_argument("--window", choices=WINDOWS, default="pred",
+                   help="second-pass window (crop 'object'): from the first pass (pred, the pipeline) or, "
+                        "as an oracle diagnostic, from the ground-truth mask (gt)")
     p.add_argument("--allow-other-model", action="store_true",
                    help="evaluate although the dataset's object model differs from the checkpoint's (recorded)")
     return p
@@ -172,7 +179,7 @@ def _network_input(view: dict, device: torch.device) -> torch.Tensor:
 @torch.inference_mode()
 def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.ndarray, device: torch.device,
             head_generator: torch.Generator | None = None, vote_generator: torch.Generator | None = None,
-            oracle_mask: np.ndarray | None = None, keep_field: bool = False) -> dict:
+            oracle_mask: np.ndarray | None = None, keep_field: bool = False, window: str = "pred") -> dict:
     """Poses of one image by the head and by voting + PnP, from test-time information only.
 
     Args:
@@ -180,8 +187,12 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         cfg: its config (input policy ``train.crop``, ``train.input_size``, ``train.crop_margin``).
         image: (H, W, 3) uint8 RGB; K: (3, 3) its camera matrix.
         kpts_3d: (n, 3) mm, the keypoints the network was trained on (for PnP).
-        oracle_mask: (H, W) bool ground-truth mask, used only with ``model.sample_test = "gt"``
-            (otherwise only carried into ``field["mask_gt"]``).
+        oracle_mask: (H, W) bool ground-truth mask, used only with ``model.sample_test = "gt"`` and
+            ``window="gt"`` (otherwise only carried into ``field["mask_gt"]``).
+        window: with ``train.crop = "object"``, where the second pass's window comes from:
+            ``"pred"`` (the pipeline: the first pass's predicted mask) or ``"gt"`` (an oracle
+            diagnostic: :func:`~sspe.data.pipeline.mask_window` of ``oracle_mask``, which it then
+            requires; no first pass is run).
         keep_field: also return ``field``: the network's input view and output, ``image`` (h, w, 3)
             uint8, ``K`` (3, 3) of the view, ``mask_pred`` (h, w) bool, ``vectors`` (n, 2, h, w)
             float32 and ``mask_gt`` (h, w) bool (``oracle_mask`` in the view; all False without it);
@@ -195,6 +206,10 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         head and a non-empty mask also ``features``, the head's (n, h, D) local features (float32
         numpy) of this prediction (Figure 2 of the paper; :mod:`sspe.experiments.study_b`).
     """
+    if window not in WINDOWS:
+        raise ValueError(f"expected window one of {WINDOWS}, got {window!r}")
+    if window == "gt" and oracle_mask is None:
+        raise ValueError("window='gt' (the oracle window) needs oracle_mask, the ground-truth mask")
     times = {"prep": 0.0, "network": 0.0, "head": 0.0, "voting": 0.0}
     h, w = image.shape[:2]
     # the crop functions need a pose and a mask; these placeholders carry no ground truth
@@ -204,8 +219,14 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     nan_pose = (np.full((3, 3), np.nan), np.full(3, np.nan), False)
     failed = {"voting": nan_pose} | ({"head": nan_pose} if model.head is not None else {})
     tic = time.perf_counter()
-    view = letterbox(blank, size if crop == "full" else (cfg.train.first_pass_size or size))
-    if crop == "object":
+    if crop == "object" and window == "gt":
+        found = mask_window(np.asarray(oracle_mask, bool), cfg.train.crop_margin)
+        if found is None:
+            return {"methods": failed, "times": times}
+        view = object_window(blank, size, found[0], found[1])
+    else:
+        view = letterbox(blank, size if crop == "full" else (cfg.train.first_pass_size or size))
+    if crop == "object" and window == "pred":
         times["prep"] += time.perf_counter() - tic
         tic = time.perf_counter()
         seg = model.pvnet(_network_input(view, device))["seg"]
@@ -275,11 +296,15 @@ def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool,
 def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_source: str = "models_info",
              max_images: int | None = None, device: str = "auto", dataset_name: str | None = None,
              seed: int | None = None, command: list[str] | None = None, progress: bool = False,
-             position: int = 0, allow_other_model: bool = False) -> dict:
+             position: int = 0, allow_other_model: bool = False, window: str = "pred") -> dict:
     """Evaluate a checkpoint on a split; returns the results payload (see the module docstring).
 
     ``progress`` shows a tqdm bar over the images (on terminal line ``position``);
-    ``allow_other_model`` evaluates although :func:`model_check` finds another object model."""
+    ``allow_other_model`` evaluates although :func:`model_check` finds another object model;
+    ``window="gt"`` cuts the second pass's window around the ground-truth mask (an oracle
+    diagnostic of the first pass, recorded in ``evaluation.window``)."""
+    if window not in WINDOWS:
+        raise ValueError(f"expected --window one of {WINDOWS}, got {window!r}")
     start = time.time()
     dev = resolve_device(device)
     model, cfg, ckpt = load_model(checkpoint, dev)
@@ -301,8 +326,8 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         s = ds[i]
         head_gen.manual_seed(seed * 1_000_003 + count)
         vote_gen.manual_seed(seed * 1_000_003 + count)
-        oracle = s["mask"] if model.config.sample_test == "gt" else None
-        pred = predict(model, cfg, s["image"], s["K"], kpts_3d, dev, head_gen, vote_gen, oracle)
+        oracle = s["mask"] if model.config.sample_test == "gt" or window == "gt" else None
+        pred = predict(model, cfg, s["image"], s["K"], kpts_3d, dev, head_gen, vote_gen, oracle, window=window)
         for key, (R, t, valid) in pred["methods"].items():
             records[key].append({
                 "scene_id": s["scene_id"], "im_id": s["im_id"], "gt_id": s["gt_id"],
@@ -323,7 +348,8 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         "config": cfg.to_dict(), "methods": methods, "provenance": prov,
         "evaluation": {"checkpoint": str(checkpoint), "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
                        "input_policy": cfg.train.crop, "input_size": list(cfg.train.input_size),
-                       "sample_test": model.config.sample_test, "symmetric": symmetric, "device": str(dev),
+                       "sample_test": model.config.sample_test, "window": window,
+                       "symmetric": symmetric, "device": str(dev),
                        "max_images": max_images, "n_instances_in_split": len(ds), "seed": seed,
                        "model_check": checked},
     }
@@ -347,7 +373,7 @@ def _main(args, argv: list[str]) -> int:
     with lock_output(args.out):  # an unwritable --out fails now, not after the evaluation
         payload = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
                            args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
-                           allow_other_model=args.allow_other_model)
+                           allow_other_model=args.allow_other_model, window=args.window)
         write_results(Path(args.out), payload)
     ev = payload["evaluation"]
     if not ev["model_check"]["matches"]:

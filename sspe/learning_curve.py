@@ -19,6 +19,9 @@ pass the mask and vectors, from test-time information only - the pipeline of ``s
   (:mod:`sspe.metrics`; ADD-S for symmetric objects, ``metric`` says which; the diameter from the
   dataset's ``models_info``), and ``head_add_recall``, the pose head's (variants with a head);
   ``rot_err_deg`` and ``head_rot_err_deg``: median rotation errors.
+* ``oracle_window`` (``train.crop = "object"``): :data:`ORACLE_KEYS` measured again with the
+  window cut around the ground-truth mask instead of the first pass's (``predict(window="gt")``),
+  an oracle diagnostic: the difference is what the first pass costs.
 
 An image whose first pass finds no object has no view (``n_no_view``): its angle and keypoint
 errors count as infinite, its IoU as 0 and its poses as failures, so a network that loses the
@@ -49,10 +52,14 @@ from sspe.data.bop import BopDataset
 from sspe.geometry import project_points
 from sspe.simulate import angular_errors_deg
 
-__all__ = ["CURVE_FILE", "predict_samples", "CurveProbe", "append_point", "read_curve", "mask_iou"]
+__all__ = ["CURVE_FILE", "ORACLE_KEYS", "predict_samples", "CurveProbe", "append_point", "read_curve", "mask_iou"]
 
 #: The learning-curve file of a run folder.
 CURVE_FILE = "curve.jsonl"
+
+#: The metrics a point also records with the window cut around the ground-truth mask
+#: (``oracle_window``, ``train.crop = "object"`` only): what the first pass costs.
+ORACLE_KEYS = ("angle_deg", "mask_iou", "kpt_err_px", "add_recall", "head_add_recall")
 
 
 def mask_iou(pred: np.ndarray, true: np.ndarray) -> float:
@@ -79,7 +86,8 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def predict_samples(model, cfg, samples, kpts_3d: np.ndarray, device: torch.device, seed: int):
+def predict_samples(model, cfg, samples, kpts_3d: np.ndarray, device: torch.device, seed: int,
+                    window: str = "pred"):
     """:func:`sspe.evaluate.predict` on each dataset sample, with the field kept, one at a time.
 
     The head's pixels and RANSAC's hypotheses come from generators seeded per image as in
@@ -96,7 +104,7 @@ def predict_samples(model, cfg, samples, kpts_3d: np.ndarray, device: torch.devi
         head_gen.manual_seed(seed * 1_000_003 + count)
         vote_gen.manual_seed(seed * 1_000_003 + count)
         yield predict(model, cfg, s["image"], s["K"], kpts_3d, device, head_gen, vote_gen, oracle_mask=s["mask"],
-                      keep_field=True)
+                      keep_field=True, window=window)
 
 
 class CurveProbe:
@@ -137,46 +145,54 @@ class CurveProbe:
 
     def measure(self, model, cfg, device: torch.device) -> dict:
         """The curve's metrics of ``model`` (an :class:`~sspe.nn.SSPEModel`) now (module docstring)."""
-        from sspe.metrics import ADD_THRESHOLD
-
         was_training = model.training
         state = ckpt_io.rng_state()
         start = time.perf_counter()
         model.eval()
+        try:
+            out = {"split": self.split, "n_images": len(self.samples), **self._metrics(model, cfg, device, "pred")}
+            if cfg.train.crop == "object":
+                oracle = self._metrics(model, cfg, device, "gt")
+                out["oracle_window"] = {k: oracle[k] for k in ORACLE_KEYS if k in oracle}
+        finally:
+            model.train(was_training)
+            ckpt_io.set_rng_state(state)
+        out["eval_s"] = round(time.perf_counter() - start, 3)
+        return out
+
+    def _metrics(self, model, cfg, device: torch.device, window: str) -> dict:
+        from sspe.metrics import ADD_THRESHOLD
+
         n = len(self.kpts_3d)
         angles, angles_kp, ious, kpt_errs, kpt_errs_kp = [], [], [], [], []
         add, rot = {"voting": [], "head": []}, {"voting": [], "head": []}
         no_view = 0
-        try:
-            for s, pred in zip(self.samples, predict_samples(model, cfg, self.samples, self.kpts_3d, device,
-                                                             self.seed)):
-                field = pred.get("field")
-                if field is None:  # no object in the first pass: no view
-                    no_view += 1
-                    angles.append(math.inf)
-                    angles_kp.append(np.full(n, math.inf))
-                    ious.append(0.0)
-                    kpt_errs.append(math.inf)
-                    kpt_errs_kp.append(np.full(n, math.inf))
-                else:
-                    kpts_view = project_points(self.kpts_3d, field["K"], s["R"], s["t"])  # (n, 2) view px
-                    errors = angular_errors_deg(field["vectors"], field["mask_gt"], kpts_view)  # (n, P)
-                    angles.append(_median_or_inf(errors))  # NaN: a zero direction, left out
-                    angles_kp.append(np.array([_median_or_inf(e) for e in errors]))
-                    ious.append(mask_iou(field["mask_pred"], field["mask_gt"]))
-                    voted = field.get("kpts_2d_voted", np.full((n, 2), np.nan))
-                    dist = np.linalg.norm(voted - kpts_view, axis=1)  # (n,)
-                    dist = np.where(np.isfinite(dist), dist, np.inf)
-                    kpt_errs.append(_median(dist))
-                    kpt_errs_kp.append(dist)
-                for key, (R, t, valid) in pred["methods"].items():
-                    add[key].append(self._add_error(R, t, valid, s))
-                    rot[key].append(metrics.rotation_error_deg(R, s["R"]) if valid else math.inf)
-        finally:
-            model.train(was_training)
-            ckpt_io.set_rng_state(state)
+        for s, pred in zip(self.samples, predict_samples(model, cfg, self.samples, self.kpts_3d, device,
+                                                         self.seed, window)):
+            field = pred.get("field")
+            if field is None:  # no object in the first pass: no view
+                no_view += 1
+                angles.append(math.inf)
+                angles_kp.append(np.full(n, math.inf))
+                ious.append(0.0)
+                kpt_errs.append(math.inf)
+                kpt_errs_kp.append(np.full(n, math.inf))
+            else:
+                kpts_view = project_points(self.kpts_3d, field["K"], s["R"], s["t"])  # (n, 2) view px
+                errors = angular_errors_deg(field["vectors"], field["mask_gt"], kpts_view)  # (n, P)
+                angles.append(_median_or_inf(errors))  # NaN: a zero direction, left out
+                angles_kp.append(np.array([_median_or_inf(e) for e in errors]))
+                ious.append(mask_iou(field["mask_pred"], field["mask_gt"]))
+                voted = field.get("kpts_2d_voted", np.full((n, 2), np.nan))
+                dist = np.linalg.norm(voted - kpts_view, axis=1)  # (n,)
+                dist = np.where(np.isfinite(dist), dist, np.inf)
+                kpt_errs.append(_median(dist))
+                kpt_errs_kp.append(dist)
+            for key, (R, t, valid) in pred["methods"].items():
+                add[key].append(self._add_error(R, t, valid, s))
+                rot[key].append(metrics.rotation_error_deg(R, s["R"]) if valid else math.inf)
         out = {
-            "split": self.split, "n_images": len(self.samples), "n_no_view": no_view,
+            "n_no_view": no_view,
             "metric": "ADD-S" if self.symmetric else "ADD",
             "angle_deg": _finite(_median(angles)),
             "angle_deg_per_keypoint": [_finite(v) for v in np.median(np.stack(angles_kp), axis=0)],
@@ -189,7 +205,6 @@ class CurveProbe:
                 correct = metrics.is_correct_add(np.asarray(add[key]), self.diameter, ADD_THRESHOLD)
                 out[f"{prefix}add_recall"] = 100.0 * float(np.mean(correct))
                 out[f"{prefix}rot_err_deg"] = _finite(_median(rot[key]))
-        out["eval_s"] = round(time.perf_counter() - start, 3)
         return out
 
 

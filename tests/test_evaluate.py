@@ -206,6 +206,50 @@ def test_the_first_pass_runs_at_its_own_size(synth_root, checkpoint, monkeypatch
             assert sizes[1] == tuple(cfg.train.input_size)
 
 
+def test_the_oracle_window_is_cut_around_the_true_mask(synth_root, checkpoint, monkeypatch, tmp_path):
+    """``window="gt"``: no first pass; the second pass's view is object_window of the true mask's window."""
+    model, cfg, ckpt = E.load_model(checkpoint, torch.device("cpu"))
+    s = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID)[0]
+    kpts = ckpt["kpts_3d"].double().numpy()
+    sizes = []
+    real = model.pvnet.forward
+    monkeypatch.setattr(model.pvnet, "forward", lambda x: sizes.append(tuple(x.shape[2:])) or real(x))
+    pred = E.predict(model, cfg, s["image"], s["K"], kpts, torch.device("cpu"), oracle_mask=s["mask"],
+                     keep_field=True, window="gt")
+    assert sizes == [tuple(cfg.train.input_size)]  # one pass, the window's
+    blank = {"image": s["image"], "mask": s["mask"], "K": s["K"], "R": np.eye(3), "t": np.array([0.0, 0.0, 1.0])}
+    view = E.object_window(blank, cfg.train.input_size, *E.mask_window(s["mask"], cfg.train.crop_margin))
+    assert np.array_equal(pred["field"]["image"], view["image"]) and np.allclose(pred["field"]["K"], view["K"])
+    with pytest.raises(ValueError, match="needs oracle_mask"):
+        E.predict(model, cfg, s["image"], s["K"], kpts, torch.device("cpu"), window="gt")
+    with pytest.raises(ValueError, match="window one of"):
+        E.predict(model, cfg, s["image"], s["K"], kpts, torch.device("cpu"), window="true")
+    monkeypatch.undo()
+    out = tmp_path / "oracle.json"
+    assert E.main(["--checkpoint", str(checkpoint), "--data", str(synth_root), "--split", SPLIT, "--out", str(out),
+                   "--max-images", "2", "--window", "gt"]) == 0
+    assert load_results(out)["evaluation"]["window"] == "gt"
+
+
+def test_e2e_limits_rows(synth_root, checkpoint, tmp_path):
+    """The limits table: true vectors on the oracle window vote the keypoints exactly; the file has its rows."""
+    from sspe.experiments import e2e_limits
+
+    out = tmp_path / "limits.json"
+    assert e2e_limits.main(["--model", str(checkpoint), "--data", str(synth_root), "--split", SPLIT,
+                            "--out", str(out), "--max-images", "3"]) == 0
+    payload = json.loads(out.read_text())
+    rows = payload["rows"]
+    assert tuple(rows) == e2e_limits.ROWS and payload["n_images"] == 3
+    assert rows["true_vectors"]["kpt_err_px"] < 1e-3 and rows["true_vectors"]["add_recall"] == 100.0
+    assert rows["true_vectors"]["angle_deg"] is None and rows["oracle_window_mask"]["mask_iou"] is None
+    for name in ("pipeline", "oracle_window"):
+        assert 0.0 <= rows[name]["mask_iou"] <= 1.0
+    assert payload["provenance"]["command"].startswith("python -m sspe.experiments.e2e_limits")
+    assert e2e_limits.main(["--model", str(tmp_path / "missing.pt"), "--data", str(synth_root),
+                            "--out", str(tmp_path / "x.json")]) == 2
+
+
 # --------------------------------------------------------------------------- reliability (issue 13)
 def _error_line(err: str) -> str:
     lines = [ln for ln in err.splitlines() if ln.startswith("sspe.evaluate: error: ")]

@@ -1,6 +1,7 @@
 """Tests of sspe.learning_curve: the metrics of a point against hand-made predictions, the file."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ import torch
 
 import sspe.evaluate
 from sspe.geometry import project_points
-from sspe.learning_curve import CurveProbe, mask_iou
+from sspe.learning_curve import ORACLE_KEYS, CurveProbe, mask_iou
 
 
 def test_mask_iou_by_hand():
@@ -40,11 +41,17 @@ def test_a_point_from_hand_made_predictions(tiny_bop_root, monkeypatch):
     nan_pose = (np.full((3, 3), np.nan), np.full(3, np.nan), False)
     calls = []
 
-    def fake_predict(model, cfg, image, K, kpts_3d, device, head_gen, vote_gen, oracle_mask=None, keep_field=False):
-        i = len(calls)
+    def fake_predict(model, cfg, image, K, kpts_3d, device, head_gen, vote_gen, oracle_mask=None, keep_field=False,
+                     window="pred"):
+        i = sum(w == window for _, w in calls)
         s = probe.samples[i]
-        calls.append(i)
+        calls.append((i, window))
         assert keep_field and oracle_mask is s["mask"] and np.array_equal(image, s["image"])
+        if window == "gt":  # the oracle window: every image as good as the first
+            kpts = project_points(kpts_3d, K, s["R"], s["t"])
+            field = {"K": K, "mask_gt": s["mask"], "mask_pred": s["mask"],
+                     "vectors": _rotated_field(s["mask"], kpts, 10.0), "kpts_2d_voted": kpts + np.array((3.0, 4.0))}
+            return {"methods": {"voting": (s["R"], s["t"], True), "head": nan_pose}, "times": {}, "field": field}
         if i == 1:  # the first pass found nothing
             return {"methods": {"voting": nan_pose, "head": nan_pose}, "times": {}}
         kpts = project_points(kpts_3d, K, s["R"], s["t"])
@@ -62,9 +69,11 @@ def test_a_point_from_hand_made_predictions(tiny_bop_root, monkeypatch):
     model = torch.nn.Linear(1, 1).train()
     torch.manual_seed(5)
     before = torch.get_rng_state()
-    point = probe.measure(model, None, torch.device("cpu"))
+    cfg = SimpleNamespace(train=SimpleNamespace(crop="object"))
+    point = probe.measure(model, cfg, torch.device("cpu"))
     assert model.training and torch.equal(torch.get_rng_state(), before)  # mode and random state kept
-    assert calls == [0, 1, 2] and point["n_images"] == 3 and point["n_no_view"] == 1
+    assert calls == [(0, "pred"), (1, "pred"), (2, "pred"), (0, "gt"), (1, "gt"), (2, "gt")]
+    assert point["n_images"] == 3 and point["n_no_view"] == 1
     assert point["angle_deg"] == pytest.approx(20.0, abs=1e-3)  # median of 10, inf (no view), 20
     assert point["angle_deg_per_keypoint"] == pytest.approx([20.0] * 3, abs=1e-3)
     half = probe.samples[2]["mask"]
@@ -75,6 +84,14 @@ def test_a_point_from_hand_made_predictions(tiny_bop_root, monkeypatch):
     assert point["add_recall"] == pytest.approx(100 / 3) and point["rot_err_deg"] == pytest.approx(0.0, abs=1e-6)
     assert point["head_add_recall"] == 0.0 and point["head_rot_err_deg"] is None
     assert point["metric"] == "ADD" and point["split"] == "test"
+    oracle = point["oracle_window"]
+    assert set(oracle) == set(ORACLE_KEYS)
+    assert oracle["angle_deg"] == pytest.approx(10.0, abs=1e-3) and oracle["mask_iou"] == 1.0
+    assert oracle["kpt_err_px"] == pytest.approx(5.0) and oracle["add_recall"] == 100.0
+    assert oracle["head_add_recall"] == 0.0
+    calls.clear()
+    full = probe.measure(model, SimpleNamespace(train=SimpleNamespace(crop="full")), torch.device("cpu"))
+    assert "oracle_window" not in full and [w for _, w in calls] == ["pred"] * 3  # no window to replace
 
 
 def test_a_split_without_the_object_is_refused(tiny_bop_root):

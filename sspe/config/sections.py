@@ -239,6 +239,11 @@ class TrainConfig:
         full_view_prob: with ``crop="object"``, the fraction of training samples shown as the
             whole letterboxed image instead of a window, so that the network also learns the
             first pass's view.
+        full_view_size: with ``crop="object"``, the (H, W) the whole image of a whole-image view
+            is letterboxed to, of which a random ``input_size`` tile is shown (half of the tiles
+            contain the centre of the object's visible-mask box, the others lie anywhere): the
+            first pass's scale and clutter (set it to ``first_pass_size``); None (default): the
+            whole image letterboxed to ``input_size``.
         first_pass_size: with ``crop="object"``, the (H, W) the whole image is letterboxed to for
             the first pass at test time; None (default): ``input_size``. A test-time setting (the
             network is fully convolutional): at 64 x 64 an object of 100 pixels is 10 pixels wide
@@ -288,6 +293,7 @@ class TrainConfig:
     eval_images: int = 20
     eval_split: str = "test_lm"
     first_pass_size: tuple | None = None
+    full_view_size: tuple | None = None
 
     def __post_init__(self) -> None:
         size = self.input_size
@@ -297,6 +303,11 @@ class TrainConfig:
             raise ValueError(f"expected train.first_pass_size None or an (H, W) tuple of ints >= 8, got {first!r}")
         if not (isinstance(size, tuple) and len(size) == 2 and all(isinstance(s, int) and s >= 8 for s in size)):
             raise ValueError(f"expected train.input_size an (H, W) tuple of ints >= 8, got {size!r}")
+        full = self.full_view_size
+        if full is not None and not (isinstance(full, tuple) and len(full) == 2
+                                     and all(isinstance(s, int) and s >= lo for s, lo in zip(full, size))):
+            raise ValueError(f"expected train.full_view_size None or an (H, W) tuple of ints at least "
+                             f"train.input_size {size}, got {full!r}")
         for name in ("batch_size", "epochs", "log_every", "ckpt_every"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"expected train.{name} a positive int, got {getattr(self, name)!r}")

@@ -12,7 +12,9 @@ One model is trained per object (as PVNet, SSPE and the paper): :class:`PoseData
      through :func:`mask_window`: in training the ground-truth mask; at test time
      (:mod:`sspe.evaluate`) the mask that the same network predicts on a first, letterboxed,
      whole-image pass - never the ground-truth pose. So that the network also knows that first
-     view, a fraction ``train.full_view_prob`` of the training samples is letterboxed instead.
+     view, a fraction ``train.full_view_prob`` of the training samples is letterboxed instead
+     (with ``train.full_view_size``: a random tile of the image letterboxed at the first pass's
+     scale, :func:`first_pass_tile`).
 
    Both are :func:`crop_and_resize`, with K adjusted exactly (``K' = A K``,
    R and t unchanged), so 3D pose targets stay in the camera frame of the original image.
@@ -60,8 +62,8 @@ from sspe.data.targets import vector_field_targets
 from sspe.geometry import project_points
 
 __all__ = [
-    "crop_and_resize", "letterbox", "mask_window", "object_window", "PoseDataset", "to_tensors", "collate",
-    "add_targets", "EpochSampler", "worker_init", "make_loader",
+    "crop_and_resize", "letterbox", "first_pass_tile", "mask_window", "object_window", "PoseDataset", "to_tensors",
+    "collate", "add_targets", "EpochSampler", "worker_init", "make_loader",
 ]
 
 #: Components of a mask smaller than this fraction of its largest one are dropped by mask_window.
@@ -128,6 +130,36 @@ def object_window(sample: Mapping, out_hw: Sequence[int], center: Sequence[float
         raise ValueError(f"expected a positive window side, got {side!r}")
     out_h, out_w = (int(v) for v in out_hw)
     return crop_and_resize(sample, (out_h, out_w), center=tuple(center), scale=min(out_h, out_w) / side)
+
+
+def first_pass_tile(sample: Mapping, full_hw: Sequence[int], out_hw: Sequence[int],
+                    rng: np.random.Generator) -> dict:
+    """A random ``out_hw`` tile of the whole image letterboxed to ``full_hw``: the first pass's view.
+
+    With probability 1/2 (and a visible object) the tile contains the centre of the object's
+    visible-mask box, uniformly placed around it; otherwise it lies uniformly anywhere in the
+    letterboxed image. Its scale is the first pass's, so the network learns to segment the object,
+    and to find nothing, among the clutter it will see there (``train.full_view_size``).
+
+    Returns:
+        :func:`crop_and_resize`'s dict of size ``out_hw`` (K' = A K, zero padding outside).
+    """
+    full_h, full_w = (int(v) for v in full_hw)
+    out_h, out_w = (int(v) for v in out_hw)
+    if full_h < out_h or full_w < out_w:
+        raise ValueError(f"expected the letterboxed size {tuple(full_hw)} at least the tile's {tuple(out_hw)}")
+    view = letterbox(sample, (full_h, full_w))
+    mask = np.asarray(view["mask"], bool)
+    draw = rng.random()
+    if draw < 0.5 and mask.any():
+        ys, xs = np.nonzero(mask)
+        cx, cy = 0.5 * (xs.min() + xs.max()), 0.5 * (ys.min() + ys.max())  # the box centre, view px
+        cx += rng.uniform(-0.5, 0.5) * (out_w - 1)
+        cy += rng.uniform(-0.5, 0.5) * (out_h - 1)
+    else:
+        cx = rng.uniform(0.5 * (out_w - 1), full_w - 1 - 0.5 * (out_w - 1))
+        cy = rng.uniform(0.5 * (out_h - 1), full_h - 1 - 0.5 * (out_h - 1))
+    return crop_and_resize(view, (out_h, out_w), center=(float(cx), float(cy)), scale=1.0)
 
 
 def to_tensors(sample: Mapping) -> dict[str, Any]:
@@ -214,7 +246,9 @@ class PoseDataset(Dataset):
             kpts = project_points(self.kpts_3d, sample["K"], sample["R"], sample["t"])
             lo, hi = kpts.min(axis=0), kpts.max(axis=0)
             window = (tuple(0.5 * (lo + hi)), cfg.crop_margin * max(float(np.max(hi - lo)), 1.0))
-        if window is None:
+        if window is None and whole and cfg.crop == "object" and cfg.full_view_size is not None:
+            sample = first_pass_tile(sample, cfg.full_view_size, cfg.input_size, rng)
+        elif window is None:
             sample = letterbox(sample, cfg.input_size)
         else:
             sample = object_window(sample, cfg.input_size, *window)

@@ -7,7 +7,7 @@ import torch
 from sspe.config import make_config
 from sspe.data.bop import BopDataset
 from sspe.data.pipeline import (
-    EpochSampler, PoseDataset, collate, letterbox, make_loader, mask_window, object_window,
+    EpochSampler, PoseDataset, collate, first_pass_tile, letterbox, make_loader, mask_window, object_window,
 )
 from sspe.geometry import project_points
 
@@ -110,6 +110,48 @@ def test_full_policy_letterboxes(bop):
     ds = PoseDataset(bop, 1, _config(**{"train.crop": "full", "train.input_size": (30, 40)}), train=False)
     s = _sample(bop)
     assert np.array_equal(ds[0]["mask"].numpy(), letterbox(s, (30, 40))["mask"])
+
+
+def test_first_pass_tile_is_a_cut_of_the_letterboxed_image(bop):
+    s = _sample(bop)
+    full = letterbox(s, (64, 64))
+    centred, anywhere = 0, 0
+    for seed in range(40):
+        tile = first_pass_tile(s, (64, 64), (16, 16), np.random.default_rng(seed))
+        assert tile["image"].shape == (16, 16, 3) and tile["mask"].shape == (16, 16)
+        # K' = K_full shifted: the tile is an unscaled cut, found by its offset in the letterboxed image
+        dx, dy = full["K"][0, 2] - tile["K"][0, 2], full["K"][1, 2] - tile["K"][1, 2]
+        assert np.allclose(tile["K"][[0, 1], [0, 1]], full["K"][[0, 1], [0, 1]])
+        x0, y0 = int(round(dx)), int(round(dy))
+        assert np.isclose(dx, x0) and np.isclose(dy, y0)
+        ref = np.zeros((16, 16, 3), np.uint8)
+        ys, xs = slice(max(y0, 0), min(y0 + 16, 64)), slice(max(x0, 0), min(x0 + 16, 64))
+        ref[ys.start - y0:ys.stop - y0, xs.start - x0:xs.stop - x0] = full["image"][ys, xs]
+        assert np.array_equal(tile["image"], ref)
+        expected = project_points(s["kpts_3d"], tile["K"], s["R"], s["t"])
+        assert np.allclose(tile["kpts_2d"], expected, atol=1e-9)
+        yy, xx = np.nonzero(full["mask"])
+        centre = (0.5 * (xx.min() + xx.max()) - x0, 0.5 * (yy.min() + yy.max()) - y0)
+        inside = -0.5 <= centre[0] <= 15.5 and -0.5 <= centre[1] <= 15.5
+        centred += inside
+        anywhere += not inside
+    assert centred >= 10 and anywhere >= 5  # about half contain the object's centre, most others not
+    with pytest.raises(ValueError, match="at least the tile"):
+        first_pass_tile(s, (8, 8), (16, 16), np.random.default_rng(0))
+
+
+def test_full_view_size_shows_first_pass_tiles(bop):
+    cfg = _config(**{"train.full_view_prob": 1.0, "train.full_view_size": (64, 64), "train.input_size": (16, 16)})
+    ds = PoseDataset(bop, 1, cfg, train=True)
+    key = (0, 0, 10**6)  # after the curriculum: every sample a whole-image view
+    rng = np.random.default_rng([cfg.train.seed, 0, 0])
+    rng.random()  # the draw of "whole"
+    tile = first_pass_tile(ds._read(0) | {"kpts_3d": ds.kpts_3d}, (64, 64), (16, 16), rng)
+    got = ds[key]
+    assert got["image"].shape == (3, 16, 16)
+    assert np.allclose(got["K"].numpy(), tile["K"], atol=1e-4)  # the augmentation keeps K (scale_mode "depth")
+    with pytest.raises(ValueError, match="full_view_size"):
+        _config(**{"train.full_view_size": (8, 8)})
 
 
 def test_augmentation_depends_on_seed_epoch_and_index(bop):

@@ -1,0 +1,180 @@
+"""What limits RANSAC voting + PnP on an end-to-end network's own fields, one factor at a time.
+
+    python -m sspe.experiments.e2e_limits --model book/models/holepuncher_SSPE-ours.pt \\
+        --data data/synth/cpu --split test_lm --out book/results/e2e_limits/holepuncher_test_lm.json \\
+        [--max-images N] [--threads T]
+
+Every instance of the model's object in the split (or ``--max-images`` evenly spaced ones) is
+voted on (:func:`sspe.voting.voting_pnp`, the per-image seeds of :mod:`sspe.evaluate`) four times,
+each row replacing one more piece of the prediction by the truth:
+
+* ``pipeline``: the test pipeline (:func:`sspe.evaluate.predict`): the window from the first
+  pass's predicted mask, the second pass's predicted mask and vectors.
+* ``oracle_window``: the window cut around the ground-truth mask (``predict(window="gt")``), the
+  network's mask and vectors in it: what the first pass costs.
+* ``oracle_window_mask``: that window, the network's vectors on the ground-truth mask's pixels:
+  what the predicted mask costs.
+* ``true_vectors``: that window and mask, the exact vector targets
+  (:func:`sspe.data.targets.vector_field_targets`): what the window's resolution allows.
+
+Per row: ADD(-S) recall at 0.1 d (%; the dataset's ``models_info`` diameter), the median rotation
+error (deg), the median over images of the median voted-keypoint error in view pixels and in % of
+the view's side, and (rows with the network's vectors) the median angular error of the vectors on
+the true mask (deg) and the mean mask IoU. The file records the model, the data and provenance.
+Exit status 2 on bad input (one line naming it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from sspe import cli, metrics
+from sspe.data.bop import BopDataset
+from sspe.data.targets import vector_field_targets
+from sspe.geometry import project_points
+from sspe.learning_curve import mask_iou
+from sspe.provenance import atomic_write_json, provenance
+from sspe.simulate import angular_errors_deg
+from sspe.voting import voting_pnp
+
+__all__ = ["ROWS", "limits", "main"]
+
+#: The rows, each replacing one more piece of the prediction by the truth (module docstring).
+ROWS = ("pipeline", "oracle_window", "oracle_window_mask", "true_vectors")
+
+
+def _vote(mask: np.ndarray, vectors: np.ndarray, kpts_3d: np.ndarray, K: np.ndarray, generator) -> tuple:
+    """voting_pnp on one view: (R, t, valid, voted (n, 2) px)."""
+    R, t, valid, voted = voting_pnp(torch.from_numpy(mask)[None], torch.from_numpy(vectors)[None], kpts_3d, K,
+                                    return_keypoints=True, generator=generator)
+    return R[0], t[0], bool(valid[0]), voted[0]
+
+
+def limits(model, cfg, ckpt: dict, root: str | Path, split: str, max_images: int | None = None,
+           progress: bool = False) -> dict:
+    """The four rows (module docstring) of a model on a split; returns ``{row: summary}`` and the counts."""
+    from sspe.evaluate import image_indices, predict
+
+    device = torch.device("cpu")
+    obj_id = int(ckpt["obj_id"])
+    ds = BopDataset(root, split, obj_id=obj_id)
+    if len(ds) == 0:
+        raise ValueError(f"{Path(root) / split}: no instance of object {obj_id}")
+    kpts_3d = ckpt["kpts_3d"].double().numpy()  # (n, 3) mm
+    points, symmetric = ds.model_points(obj_id), ds.is_symmetric(obj_id)
+    diameter = ds.diameter(obj_id, source="models_info")
+    add_fn = metrics.add_s if symmetric else metrics.add
+    seed = int(cfg.train.seed)
+    rows = {r: {"add": [], "rot": [], "kpt_px": [], "kpt_pct": [], "angle": [], "iou": []} for r in ROWS}
+    indices = image_indices(len(ds), max_images)
+    head_gen, vote_gen = torch.Generator(), torch.Generator()
+    for count, i in enumerate(tqdm(indices, disable=not progress, desc=f"limits {ckpt['object']} {split}",
+                                   unit="img")):
+        s = ds[i]
+        per_image = seed * 1_000_003 + count
+        for window in ("pred", "gt"):
+            head_gen.manual_seed(per_image)
+            vote_gen.manual_seed(per_image)
+            pred = predict(model, cfg, s["image"], s["K"], kpts_3d, device, head_gen, vote_gen,
+                           oracle_mask=s["mask"], keep_field=True, window=window)
+            field = pred.get("field")
+            row = "pipeline" if window == "pred" else "oracle_window"
+            if field is None:  # no view or an empty predicted mask: a failure of this row
+                for key, value in (("add", math.inf), ("rot", math.inf), ("kpt_px", math.inf),
+                                   ("kpt_pct", math.inf), ("angle", math.inf), ("iou", 0.0)):
+                    rows[row][key].append(value)
+                continue
+            K_view, side = field["K"], float(min(field["image"].shape[:2]))
+            kpts_view = project_points(kpts_3d, K_view, s["R"], s["t"])  # (n, 2) view px
+            angle = float(np.nanmedian(angular_errors_deg(field["vectors"], field["mask_gt"], kpts_view)))
+            iou = mask_iou(field["mask_pred"], field["mask_gt"])
+            R, t, valid = pred["methods"]["voting"]
+            voted = field.get("kpts_2d_voted", np.full((len(kpts_3d), 2), np.nan))
+            cases = [(row, R, t, valid, voted, angle, iou)]
+            if window == "gt":
+                mask_gt = np.asarray(field["mask_gt"], bool)
+                vote_gen.manual_seed(per_image)
+                cases.append(("oracle_window_mask", *_vote(mask_gt, field["vectors"], kpts_3d, K_view, vote_gen),
+                              angle, 1.0))
+                true = vector_field_targets(mask_gt, kpts_view.astype(np.float64)).astype(np.float32)
+                vote_gen.manual_seed(per_image)
+                cases.append(("true_vectors", *_vote(mask_gt, true, kpts_3d, K_view, vote_gen), 0.0, 1.0))
+            for name, R, t, valid, voted, angle, iou in cases:
+                dist = np.linalg.norm(np.asarray(voted) - kpts_view, axis=1)
+                err = float(np.median(np.where(np.isfinite(dist), dist, np.inf)))
+                rows[name]["add"].append(add_fn(points, R, t, s["R"], s["t"]) if valid else math.inf)
+                rows[name]["rot"].append(metrics.rotation_error_deg(R, s["R"]) if valid else math.inf)
+                rows[name]["kpt_px"].append(err)
+                rows[name]["kpt_pct"].append(100.0 * err / side)
+                rows[name]["angle"].append(angle)
+                rows[name]["iou"].append(iou)
+
+    def median(values):
+        v = float(np.median(values)) if values else math.nan
+        return v if math.isfinite(v) else None
+
+    out = {}
+    for name, r in rows.items():
+        correct = metrics.is_correct_add(np.asarray(r["add"]), diameter, metrics.ADD_THRESHOLD)
+        out[name] = {"add_recall": 100.0 * float(np.mean(correct)), "rot_err_deg": median(r["rot"]),
+                     "kpt_err_px": median(r["kpt_px"]), "kpt_err_pct_of_view": median(r["kpt_pct"]),
+                     "angle_deg": None if name == "true_vectors" else median(r["angle"]),
+                     "mask_iou": None if name in ("oracle_window_mask", "true_vectors") else float(np.mean(r["iou"]))}
+    return {"rows": out, "n_images": len(indices), "n_instances_in_split": len(ds),
+            "metric": "ADD-S" if symmetric else "ADD", "diameter_mm": float(diameter)}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sspe.experiments.e2e_limits", description=__doc__.splitlines()[0])
+    p.add_argument("--model", required=True, help="a shipped model (book/models/*.pt) or a checkpoint (last.pt)")
+    p.add_argument("--data", required=True, help="BOP dataset root holding the model's object")
+    p.add_argument("--split", default="test_lm")
+    p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--max-images", type=int, default=None, help="evenly spaced instances (default all)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    return cli.run("sspe.experiments.e2e_limits", _main, args, argv)
+
+
+def _main(args, argv: list[str]) -> int:
+    from sspe.evaluate import load_model
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"expected --threads a positive number, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    model, cfg, ckpt = load_model(args.model, torch.device("cpu"))
+    if cfg.train.crop != "object":
+        raise ValueError(f"{args.model}: its input policy is train.crop={cfg.train.crop!r}; the window rows "
+                         "need 'object'")
+    result = limits(model, cfg, ckpt, args.data, args.split, args.max_images, progress=True)
+    payload = {"kind": "e2e-limits", "model": str(args.model), "object": str(ckpt["object"]),
+               "obj_id": int(ckpt["obj_id"]), "variant": cfg.variant, "step": int(ckpt["step"]), "data": str(args.data),
+               "split": args.split, "input_size": list(cfg.train.input_size),
+               "crop_margin": float(cfg.train.crop_margin), **result,
+               "provenance": provenance(["python", "-m", "sspe.experiments.e2e_limits", *argv])}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(args.out, payload, indent=1)
+    print(f"{'row':20s} {'ADD %':>6s} {'rot deg':>8s} {'kpt px':>7s} {'kpt %':>6s} {'angle':>6s} {'IoU':>5s}")
+    for name, r in result["rows"].items():
+        fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+        print(f"{name:20s} {r['add_recall']:6.1f} {fmt(r['rot_err_deg'], '8.1f')} {fmt(r['kpt_err_px'], '7.2f')} "
+              f"{fmt(r['kpt_err_pct_of_view'], '6.1f')} {fmt(r['angle_deg'], '6.1f')} {fmt(r['mask_iou'], '5.2f')}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
