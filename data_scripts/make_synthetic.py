@@ -3,6 +3,15 @@
     python data_scripts/make_synthetic.py --preset {tiny,cpu,paper} --out data/synth/<preset> [--workers N] [--seed S]
         [--verify]
 
+Your own object: the same splits for one object from a mesh file (PLY, OBJ + MTL + textures, STL, OFF,
+GLB, ... whatever trimesh reads), the eight stand-ins as unannotated distractors and occluders:
+
+    python data_scripts/make_synthetic.py --preset tiny --mesh PATH --out DIR [--name NAME] [--object-id 1]
+        [--mesh-units {mm,cm,m} | --diameter-mm D] [--symmetry none|half-turn-z|...]
+
+(sspe.data.synthetic.custom: units, colours, symmetries). Train on it with
+``python -m sspe.train ... --data DIR --object NAME``.
+
 Deterministic (same preset and seed give the same files whatever --workers), resumable (rerun after
 an interruption to finish), and a no-op on a complete output; --verify checks every file of a complete
 output against the sizes and sha256 digests in its .complete and makes again what differs. One process
@@ -15,6 +24,7 @@ import os
 import sys
 
 from sspe import cli
+from sspe.data.synthetic.custom import SYMMETRIES, UNITS, custom_spec
 from sspe.data.synthetic.generate import generate
 from sspe.data.synthetic.presets import PRESETS
 
@@ -29,15 +39,30 @@ def main(argv=None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--verify", action="store_true",
                         help="check every file of a complete output (size, sha256) and make again what differs")
+    own = parser.add_argument_group("your own object (a benchmark of one object from a mesh file)")
+    own.add_argument("--mesh", default=None, help="mesh file of the object (PLY, OBJ, STL, OFF, GLB, ...)")
+    own.add_argument("--name", default=None, help="its name on command lines (default: the file's stem)")
+    own.add_argument("--object-id", type=int, default=1, help="its BOP object id (default 1)")
+    own.add_argument("--mesh-units", choices=sorted(UNITS), default="mm", help="units of the file (default mm)")
+    own.add_argument("--diameter-mm", type=float, default=None,
+                     help="scale the mesh to this diameter in mm instead of --mesh-units")
+    own.add_argument("--symmetry", choices=SYMMETRIES, default="none",
+                     help="declared symmetry, written to models_info.json as BOP does (default none)")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error(f"--workers: expected a positive integer, got {args.workers}")
+    if args.mesh is None and (args.name is not None or args.diameter_mm is not None or args.symmetry != "none"
+                              or args.object_id != 1 or args.mesh_units != "mm"):
+        parser.error("--name, --object-id, --mesh-units, --diameter-mm and --symmetry describe --mesh; give --mesh")
     return cli.run("make_synthetic.py", _generate, args)
 
 
 def _generate(args) -> int:
+    custom = None if args.mesh is None else custom_spec(
+        args.mesh, name=args.name, obj_id=args.object_id, units=args.mesh_units, diameter_mm=args.diameter_mm,
+        symmetry=args.symmetry)
     summary = generate(args.out, args.preset, seed=args.seed, workers=args.workers, backend=args.backend,
-                       progress=not args.no_progress, verify=args.verify)
+                       progress=not args.no_progress, verify=args.verify, custom=custom)
     print(f"{'split':10s} {'images':>7s} {'instances':>9s} {'objects':>7s} {'visib_fract':>11s} {'visib<0.7':>9s}")
     for split, s in summary["splits"].items():
         visib = "-" if s["mean_visib_fract"] is None else f"{s['mean_visib_fract']:.3f}"

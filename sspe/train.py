@@ -62,7 +62,7 @@ import torch
 
 from sspe import cli, distributed
 from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_override
-from sspe.data import linemod
+from sspe.data.bop_files import resolve_object
 from sspe.distributed import resolve_device
 from sspe.rundir import lock_folder
 from sspe.trainer import (UNTRACKED_SETTINGS, NonFiniteLoss, RunSummary, SignalStop, Trainer, flat_config,
@@ -106,11 +106,10 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def _object(name: str | int) -> tuple[int, str]:
-    """(BOP id, name) of ``--object`` (a LINEMOD name or an id)."""
-    text = str(name).strip()
-    oid = int(text) if text.isdigit() else linemod.object_id(text)  # lists the valid names
-    return oid, linemod.OBJECT_NAMES.get(oid, str(oid))
+def _object(name: str | int, data) -> tuple[int, str]:
+    """(BOP id, name) of ``--object`` in the dataset ``data`` (:func:`sspe.data.bop_files.resolve_object`:
+    an id, a name of its ``models/names.json``, or a LINEMOD name)."""
+    return resolve_object(data, name)  # the message lists the valid names
 
 
 def equivalent_command(config: Config, data, object: str | int, out, *, resume: bool = False,
@@ -161,7 +160,7 @@ def train(config: Config, data: str | os.PathLike, object: str | int, out: str |
         raise ValueError(f"expected --threads a positive number, got {threads}")
     if stop_after_steps is not None and stop_after_steps < 1:
         raise ValueError(f"expected stop_after_steps >= 1, got {stop_after_steps}")
-    obj_id, obj_name = _object(object)
+    obj_id, obj_name = _object(object, data)
     stop, old_threads = SignalStop(), torch.get_num_threads()
     stop.install()
     if threads is not None:

@@ -37,8 +37,8 @@ from typing import Any, Iterable, NamedTuple
 import numpy as np
 
 from sspe.data import linemod
-from sspe.data.bop_files import (int_key, numbers_of, read_dict, read_image, read_json_file, read_mask,
-                                read_model_mesh, select_keypoints, visib_from_masks)
+from sspe.data.bop_files import (int_key, numbers_of, object_names, read_dict, read_image, read_json_file, read_mask,
+                                read_model_mesh, resolve_object, select_keypoints, visib_from_masks)
 from sspe.provenance import atomic_write_json, sha256_file
 
 #: How to obtain a dataset; appended to the error raised for a missing root.
@@ -163,13 +163,21 @@ class BopDataset:
             out.add((int(entry["scene_id"]), int(entry["im_id"]), int(entry["obj_id"])))
         return out
 
+    def object_id(self, obj: int | str) -> int:
+        """The BOP id of ``obj``: an id, or a name (``models/names.json``, or LINEMOD's; case-insensitive).
+
+        Raises:
+            ValueError: neither; the message lists the dataset's objects.
+        """
+        return self._parse_obj(obj)
+
     def _parse_obj(self, obj_id: int | str) -> int:
         if isinstance(obj_id, (int, np.integer)) and not isinstance(obj_id, bool) and obj_id > 0:
             return int(obj_id)
         if isinstance(obj_id, str) and obj_id.strip().isdigit() and int(obj_id) > 0:
             return int(obj_id)
         try:
-            return linemod.object_id(obj_id)
+            return resolve_object(self.root, obj_id)[0]  # models/names.json, or LINEMOD's names
         except ValueError:
             raise ValueError(f"unknown object {obj_id!r}; {self._present()}") from None
 
@@ -179,7 +187,8 @@ class BopDataset:
         if not ids:
             ids = tuple(sorted(int(p.stem[4:]) for p in (self.root / "models").glob("obj_*.ply")
                                if p.stem[4:].isdigit()))
-        names = [f"{i} ({linemod.OBJECT_NAMES[i]})" if i in linemod.OBJECT_NAMES else str(i) for i in ids]
+        known = object_names(self.root)
+        names = [f"{i} ({known[i]})" if i in known else str(i) for i in ids]
         return f"{where}: {', '.join(names) or 'none'}"
 
     def _build_index(self, scenes: dict[int, Path], wanted_obj: int | None, target_set) -> None:

@@ -15,7 +15,7 @@ from PIL import Image
 
 from sspe.provenance import read_json
 
-__all__ = ["DAMAGED_HINT", "read_image", "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key",
+__all__ = ["DAMAGED_HINT", "NAMES_FILE", "object_names", "resolve_object", "read_image", "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key",
            "read_mask", "visib_from_masks", "select_keypoints"]
 
 
@@ -62,6 +62,55 @@ def read_model_mesh(path: str | os.PathLike):
     if len(mesh.vertices) == 0:
         raise ValueError(f"{path}: not a readable model (no vertices); {DAMAGED_HINT}")
     return mesh
+
+
+#: A dataset's object names, ``models/names.json`` (``{"id": "name"}``): written by the synthetic
+#: benchmark of a user's object (:mod:`sspe.data.synthetic.custom`), optional elsewhere.
+NAMES_FILE = "names.json"
+
+
+def object_names(root: str | os.PathLike) -> dict[int, str]:
+    """The object names of a BOP dataset: ``models/names.json`` where present; else LINEMOD's names
+    (:data:`sspe.data.linemod.OBJECT_NAMES`) when every id of its ``models/models_info.json`` is
+    LINEMOD's (1-15) or it has none; else none (T-LESS, YCB-V, ...: objects go by id)."""
+    from sspe.data import linemod
+
+    models = Path(root) / "models"
+    path = models / NAMES_FILE
+    if path.is_file():
+        data = read_dict(path)
+        names = {int_key(path, k): v for k, v in data.items()}
+        bad = [k for k, v in names.items() if not (isinstance(v, str) and v.strip() and not v.strip().isdigit())]
+        if bad:
+            raise ValueError(f"{path}: object {bad[0]}: expected a name (a word that is not a number), "
+                             f"got {names[bad[0]]!r}")
+        return {k: v.strip() for k, v in names.items()}
+    info = models / "models_info.json"
+    ids = {int_key(info, k) for k in read_dict(info)} if info.is_file() else set()
+    return dict(linemod.OBJECT_NAMES) if ids <= set(linemod.OBJECT_NAMES) else {}
+
+
+def resolve_object(root: str | os.PathLike, name_or_id: str | int) -> tuple[int, str]:
+    """(BOP id, name) of ``--object``: an id, or a name of :func:`object_names` (case-insensitive).
+
+    An id the dataset has no name for is named by its digits.
+
+    Raises:
+        ValueError: not a positive id nor a known name; the message lists the names.
+    """
+    names = object_names(root)
+    if isinstance(name_or_id, (int, np.integer)) and not isinstance(name_or_id, bool) and name_or_id > 0:
+        oid = int(name_or_id)
+        return oid, names.get(oid, str(oid))
+    text = str(name_or_id).strip()
+    if text.isdigit() and int(text) > 0:
+        return int(text), names.get(int(text), text)
+    by_name = {v.lower(): k for k, v in names.items()}
+    if text.lower() in by_name:
+        oid = by_name[text.lower()]
+        return oid, names[oid]
+    known = ", ".join(f"{k} {v}" for k, v in sorted(names.items())) or "none (give the object's id)"
+    raise ValueError(f"unknown object {name_or_id!r} in {root}; its objects by name: {known}")
 
 
 def read_json_file(path: Path) -> Any:

@@ -56,7 +56,6 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from sspe.config import Config
-from sspe.data import linemod
 from sspe.data.augment import augment, check_sample
 from sspe.data.targets import vector_field_targets
 from sspe.geometry import project_points
@@ -183,7 +182,8 @@ class PoseDataset(Dataset):
 
     Args:
         dataset: a :class:`~sspe.data.bop.BopDataset` holding the object.
-        obj_id: the object (id or LINEMOD name); only its instances are used.
+        obj_id: the object (id or name, :meth:`~sspe.data.bop.BopDataset.object_id`); only its instances
+            are used.
         config: the run's :class:`~sspe.config.Config` (``train.input_size``, ``train.crop``,
             ``train.crop_margin``, ``train.full_view_prob``, ``augment``, ``model.n_keypoints``).
         train: augment and mix in whole-image views (True), or neither (False: the deterministic
@@ -199,7 +199,7 @@ class PoseDataset(Dataset):
         if not isinstance(config, Config):
             raise ValueError(f"expected a Config, got {type(config).__name__}")
         self.dataset = dataset
-        self.obj_id = linemod.object_id(obj_id) if isinstance(obj_id, str) and not obj_id.isdigit() else int(obj_id)
+        self.obj_id = dataset.object_id(obj_id)
         self.indices = [i for i, s in enumerate(dataset.samples) if s.obj_id == self.obj_id]
         if not self.indices:
             raise ValueError(f"no instance of object {obj_id!r} in {dataset!r}")

@@ -275,6 +275,9 @@ class _CountingReads:
     def keypoints(self, *args, **kwargs):
         return self.bop.keypoints(*args, **kwargs)
 
+    def object_id(self, obj):
+        return self.bop.object_id(obj)
+
     def __getitem__(self, i):
         self.reads += 1
         return self.bop[i]

@@ -40,9 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sspe.data.linemod import IMAGE_HEIGHT, IMAGE_WIDTH, LINEMOD_K, LMO_TEST_SCENE, OBJECT_NAMES
+from sspe.data.linemod import IMAGE_HEIGHT, IMAGE_WIDTH, LINEMOD_K, LMO_TEST_SCENE
 from sspe.data.synthetic import writer
-from sspe.data.synthetic.objects import OBJECT_IDS
+from sspe.data.synthetic.custom import DISTRACTORS, REFERENCE_DIAMETER_MM, BenchmarkObjects, benchmark_objects
+from sspe.data.synthetic.objects import OBJECT_IDS, mesh_diameter
 from sspe.data.synthetic.presets import SynthPreset, synth_preset
 from sspe.provenance import read_json, sha256_file
 from sspe.rundir import clean_temporaries, lock_folder
@@ -69,12 +70,13 @@ class Job:
         return ".jpg" if self.split == "train" else ".png"
 
 
-def phases(preset: SynthPreset) -> list[tuple[str, str, list[tuple[int, int | None, int]]]]:
-    """(split, kind, [(scene_id, obj_id, n_images), ...]) in generation order."""
+def phases(preset: SynthPreset, targets: tuple[int, ...] = OBJECT_IDS) -> list[tuple[str, str, list[tuple[int, int | None, int]]]]:
+    """(split, kind, [(scene_id, obj_id, n_images), ...]) in generation order; ``targets``: the
+    annotated objects (the eight stand-ins, or a custom benchmark's object)."""
     return [
-        ("train", "single", [(oid, oid, preset.train_per_object) for oid in OBJECT_IDS]),
+        ("train", "single", [(oid, oid, preset.train_per_object) for oid in targets]),
         ("train", "composite", [(COMPOSITE_SCENE, None, preset.train_composites)]),
-        ("test_lm", "lm", [(oid, oid, preset.test_lm_per_object) for oid in OBJECT_IDS]),
+        ("test_lm", "lm", [(oid, oid, preset.test_lm_per_object) for oid in targets]),
         ("test_lmo", "lmo", [(LMO_TEST_SCENE, None, preset.test_lmo)]),
     ]
 
@@ -108,15 +110,19 @@ def _load_state(out: str, backend: str, single_thread: bool) -> None:
     if single_thread:  # one process per core: keep llvmpipe and OpenCV from oversubscribing
         os.environ["LP_NUM_THREADS"] = "1"
         cv2.setNumThreads(1)
+    objects = benchmark_objects(_recorded_custom(Path(out)))
     vertices, meshes = {}, {}
-    for oid in OBJECT_IDS:
-        v, f, c = writer.read_ply(Path(out) / "models" / f"obj_{oid:06d}.ply")
+    for oid in objects.targets + objects.distractors:
+        v, f, c = writer.read_ply(Path(out) / objects.model_path(oid))
         vertices[oid], meshes[oid] = v, RenderMesh.from_arrays(v, f, c)
     renderer = Renderer(meshes, IMAGE_WIDTH, IMAGE_HEIGHT, backend=backend)
     sources = load_sources()
     banks = {"train": BackgroundBank(False, sources=sources), "test": BackgroundBank(True, sources=sources)}
+    scale = {oid: mesh_diameter(vertices[oid]) / REFERENCE_DIAMETER_MM for oid in objects.targets} \
+        if objects.custom else None
     _STATE.update(out=Path(out), renderer=renderer,
-                  maker=SceneMaker(renderer, vertices, LINEMOD_K, banks))
+                  maker=SceneMaker(renderer, vertices, LINEMOD_K, banks, annotated=objects.targets,
+                                   distance_scale=scale))
 
 
 def _run_job(args: tuple[Job, int]) -> tuple[Job, list[float], str]:
@@ -129,6 +135,11 @@ def _run_job(args: tuple[Job, int]) -> tuple[Job, list[float], str]:
     scene_dir = _STATE["out"] / job.split / f"{job.scene_id:06d}"
     writer.write_image(scene_dir, job.im_id, record, job.rgb_ext)
     return job, [i["visib_fract"] for i in record.info], _STATE["renderer"].backend
+
+
+def _recorded_custom(out: Path) -> dict | None:
+    """The custom object that ``<out>/.config.json`` records (None: the eight stand-ins)."""
+    return read_json(out / ".config.json", f"missing {out / '.config.json'}").get("object")
 
 
 def _ready(_: int) -> int:
@@ -160,19 +171,24 @@ def _todo(out: Path, split: str, kind: str, scene_id: int, obj_id, n: int) -> tu
     return jobs, stale
 
 
-def _write_models(out: Path) -> list[str]:
+def _write_models(out: Path, objects: BenchmarkObjects) -> list[str]:
     """Build the models and write those whose files differ from what is on disk (or are missing)."""
-    from sspe.data.synthetic.objects import build_object
+    targets, distractors = objects.build()
+    written = writer.write_models(out, targets, only_differing=True)
+    if distractors:
+        written += writer.write_models(out, distractors, only_differing=True, folder=DISTRACTORS)
+    if objects.custom:
+        written += writer.write_names(out, objects.names, only_differing=True)
+    return written
 
-    return writer.write_models(out, [build_object(oid) for oid in OBJECT_IDS], only_differing=True)
 
-
-def manifest(out: str | os.PathLike, preset: SynthPreset) -> dict[str, list]:
+def manifest(out: str | os.PathLike, preset: SynthPreset, objects: BenchmarkObjects | None = None) -> dict[str, list]:
     """``{path relative to out: [size in bytes, sha256]}`` of every file the generator wrote there
     (models, ``camera.json``, scene files, and each annotated image's rgb, depth and masks)."""
     out = Path(out)
-    paths = [f"models/obj_{oid:06d}.ply" for oid in OBJECT_IDS] + ["models/models_info.json", "camera.json"]
-    for split, kind, scenes in phases(preset):
+    objects = objects or benchmark_objects(None)
+    paths = objects.model_files() + ["camera.json"]
+    for split, kind, scenes in phases(preset, objects.targets):
         for scene_id, obj_id, n in scenes:
             if n == 0:
                 continue  # a scene without images has no files
@@ -198,8 +214,10 @@ def verify_files(out: str | os.PathLike, files: dict) -> list[tuple[str, str]]:
     return bad
 
 
-def _check_config(out: Path, preset: SynthPreset, seed: int) -> None:
+def _check_config(out: Path, preset: SynthPreset, seed: int, custom: dict | None = None) -> None:
     config = {"format": FORMAT_VERSION, "preset": dataclasses.asdict(preset), "seed": int(seed)}
+    if custom is not None:
+        config["object"] = custom
     path = out / ".config.json"
     if path.is_file():
         old = read_json(path, f"missing {path}")
@@ -210,11 +228,12 @@ def _check_config(out: Path, preset: SynthPreset, seed: int) -> None:
         writer.atomic_write_json(path, config)
 
 
-def summarize(out: str | os.PathLike, preset: SynthPreset) -> dict:
+def summarize(out: str | os.PathLike, preset: SynthPreset, objects: BenchmarkObjects | None = None) -> dict:
     """Per-split statistics of a generated output (images, instances, objects, mean visib_fract)."""
     out = Path(out)
+    objects = objects or benchmark_objects(None)
     splits = {}
-    for split, kind, scenes in phases(preset):
+    for split, kind, scenes in phases(preset, objects.targets):
         s = splits.setdefault(split, {"images": 0, "instances": 0, "objects": set(), "visib": [], "scenes": {}})
         for scene_id, obj_id, _ in scenes:
             records = writer.read_scene(out / split / f"{scene_id:06d}")
@@ -223,7 +242,7 @@ def summarize(out: str | os.PathLike, preset: SynthPreset) -> dict:
                 s["instances"] += len(rec["gt"])
                 s["objects"].update(g["obj_id"] for g in rec["gt"])
                 s["visib"] += [i["visib_fract"] for i in rec["info"]]
-            what = "composites" if kind == "composite" else "all objects" if kind == "lmo" else OBJECT_NAMES[obj_id]
+            what = "composites" if kind == "composite" else "all objects" if kind == "lmo" else objects.names[obj_id]
             s["scenes"][str(scene_id)] = f"{kind}: {what}"
     for s in splits.values():
         visib = s.pop("visib")
@@ -235,7 +254,8 @@ def summarize(out: str | os.PathLike, preset: SynthPreset) -> dict:
 
 # --------------------------------------------------------------------------- main entry
 def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: int = 0, workers: int = 1,
-             backend: str = "auto", progress: bool = True, log=print, verify: bool = False) -> dict:
+             backend: str = "auto", progress: bool = True, log=print, verify: bool = False,
+             custom: dict | None = None) -> dict:
     """Generate (or finish, or repair) the synthetic benchmark in ``out``.
 
     Args:
@@ -249,6 +269,8 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
         log: callable for one-line messages.
         verify: on a complete output, check every file against the sizes and sha256 digests of
             ``.complete`` and make again what differs (see the module docstring).
+        custom: a user's object (:func:`sspe.data.synthetic.custom.custom_spec`): the benchmark of that
+            one object, the eight stand-ins as unannotated distractors and occluders (module docstring).
 
     Returns:
         The summary also written to ``<out>/.complete`` (``already_complete`` True if nothing ran,
@@ -267,10 +289,10 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     out = Path(out)
     with lock_folder(out):
-        return _generate(out, preset, seed, workers, backend, progress, log, verify)
+        return _generate(out, preset, seed, workers, backend, progress, log, verify, custom)
 
 
-def _read_complete(complete: Path, preset: SynthPreset, seed: int) -> dict:
+def _read_complete(complete: Path, preset: SynthPreset, seed: int, custom: dict | None) -> dict:
     again = "delete it and rerun to check the output and write it again"
     try:
         summary = read_json(complete, f"missing {complete}")
@@ -281,14 +303,17 @@ def _read_complete(complete: Path, preset: SynthPreset, seed: int) -> dict:
     if summary.get("preset") != dataclasses.asdict(preset) or summary.get("seed") != seed:
         raise ValueError(f"{complete.parent} is complete for another preset or seed ({summary.get('preset')}, "
                          f"seed {summary.get('seed')}); choose another --out")
+    if summary.get("object") != custom:
+        raise ValueError(f"{complete.parent} is complete for another object ({summary.get('object')}); "
+                         "choose another --out")
     return summary
 
 
 def _generate(out: Path, preset: SynthPreset, seed: int, workers: int, backend: str, progress: bool, log,
-              verify: bool) -> dict:
+              verify: bool, custom: dict | None) -> dict:
     complete = out / ".complete"
     if complete.is_file():
-        summary = _read_complete(complete, preset, seed)
+        summary = _read_complete(complete, preset, seed, custom)
         if not verify:
             log(f"{out}: already complete ({preset.name}, seed {seed}); nothing to do (--verify checks every file)")
             return {**summary, "already_complete": True}
@@ -309,15 +334,16 @@ def _generate(out: Path, preset: SynthPreset, seed: int, workers: int, backend: 
             (out / rel).unlink(missing_ok=True)
         complete.unlink()  # not complete until every file is back
     t_start = time.perf_counter()
-    _check_config(out, preset, seed)
+    _check_config(out, preset, seed, custom)
+    objects = benchmark_objects(custom)
     clean_temporaries(out)
-    rewritten = _write_models(out)
+    rewritten = _write_models(out, objects)
     if rewritten:
         log(f"{out}: wrote models {rewritten}")
     writer.write_camera(out, LINEMOD_K, IMAGE_WIDTH, IMAGE_HEIGHT)
 
     plan = []  # (split, kind, [(scene_id, n, jobs, stale)])
-    for split, kind, scenes in phases(preset):
+    for split, kind, scenes in phases(preset, objects.targets):
         items = []
         for scene_id, obj_id, n in scenes:
             jobs, stale = _todo(out, split, kind, scene_id, obj_id, n)
@@ -379,9 +405,10 @@ def _generate(out: Path, preset: SynthPreset, seed: int, workers: int, backend: 
 
     summary = {
         "preset": dataclasses.asdict(preset), "seed": seed, "format": FORMAT_VERSION,
-        "splits": summarize(out, preset), "generated_images": n_todo, "workers": workers,
+        **({"object": custom} if custom is not None else {}),
+        "splits": summarize(out, preset, objects), "generated_images": n_todo, "workers": workers,
         "backend": sorted(backends), "startup_seconds": round(startup, 3), "timing": timing,
-        "seconds": round(time.perf_counter() - t_start, 3), "files": manifest(out, preset),
+        "seconds": round(time.perf_counter() - t_start, 3), "files": manifest(out, preset, objects),
     }
     writer.atomic_write_json(complete, summary)  # the last step: marks the output complete
     return summary

@@ -43,6 +43,10 @@ class ProceduralObject:
         colors: (V, 3) uint8 RGB vertex colours.
         symmetries: list of (4, 4) float64 model-frame transforms (mm) mapping the object onto itself,
             identity excluded (BOP ``symmetries_discrete``).
+        symmetries_continuous: BOP ``symmetries_continuous`` entries (``{"axis": [x, y, z], "offset":
+            [x, y, z]}``, mm) of a declared continuous symmetry (a user's object,
+            :mod:`sspe.data.synthetic.custom`); none for the stand-ins.
+        source: where the model comes from, for the PLY's comment (empty: a procedural stand-in).
     """
 
     obj_id: int
@@ -51,6 +55,8 @@ class ProceduralObject:
     faces: np.ndarray
     colors: np.ndarray
     symmetries: list[np.ndarray] = field(default_factory=list)
+    symmetries_continuous: list[dict] = field(default_factory=list)
+    source: str = ""
 
     @property
     def diameter(self) -> float:
@@ -83,6 +89,8 @@ def models_info_entry(obj: ProceduralObject) -> dict:
         entry[f"size_{axis}"] = float(hi[k] - lo[k])
     if obj.symmetries:
         entry["symmetries_discrete"] = [[float(x) + 0.0 for x in S.reshape(-1)] for S in obj.symmetries]  # no -0.0
+    if obj.symmetries_continuous:
+        entry["symmetries_continuous"] = [dict(s) for s in obj.symmetries_continuous]
     return entry
 
 

@@ -94,16 +94,24 @@ class SceneMaker:
         vertices: obj_id -> (V, 3) model vertices in mm (as stored in the PLY files).
         K: (3, 3) intrinsics.
         banks: ``{"train": BackgroundBank, "test": BackgroundBank}``.
+        annotated: the ids annotated in composites and ``lmo`` images (default every object); the
+            others are distractors: rendered, occluding, never annotated (a custom benchmark's
+            stand-ins). Every composite then shows an annotated object.
+        distance_scale: per object, a factor on its view distances (default 1: LINEMOD-sized).
     """
 
     def __init__(self, renderer: Renderer, vertices: dict[int, np.ndarray], K: np.ndarray,
-                 banks: dict[str, BackgroundBank]):
+                 banks: dict[str, BackgroundBank], annotated=None, distance_scale: dict | None = None):
         self.renderer, self.K = renderer, np.asarray(K, dtype=np.float64)
         self.W, self.H = renderer.width, renderer.height
         self.vertices = {k: np.asarray(v, dtype=np.float64) for k, v in vertices.items()}
         self.radius = {k: float(np.linalg.norm(v, axis=1).max()) for k, v in self.vertices.items()}
         self.obj_ids = tuple(sorted(self.vertices))
         self.banks = banks
+        self.annotated = frozenset(self.obj_ids if annotated is None else (int(o) for o in annotated))
+        if not self.annotated <= set(self.obj_ids):
+            raise ValueError(f"annotated: expected ids among {self.obj_ids}, got {sorted(self.annotated)}")
+        self.distance_scale = {int(k): float(v) for k, v in (distance_scale or {}).items()}
 
     # ------------------------------------------------------------------ poses
     def _ray(self, u: float, v: float) -> np.ndarray:
@@ -121,7 +129,7 @@ class SceneMaker:
         elev, azim = np.arcsin(rng.uniform(lo, hi)), rng.uniform(0, 2 * np.pi)
         cam = np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
         R = rotation_about([0, 0, 1], rng.uniform(-inplane_deg, inplane_deg)) @ look_at(-cam, [0, 0, 1])
-        d = rng.uniform(*distance)
+        d = rng.uniform(*distance) * self.distance_scale.get(obj_id, 1.0)
         r_px = self.K[0, 0] * self.radius[obj_id] / d
         mx, my = min(margin * r_px, self.W / 2 - 1), min(margin * r_px, self.H / 2 - 1)
         if near is None:
@@ -155,7 +163,11 @@ class SceneMaker:
     def _composite(self, rng, _=None) -> ImageRecord:
         n = int(rng.integers(COMPOSITE_OBJECTS[0], COMPOSITE_OBJECTS[1] + 1))
         placed = []
-        for oid in rng.permutation(self.obj_ids)[:n]:
+        order = rng.permutation(self.obj_ids)[:n]
+        if len(self.annotated) < len(self.obj_ids):  # distractors: the annotated objects come first
+            targets = sorted(self.annotated)
+            order = np.array(targets + [o for o in order if o not in self.annotated][:max(n - len(targets), 0)])
+        for oid in order:
             near = None
             if placed and rng.random() < COMPOSITE_OVERLAP_PROB:  # aim at an object already placed
                 o2, _, t2 = placed[int(rng.integers(len(placed)))]
@@ -165,7 +177,9 @@ class SceneMaker:
                 if self._apart(t, int(oid), placed):
                     placed.append((int(oid), R, t))
                     break
-        return self._compose(rng, placed, len(placed), self.banks["train"])
+        placed.sort(key=lambda inst: inst[0] not in self.annotated)  # stable: unchanged with no distractor
+        n_annotated = sum(inst[0] in self.annotated for inst in placed)
+        return self._compose(rng, placed, n_annotated, self.banks["train"])
 
     def _lm(self, rng, obj_id) -> ImageRecord:
         target = (obj_id,) + self.view_pose(rng, obj_id, LM_DISTANCE_MM, LM_INPLANE_DEG, margin=1.0)
@@ -209,8 +223,8 @@ class SceneMaker:
         R_wc = rotation_z_to(ray) @ rotation_about([0, 0, 1], rng.uniform(-15, 15)) @ look_at(centre - cam, [0, 0, 1])
         t_wc = -R_wc @ cam
         scene = sorted(((oid, R_wc @ R_w, R_wc @ t_w + t_wc) for oid, R_w, t_w, _ in placed_w),
-                       key=lambda inst: inst[0])
-        return self._compose(rng, scene, len(scene), self.banks["test"])
+                       key=lambda inst: (inst[0] not in self.annotated, inst[0]))  # annotated first
+        return self._compose(rng, scene, sum(inst[0] in self.annotated for inst in scene), self.banks["test"])
 
     # ------------------------------------------------------------------ image and annotations
     def _compose(self, rng, scene, n_annotated: int, bank: BackgroundBank) -> ImageRecord:

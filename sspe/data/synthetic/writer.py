@@ -6,7 +6,9 @@ Layout (as BOP, readable by :class:`sspe.data.bop.BopDataset`)::
     <out>/.complete                        summary, written last (timings: not deterministic)
     <out>/camera.json
     <out>/models/obj_XXXXXX.ply            binary PLY: x y z nx ny nz (float32, mm), red green blue
-    <out>/models/models_info.json          diameter, min_*, size_*, symmetries_discrete
+    <out>/models/models_info.json          diameter, min_*, size_*, symmetries_discrete (or _continuous)
+    <out>/models/names.json                a custom benchmark's {"id": "name"} (sspe.data.synthetic.custom)
+    <out>/distractors/obj_XXXXXX.ply       a custom benchmark's unannotated stand-ins, and their models_info.json
     <out>/<split>/<scene:06d>/rgb/<im:06d>.jpg|png
     <out>/<split>/<scene:06d>/depth/<im:06d>.png          uint16, mm (depth_scale 1.0)
     <out>/<split>/<scene:06d>/mask/<im:06d>_<gt:06d>.png  full silhouette, 0/255
@@ -98,24 +100,36 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), colors
 
 
-def model_files(objects: list) -> dict[str, bytes]:
-    """The bytes of ``models/obj_XXXXXX.ply`` and ``models/models_info.json`` of the built objects,
+def model_files(objects: list, folder: str = "models") -> dict[str, bytes]:
+    """The bytes of ``<folder>/obj_XXXXXX.ply`` and ``<folder>/models_info.json`` of the built objects,
     keyed by their path relative to the output root."""
     from sspe.data.synthetic.objects import models_info_entry
 
     files, info = {}, {}
     for obj in objects:
         normals = obj.to_trimesh().vertex_normals
-        files[f"models/obj_{obj.obj_id:06d}.ply"] = ply_bytes(
+        files[f"{folder}/obj_{obj.obj_id:06d}.ply"] = ply_bytes(
             obj.vertices, normals, obj.colors, obj.faces,
-            comment=f"procedural stand-in for LINEMOD object {obj.obj_id} ({obj.name}), mm")
+            comment=(f"object {obj.obj_id} ({obj.name}) {obj.source}, mm" if obj.source
+                     else f"procedural stand-in for LINEMOD object {obj.obj_id} ({obj.name}), mm"))
         info[obj.obj_id] = models_info_entry(obj)
-    files["models/models_info.json"] = dumps_keyed(info).encode("utf-8")
+    files[f"{folder}/models_info.json"] = dumps_keyed(info).encode("utf-8")
     return files
 
 
-def write_models(out: Path, objects: list, only_differing: bool = False) -> list[str]:
-    """Write the models of the built objects (:func:`model_files`) under ``out``.
+def _write_files(out: Path, files: dict[str, bytes], only_differing: bool) -> list[str]:
+    written = []
+    for rel, data in files.items():
+        path = Path(out) / rel
+        if only_differing and path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+            continue
+        atomic_write_bytes(path, data)
+        written.append(rel)
+    return written
+
+
+def write_models(out: Path, objects: list, only_differing: bool = False, folder: str = "models") -> list[str]:
+    """Write the models of the built objects (:func:`model_files`) under ``out/folder``.
 
     Args:
         only_differing: write only the files whose bytes on disk differ (or are missing).
@@ -123,14 +137,15 @@ def write_models(out: Path, objects: list, only_differing: bool = False) -> list
     Returns:
         The paths written, relative to ``out``.
     """
-    written = []
-    for rel, data in model_files(objects).items():
-        path = Path(out) / rel
-        if only_differing and path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
-            continue
-        atomic_write_bytes(path, data)
-        written.append(rel)
-    return written
+    return _write_files(out, model_files(objects, folder), only_differing)
+
+
+def write_names(out: Path, names: dict, only_differing: bool = False) -> list[str]:
+    """Write ``models/names.json`` (``{"id": "name"}``, BOP-style keyed JSON); returns the paths written."""
+    from sspe.data.synthetic.custom import NAMES_FILE
+
+    data = dumps_keyed({int(k): str(v) for k, v in names.items()}).encode("utf-8")
+    return _write_files(out, {f"models/{NAMES_FILE}": data}, only_differing)
 
 
 def write_camera(out: Path, K: np.ndarray, width: int, height: int) -> None:
