@@ -11,6 +11,7 @@ chapters:
   - file: 08_feature_space
   - file: 09_speed
   - file: 10_real_data
+  - file: 11_your_object
   - file: paper_vs_code
   - file: notation
   - file: references

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["QUICK_ENV", "DATA_ENV", "COMPLETE_MARKER", "is_quick", "scale_name", "data_root", "DemoSettings",
-           "TsneSettings", "TrainingDemo", "BookScale", "BOOK_SCALES", "book_scale"]
+           "TsneSettings", "TrainingDemo", "OwnObjectDemo", "BookScale", "BOOK_SCALES", "book_scale"]
 
 #: Environment variable that selects the tiny scale when set to ``1``.
 QUICK_ENV = "SSPE_QUICK"
@@ -169,6 +169,18 @@ class TrainingDemo:
 
 
 @dataclass(frozen=True)
+class OwnObjectDemo:
+    """Sizes of the "your own object" chapter: the synthetic preset its benchmark is generated at
+    (:mod:`sspe.data.synthetic.presets`), the training preset and the steps of its live run, and the
+    test images it evaluates on."""
+
+    benchmark: str = "tiny"
+    preset: str = "tiny"
+    steps: int = 40
+    test_images: int = 2
+
+
+@dataclass(frozen=True)
 class BookScale:
     """What the book runs live at one scale, beside the presets it reads (one vocabulary: the
     scale's name is the training preset's, :mod:`sspe.config`).
@@ -184,6 +196,7 @@ class BookScale:
         constraints: the constraint chapters' demos (:class:`DemoSettings`).
         tsne: the feature-space chapter's t-SNE (:class:`TsneSettings`).
         augmentation: the training chapter's augmentation figures (:class:`TrainingDemo`).
+        own_object: the "your own object" chapter (:class:`OwnObjectDemo`).
     """
 
     name: str
@@ -193,6 +206,7 @@ class BookScale:
     constraints: DemoSettings = field(default_factory=DemoSettings)
     tsne: TsneSettings = field(default_factory=lambda: TsneSettings(per_keypoint=None))
     augmentation: TrainingDemo = field(default_factory=TrainingDemo)
+    own_object: OwnObjectDemo = field(default_factory=OwnObjectDemo)
 
 
 #: The book's scales: ``tiny`` for CI (``SSPE_QUICK=1``), ``cpu`` for the embedded default.
@@ -201,7 +215,8 @@ BOOK_SCALES: dict[str, BookScale] = {
                       constraints=DemoSettings(probe_scenes=60, probe_width_factors=(0.25, 1.0, 4.0), triplet_steps=150,
                                                mlp_scenes=2, mlp_steps=60, outlier_points=4),
                       tsne=TsneSettings(per_keypoint=40, max_iter=300)),
-    "cpu": BookScale("cpu", study_scale="cpu", live_steps=150, teaching_steps=80),
+    "cpu": BookScale("cpu", study_scale="cpu", live_steps=150, teaching_steps=80,
+                     own_object=OwnObjectDemo(benchmark="cpu", preset="cpu", steps=150, test_images=20)),
 }
 
 
