@@ -23,7 +23,10 @@ Not a section of the paper: it turns a finished training run (``python -m sspe.t
   object in ``test_lm`` and ``test_lmo`` of ``--data`` (``all_test_lm``, ``all_test_lmo``) and of
   ``--check-data`` (``check_test_lm``, ``check_test_lmo``), the tiny benchmark that the tests and
   the QUICK build have, where the test of the model (``tests/book/test_model.py``) measures the
-  file again and compares.
+  file again and compares. Each of these also records the ``oracle_window`` metrics (the window
+  cut around the true mask instead of the first pass's). ``limits`` holds, per test split of
+  ``--data``, :func:`sspe.experiments.e2e_limits.limits`: voting + PnP with one more piece of the
+  prediction replaced by the truth at a time (window, mask, vectors).
 
 Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`).
 """
@@ -109,6 +112,15 @@ def measure(model_file: str | Path, root: str | Path, split: str, n_images: int 
     return point
 
 
+def _limits(model_file: str | Path, root: str | Path, split: str) -> dict:
+    """:func:`sspe.experiments.e2e_limits.limits` of a model file on every instance of a split, on CPU."""
+    from sspe.evaluate import load_model
+    from sspe.experiments.e2e_limits import limits
+
+    model, cfg, ckpt = load_model(model_file, torch.device("cpu"))
+    return limits(model, cfg, ckpt, root, split)
+
+
 def record_path(model_file: str | Path) -> Path:
     """The record of a model file: the same path with ``.json``."""
     return Path(model_file).with_suffix(".json")
@@ -182,11 +194,12 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
     for split in CHECK_SPLITS:
         metrics[f"all_{split}"] = {"data": str(data), **measure(out, data, split)}
         metrics[f"check_{split}"] = {"data": str(check_data), **measure(out, check_data, split)}
+    limits = {split: {"data": str(data), **_limits(out, data, split)} for split in CHECK_SPLITS}
     record = {
         "kind": "shipped-model", "model_file": out.name, "sha256": sha256_file(out), "size_bytes": size,
         "dtype": "float16", "variant": ckpt["variant"], "object": ckpt["object"], "obj_id": int(ckpt["obj_id"]),
         "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
-        "training": run_info, "curve": curve, "metrics": metrics,
+        "training": run_info, "curve": curve, "metrics": metrics, "limits": limits,
         "provenance": {**provenance(command), "wall_time_s": round(time.time() - start, 3)},
     }
     atomic_write_json(record_path(out), record)

@@ -11,6 +11,8 @@ import torch
 from sspe import checkpoint as ckpt_io
 from sspe import export, train
 from sspe.evaluate import load_model
+from sspe.experiments.e2e_limits import ROWS
+from sspe.learning_curve import ORACLE_KEYS
 
 OBJECT = "holepuncher"
 
@@ -78,6 +80,10 @@ def test_export_writes_a_weights_only_file_and_its_record(run, synth_root, tmp_p
     for split in export.CHECK_SPLITS:
         for prefix in ("all", "check"):
             assert record["metrics"][f"{prefix}_{split}"]["split"] == split
+            assert set(record["metrics"][f"{prefix}_{split}"]["oracle_window"]) <= set(ORACLE_KEYS)
+        limits = record["limits"][split]
+        assert tuple(limits["rows"]) == ROWS and limits["data"] == str(synth_root)
+        assert limits["rows"]["true_vectors"]["add_recall"] == 100.0  # exact vectors vote exact keypoints
     # the float32 network of the half-precision weights is the original's to half precision
     model, _, _ = load_model(out, torch.device("cpu"))
     original = ckpt_io.load_checkpoint(run / "last.pt")["model"]
