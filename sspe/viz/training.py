@@ -188,6 +188,8 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
 
     Returns:
         A Figure with one Axes per panel. A missing value (``None``: an infinite median) is a gap.
+        Where the points record ``oracle_window`` (the window cut around the true mask instead of
+        the first pass's, :mod:`sspe.learning_curve`), each series has a dashed twin of its colour.
     """
     if not points or any("step" not in p for p in points):
         raise ValueError("expected learning-curve points with a 'step' (sspe.learning_curve.read_curve)")
@@ -197,11 +199,17 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
     xs = np.array([axis[x](p) for p in points], dtype=np.float64)
     fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(13, 3.4))
     for ax, (title, series, ylabel, log_scale) in zip(axes, CURVE_PANELS):
+        oracle_drawn = False
         for key, label in series:
             if not any(key in p for p in points):
                 continue
             ys = np.array([np.nan if p.get(key) is None else p[key] for p in points], dtype=np.float64)
-            ax.plot(xs, ys, marker="o", ms=3, label=label)
+            line, = ax.plot(xs, ys, marker="o", ms=3, label=label)
+            oracle = [p.get("oracle_window", {}).get(key) for p in points]
+            if any(v is not None for v in oracle):  # the same network on windows cut around the true mask
+                ax.plot(xs, np.array([np.nan if v is None else v for v in oracle], dtype=np.float64), ls="--",
+                        marker=".", ms=3, color=line.get_color(), label=f"{label}, true-mask window")
+                oracle_drawn = True
             if targets and key in targets:
                 ax.axhline(targets[key], color="0.3", ls=":", lw=1.2)
                 ax.annotate(f"target {targets[key]:g}", (0, targets[key]), xycoords=("axes fraction", "data"),
@@ -218,8 +226,8 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
         ax.set_xlabel({"minutes": "training minutes", "images": "training images", "step": "optimiser step"}[x])
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        if len(series) > 1:
-            ax.legend(fontsize=9)
+        if len(series) > 1 or oracle_drawn:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 

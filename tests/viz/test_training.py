@@ -129,6 +129,14 @@ def test_plot_learning_curve_draws_each_series_with_gaps_and_targets():
     assert [line.get_label() for line in pose.lines if not line.get_label().startswith("_")] == [
         "RANSAC voting + PnP", "pose head"]
     assert np.allclose(T.plot_learning_curve(points, x="images").axes[0].lines[0].get_xdata(), [0, 8, 16])
+    for p in points:  # the oracle-window twin: dashed, same colour, its own label
+        p["oracle_window"] = {"angle_deg": p["angle_deg"] / 2, "add_recall": None}
+    angle = T.plot_learning_curve(points).axes[0]
+    twin = [line for line in angle.lines if line.get_linestyle() == "--"]
+    assert len(twin) == 1 and np.allclose(twin[0].get_ydata(), [45, 20, 6])
+    assert twin[0].get_color() == angle.lines[0].get_color() and "true-mask window" in twin[0].get_label()
+    pose = T.plot_learning_curve(points).axes[3]
+    assert not [line for line in pose.lines if line.get_linestyle() == "--"]  # no oracle value: no twin
     with pytest.raises(ValueError, match="x in"):
         T.plot_learning_curve(points, x="epochs")
     with pytest.raises(ValueError, match="'step'"):

@@ -11,6 +11,12 @@ test_lm    1, 5, ..., 12             LINEMOD-like: that object annotated, mild c
 test_lmo   2                         Occlusion-LINEMOD-like: all eight objects annotated (png)
 ========== ========================= ===========================================================
 
+Your own object (``custom``, :mod:`sspe.data.synthetic.custom`): the same splits for that one object
+(scene = its id), the eight stand-ins rendered as unannotated distractors and occluders: every
+composite shows it with two to five of them, the ``test_lmo`` scenes stand it among all eight; only
+it is annotated, and only its model is in ``models/`` (theirs in ``distractors/``). Its view
+distances scale with its diameter (:data:`~sspe.data.synthetic.custom.REFERENCE_DIAMETER_MM`).
+
 Training rgb is jpg at quality 95 (as BOP's ``train_pbr``; 3-4x smaller and faster to write), test rgb
 png (lossless, as BOP's LINEMOD test images), so evaluation sees no compression artefacts.
 
@@ -70,7 +76,8 @@ class Job:
         return ".jpg" if self.split == "train" else ".png"
 
 
-def phases(preset: SynthPreset, targets: tuple[int, ...] = OBJECT_IDS) -> list[tuple[str, str, list[tuple[int, int | None, int]]]]:
+def phases(preset: SynthPreset,
+           targets: tuple[int, ...] = OBJECT_IDS) -> list[tuple[str, str, list[tuple[int, int | None, int]]]]:
     """(split, kind, [(scene_id, obj_id, n_images), ...]) in generation order; ``targets``: the
     annotated objects (the eight stand-ins, or a custom benchmark's object)."""
     return [
