@@ -15,7 +15,8 @@ only; the ground-truth mask and pose never enter a prediction):
 * ``train.crop = "full"``: one pass on the letterboxed whole image (the image itself at 480 x 640).
 * ``train.crop = "object"``: a first pass on the whole image, letterboxed to ``train.first_pass_size``
   (default ``train.input_size``), gives a predicted mask; its
-  window (:func:`sspe.data.pipeline.mask_window`, stray specks dropped) is mapped back to the
+  window (:func:`sspe.data.pipeline.mask_window`, stray specks and, with ``train.first_pass_near``,
+  components away from the largest dropped) is mapped back to the
   original image, cut out and resized, and a second pass of the same network gives the mask and
   vectors used by both methods. Its cost is in the network time.
 
@@ -231,7 +232,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         tic = time.perf_counter()
         seg = model.pvnet(_network_input(view, device))["seg"]
         first = (seg[0].argmax(dim=0) == 1).cpu().numpy()  # (h', w') predicted mask of the whole view
-        window = mask_window(first, cfg.train.crop_margin)
+        window = mask_window(first, cfg.train.crop_margin, near=cfg.train.first_pass_near)
         _sync(device)
         times["network"] += time.perf_counter() - tic
         if window is None:

@@ -177,7 +177,7 @@ def test_the_test_window_comes_from_the_first_pass_prediction(synth_root, checkp
     s = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID)[0]
     seen = []
     real = E.mask_window
-    monkeypatch.setattr(E, "mask_window", lambda mask, margin: seen.append(mask.copy()) or real(mask, margin))
+    monkeypatch.setattr(E, "mask_window", lambda mask, margin, near=None: seen.append(mask.copy()) or real(mask, margin, near))
     E.predict(model, cfg, s["image"], s["K"], ckpt["kpts_3d"].double().numpy(), torch.device("cpu"))
     blank = {"image": s["image"], "mask": np.zeros(s["mask"].shape, bool), "K": s["K"], "R": np.eye(3),
              "t": np.array([0.0, 0.0, 1.0])}

@@ -248,6 +248,11 @@ class TrainConfig:
             the first pass at test time; None (default): ``input_size``. A test-time setting (the
             network is fully convolutional): at 64 x 64 an object of 100 pixels is 10 pixels wide
             in the first pass and its window comes out loose (``cpu-e2e``).
+        first_pass_near: with ``crop="object"``, a test-time setting of the first pass's window
+            (:func:`sspe.data.pipeline.mask_window`'s ``near``): the predicted mask's components
+            farther than this many times the largest one's size from it are left out (a false
+            positive on another object no longer stretches the window); None (default): every
+            comparable component counts.
         warmup_steps: linear learning-rate warm-up: the rate of optimiser step s (1-based) is
             multiplied by min(1, s / warmup_steps) on top of the milestones; 0 (the paper): none.
         augment_after_steps: augmentation curriculum: the batches of the first this many optimiser
@@ -294,6 +299,7 @@ class TrainConfig:
     eval_split: str = "test_lm"
     first_pass_size: tuple | None = None
     full_view_size: tuple | None = None
+    first_pass_near: float | None = None
 
     def __post_init__(self) -> None:
         size = self.input_size
@@ -329,6 +335,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 <= value <= 1):
                 raise ValueError(f"expected train.{name} in [0, 1], got {value!r}")
+        near = self.first_pass_near
+        if near is not None and not (isinstance(near, (int, float)) and not isinstance(near, bool) and near >= 0):
+            raise ValueError(f"expected train.first_pass_near None or a number >= 0, got {near!r}")
         if not (isinstance(self.crop_margin, (int, float)) and self.crop_margin >= 1):
             raise ValueError(f"expected train.crop_margin a number >= 1, got {self.crop_margin!r}")
         for name in ("warmup_steps", "augment_after_steps", "pose_after_steps", "eval_every"):

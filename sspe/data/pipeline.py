@@ -86,17 +86,22 @@ def letterbox(sample: Mapping, out_hw: Sequence[int]) -> dict:
     return crop_and_resize(sample, (out_h, out_w), center=((w - 1) / 2, (h - 1) / 2), scale=scale)
 
 
-def mask_window(mask: np.ndarray, margin: float = 1.5) -> tuple[tuple[float, float], float] | None:
+def mask_window(mask: np.ndarray, margin: float = 1.5,
+                near: float | None = None) -> tuple[tuple[float, float], float] | None:
     """Square window around the object of a (possibly noisy) visible mask.
 
     The mask's 8-connected components smaller than ``COMPONENT_FRACTION`` of the largest are
     dropped (stray false positives of a predicted mask; an occluder that splits a true mask leaves
-    comparable pieces, which are kept); the window is centred on the box of what remains and its
-    side is ``margin`` times the box's larger side.
+    comparable pieces, which are kept); with ``near``, so are those whose box lies farther from the
+    largest component's box than ``near`` times that box's larger side (a false positive on another
+    object, away from this one: a first pass's window would grow to cover both). The window is
+    centred on the box of what remains and its side is ``margin`` times the box's larger side.
 
     Args:
         mask: (H, W) bool mask.
         margin: side / larger box side, >= 1.
+        near: None (every comparable component), or the largest gap, in units of the largest
+            component's larger box side, at which a component still counts (``train.first_pass_near``).
 
     Returns:
         ((cx, cy), side) in the mask's pixels (centres at integers), or None for an empty mask.
@@ -106,15 +111,22 @@ def mask_window(mask: np.ndarray, margin: float = 1.5) -> tuple[tuple[float, flo
         raise ValueError(f"expected mask of shape (H, W), got {mask.shape}")
     if not margin >= 1:
         raise ValueError(f"expected margin >= 1, got {margin!r}")
+    if near is not None and not near >= 0:
+        raise ValueError(f"expected near None or >= 0, got {near!r}")
     if not mask.any():
         return None
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     areas = stats[1:, cv2.CC_STAT_AREA]  # (count - 1,) component areas, label 0 is background
     keep = np.flatnonzero(areas >= COMPONENT_FRACTION * areas.max()) + 1
-    x0 = stats[keep, cv2.CC_STAT_LEFT].min()
-    y0 = stats[keep, cv2.CC_STAT_TOP].min()
-    x1 = (stats[keep, cv2.CC_STAT_LEFT] + stats[keep, cv2.CC_STAT_WIDTH]).max() - 1  # inclusive
-    y1 = (stats[keep, cv2.CC_STAT_TOP] + stats[keep, cv2.CC_STAT_HEIGHT]).max() - 1
+    x0s, y0s = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
+    x1s, y1s = x0s + stats[:, cv2.CC_STAT_WIDTH] - 1, y0s + stats[:, cv2.CC_STAT_HEIGHT] - 1  # inclusive
+    if near is not None:
+        big = int(np.argmax(areas)) + 1
+        reach = near * max(stats[big, cv2.CC_STAT_WIDTH], stats[big, cv2.CC_STAT_HEIGHT])
+        gap_x = np.maximum(0, np.maximum(x0s[keep] - x1s[big], x0s[big] - x1s[keep]))  # box-to-box gaps
+        gap_y = np.maximum(0, np.maximum(y0s[keep] - y1s[big], y0s[big] - y1s[keep]))
+        keep = keep[np.maximum(gap_x, gap_y) <= reach]
+    x0, y0, x1, y1 = x0s[keep].min(), y0s[keep].min(), x1s[keep].max(), y1s[keep].max()
     side = float(margin) * float(max(x1 - x0 + 1, y1 - y0 + 1))
     return (0.5 * (x0 + x1), 0.5 * (y0 + y1)), side
 

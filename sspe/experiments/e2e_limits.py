@@ -20,7 +20,8 @@ each row replacing one more piece of the prediction by the truth:
 Per row: ADD(-S) recall at 0.1 d (%; the dataset's ``models_info`` diameter), the median rotation
 error (deg), the median over images of the median voted-keypoint error in view pixels and in % of
 the view's side, and (rows with the network's vectors) the median angular error of the vectors on
-the true mask (deg) and the mean mask IoU. The file records the model, the data and provenance.
+the true mask (deg; infinite for a view that holds none of it, a window on another object) and the
+mean mask IoU. A median that is infinite is None in the file. The file records the model, the data and provenance.
 Exit status 2 on bad input (one line naming it).
 """
 
@@ -93,7 +94,9 @@ def limits(model, cfg, ckpt: dict, root: str | Path, split: str, max_images: int
                 continue
             K_view, side = field["K"], float(min(field["image"].shape[:2]))
             kpts_view = project_points(kpts_3d, K_view, s["R"], s["t"])  # (n, 2) view px
-            angle = float(np.nanmedian(angular_errors_deg(field["vectors"], field["mask_gt"], kpts_view)))
+            errors = angular_errors_deg(field["vectors"], field["mask_gt"], kpts_view)
+            errors = errors[~np.isnan(errors)]  # a zero direction is left out
+            angle = float(np.median(errors)) if errors.size else math.inf  # no true pixel in the view: a miss
             iou = mask_iou(field["mask_pred"], field["mask_gt"])
             R, t, valid = pred["methods"]["voting"]
             voted = field.get("kpts_2d_voted", np.full((len(kpts_3d), 2), np.nan))

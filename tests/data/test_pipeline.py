@@ -52,6 +52,14 @@ def test_mask_window_matches_a_plain_box_and_drops_specks():
     split[10:20, 18:22] = False  # an occluder cuts the object into comparable pieces: both kept
     assert mask_window(split, 1.5) == (centre, side)
     assert mask_window(np.zeros((4, 4), bool)) is None
+    far = mask.copy()
+    far[40:48, 48:58] = True  # a false positive on another object (80 px, 27 % of the box), 21 px below it
+    assert mask_window(far, 1.5)[1] > side  # counted: the window grows to cover both
+    assert mask_window(far, 1.5, near=0.5) == (centre, side)  # 21 px > 0.5 x 30 px: left out
+    assert mask_window(far, 1.5, near=1.0)[1] > side  # within one box side: kept
+    assert mask_window(split, 1.5, near=0.5) == (centre, side)  # the occluded pieces, 4 px apart: kept
+    with pytest.raises(ValueError, match="near None or >= 0"):
+        mask_window(mask, 1.5, near=-1.0)
     with pytest.raises(ValueError, match="margin >= 1"):
         mask_window(mask, 0.5)
     with pytest.raises(ValueError, match=r"shape \(H, W\)"):
