@@ -165,6 +165,7 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
         FileNotFoundError: a missing checkpoint, run folder file or dataset.
     """
     start = time.time()
+    prov = provenance(command)  # the tree as the export starts (it then rewrites the tracked model file)
     checkpoint, out = Path(checkpoint), Path(out)
     if out.suffix != ".pt":
         raise ValueError(f"expected --out a .pt file, got {out}")
@@ -200,7 +201,7 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
         "dtype": "float16", "variant": ckpt["variant"], "object": ckpt["object"], "obj_id": int(ckpt["obj_id"]),
         "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
         "training": run_info, "curve": curve, "metrics": metrics, "limits": limits,
-        "provenance": {**provenance(command), "wall_time_s": round(time.time() - start, 3)},
+        "provenance": {**prov, "wall_time_s": round(time.time() - start, 3)},
     }
     atomic_write_json(record_path(out), record)
     return record
