@@ -165,21 +165,24 @@ def test_the_benchmark_reads_with_bop_conventions(benchmarks, key, name, oid):
     assert symmetric == (key == "stl")
 
 
-def test_train_and_evaluate_on_a_custom_benchmark(benchmarks, tmp_path):
+@pytest.mark.parametrize("key,given,name,oid", [("obj", "box", "box", 1), ("ply", "flask", "Flask", 7),
+                                                 ("stl", "1", "bracket", 1)])
+def test_train_and_evaluate_on_a_custom_benchmark(benchmarks, tmp_path, key, given, name, oid):
     from sspe import evaluate, train
     from sspe.results import load_results
 
-    root = benchmarks["ply"]
+    root = benchmarks[key]
     run = tmp_path / "run"
-    assert train.main(["--preset", "tiny", "--variant", "SSPE-ours", "--object", "flask", "--data", str(root),
+    assert train.main(["--preset", "tiny", "--variant", "SSPE-ours", "--object", given, "--data", str(root),
                        "--out", str(run), "--threads", "1"]) == 0
     record = json.loads((run / "run.json").read_text())
-    assert record["object"] == "Flask" and record["obj_id"] == 7
+    assert record["object"] == name and record["obj_id"] == oid
     out = tmp_path / "eval.json"
     assert evaluate.main(["--checkpoint", str(run / "last.pt"), "--data", str(root), "--split", "test_lmo",
                           "--out", str(out), "--threads", "1"]) == 0
     results = load_results(out)
-    assert results["object"] == "Flask" and results["obj_id"] == 7
+    assert results["object"] == name and results["obj_id"] == oid
+    assert results["methods"]["PVNet"]["summary"]["metric"] == ("ADD-S" if key == "stl" else "ADD")
     assert train.main(["--preset", "tiny", "--variant", "SSPE-ours", "--object", "ape", "--data", str(root),
                        "--out", str(tmp_path / "other")]) == 2  # no LINEMOD names in a named dataset
 
