@@ -197,9 +197,9 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
     if x not in axis:
         raise ValueError(f"expected x in {sorted(axis)}, got {x!r}")
     xs = np.array([axis[x](p) for p in points], dtype=np.float64)
-    fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(13, 3.4))
+    fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(13, 3.6))
+    oracle_drawn = False
     for ax, (title, series, ylabel, log_scale) in zip(axes, CURVE_PANELS):
-        oracle_drawn = False
         for key, label in series:
             if not any(key in p for p in points):
                 continue
@@ -208,7 +208,7 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
             oracle = [p.get("oracle_window", {}).get(key) for p in points]
             if any(v is not None for v in oracle):  # the same network on windows cut around the true mask
                 ax.plot(xs, np.array([np.nan if v is None else v for v in oracle], dtype=np.float64), ls="--",
-                        marker=".", ms=3, color=line.get_color(), label=f"{label}, true-mask window")
+                        marker=".", ms=3, color=line.get_color(), label=f"_{label}, true-mask window")
                 oracle_drawn = True
             if targets and key in targets:
                 ax.axhline(targets[key], color="0.3", ls=":", lw=1.2)
@@ -226,9 +226,17 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
         ax.set_xlabel({"minutes": "training minutes", "images": "training images", "step": "optimiser step"}[x])
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        if len(series) > 1 or oracle_drawn:
+        if len(series) > 1:
             ax.legend(fontsize=8)
-    fig.tight_layout()
+    if oracle_drawn:  # one key for the line styles, below the panels
+        from matplotlib.lines import Line2D
+
+        styles = [Line2D([], [], color="0.3", marker="o", ms=3, label="through the test pipeline (first-pass window)"),
+                  Line2D([], [], color="0.3", ls="--", marker=".", ms=3, label="window cut around the true mask")]
+        fig.legend(handles=styles, loc="lower center", ncol=2, fontsize=9, frameon=False)
+        fig.tight_layout(rect=(0, 0.07, 1, 1))
+    else:
+        fig.tight_layout()
     return fig
 
 

@@ -135,6 +135,7 @@ def test_plot_learning_curve_draws_each_series_with_gaps_and_targets():
     twin = [line for line in angle.lines if line.get_linestyle() == "--"]
     assert len(twin) == 1 and np.allclose(twin[0].get_ydata(), [45, 20, 6])
     assert twin[0].get_color() == angle.lines[0].get_color() and "true-mask window" in twin[0].get_label()
+    assert [t.get_text() for t in angle.figure.legends[0].get_texts()][1] == "window cut around the true mask"
     pose = T.plot_learning_curve(points).axes[3]
     assert not [line for line in pose.lines if line.get_linestyle() == "--"]  # no oracle value: no twin
     with pytest.raises(ValueError, match="x in"):
