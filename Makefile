@@ -76,7 +76,8 @@ model: $(STAMP)
 	$(PY) -m sspe.train --preset cpu-e2e --variant SSPE-ours --object holepuncher --data $(SYNTH)/cpu \
 		--out $(MODEL_RUN) --seed 0 --threads 2 --resume
 	$(PY) -m sspe.export --checkpoint $(MODEL_RUN)/last.pt --out $(MODEL) --data $(SYNTH)/cpu \
-		--check-data $(SYNTH)/tiny --set train.first_pass_size=[256,256] --set train.first_pass_near=0.5
+		--check-data $(SYNTH)/tiny --set train.first_pass_size=[256,256] --set train.first_pass_near=0.5 \
+		--set train.first_pass_candidates=3
 
 # The benchmarks the book reads (run them on a quiet machine): the model's speed (chapter 9) and a
 # training step of each CPU preset (chapter 6; on the cpu benchmark).

@@ -18,7 +18,10 @@ only; the ground-truth mask and pose never enter a prediction):
   window (:func:`sspe.data.pipeline.mask_window`, stray specks and, with ``train.first_pass_near``,
   components away from the largest dropped) is mapped back to the
   original image, cut out and resized, and a second pass of the same network gives the mask and
-  vectors used by both methods. Its cost is in the network time.
+  vectors used by both methods. With ``train.first_pass_candidates`` k > 1, up to k windows (one per
+  large component, :func:`sspe.data.pipeline.candidate_windows`) each get a second pass and the one
+  whose predicted mask is the most confident (mean foreground probability) is kept. Its cost is in
+  the network time.
 
 The pose head samples its pixels from the predicted mask (``model.sample_test = "pred"``; ``"gt"``
 is an oracle setting and recorded as such). An image whose predicted mask is empty (in either
@@ -61,7 +64,7 @@ from sspe.checkpoint import load_checkpoint
 from sspe.config import Config
 from sspe.data import linemod
 from sspe.data.bop import BopDataset
-from sspe.data.pipeline import letterbox, mask_window, object_window
+from sspe.data.pipeline import candidate_windows, letterbox, mask_window, object_window
 from sspe.nn import build_model
 from sspe.provenance import provenance
 from sspe.results import SCHEMA, write_results
@@ -172,6 +175,13 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def _confidence(seg: torch.Tensor) -> float:
+    """Mean foreground probability over the predicted mask of a (1, 2, H, W) segmentation (0: empty)."""
+    p = seg[0].float().softmax(dim=0)[1]
+    mask = p > 0.5
+    return float(p[mask].mean()) if bool(mask.any()) else 0.0
+
+
 def _network_input(view: dict, device: torch.device) -> torch.Tensor:
     image = torch.from_numpy(np.ascontiguousarray(view["image"])).to(device)
     return image.permute(2, 0, 1)[None].float().div_(255.0)  # (1, 3, H, W)
@@ -232,20 +242,30 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         tic = time.perf_counter()
         seg = model.pvnet(_network_input(view, device))["seg"]
         first = (seg[0].argmax(dim=0) == 1).cpu().numpy()  # (h', w') predicted mask of the whole view
-        window = mask_window(first, cfg.train.crop_margin, near=cfg.train.first_pass_near)
+        k = cfg.train.first_pass_candidates
+        windows = (candidate_windows(first, cfg.train.crop_margin, cfg.train.first_pass_near, k) if k > 1
+                   else [w for w in [mask_window(first, cfg.train.crop_margin, near=cfg.train.first_pass_near)]
+                         if w is not None])
         _sync(device)
         times["network"] += time.perf_counter() - tic
-        if window is None:
+        if not windows:
             return {"methods": failed, "times": times}
         tic = time.perf_counter()
         A = view["K"] @ np.linalg.inv(K)  # view pixel = A @ source pixel (a scale and a shift)
-        centre = ((window[0][0] - A[0, 2]) / A[0, 0], (window[0][1] - A[1, 2]) / A[1, 1])
-        view = object_window(blank, size, centre, window[1] / A[0, 0])
+        views = [object_window(blank, size, ((c[0] - A[0, 2]) / A[0, 0], (c[1] - A[1, 2]) / A[1, 1]), side / A[0, 0])
+                 for c, side in windows]
+        view = views[0]
     x = _network_input(view, device)
-    Kv = torch.as_tensor(view["K"], dtype=torch.float32, device=device)[None]  # (1, 3, 3)
     times["prep"] += time.perf_counter() - tic
     tic = time.perf_counter()
     out = model.pvnet(x)
+    if crop == "object" and window == "pred" and len(views) > 1:  # the candidate the network is surest of
+        best = _confidence(out["seg"])
+        for other in views[1:]:
+            o = model.pvnet(_network_input(other, device))
+            if (c := _confidence(o["seg"])) > best:
+                best, view, out = c, other, o
+    Kv = torch.as_tensor(view["K"], dtype=torch.float32, device=device)[None]  # (1, 3, 3)
     mask = out["seg"].argmax(dim=1) == 1  # (1, H, W) predicted mask
     empty = not bool(mask.any())
     _sync(device)

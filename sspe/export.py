@@ -58,7 +58,7 @@ SHIPPED_KEYS = ("format", "step", "total_steps", "finished", "variant", "object"
 #: The splits of ``--check-data`` that the record measures (every instance of the object).
 CHECK_SPLITS = ("test_lm", "test_lmo")
 #: Settings that ``--set`` may change at export: they act at test time only, not on the weights.
-TEST_TIME_SETTINGS = ("train.first_pass_size", "train.first_pass_near")
+TEST_TIME_SETTINGS = ("train.first_pass_size", "train.first_pass_near", "train.first_pass_candidates")
 
 
 def shipped_checkpoint(ckpt: dict, dtype: torch.dtype = torch.float16, settings: dict | None = None) -> dict:

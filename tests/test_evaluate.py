@@ -206,6 +206,34 @@ def test_the_first_pass_runs_at_its_own_size(synth_root, checkpoint, monkeypatch
             assert sizes[1] == tuple(cfg.train.input_size)
 
 
+def test_candidate_windows_keep_the_most_confident_second_pass(synth_root, checkpoint, monkeypatch):
+    """``train.first_pass_candidates``: each candidate window gets a second pass, the surest is kept."""
+    import dataclasses
+
+    model, cfg, ckpt = E.load_model(checkpoint, torch.device("cpu"))
+    s = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID)[0]
+    kpts = ckpt["kpts_3d"].double().numpy()
+    two = [((30.0, 30.0), 40.0), ((50.0, 40.0), 30.0)]  # two windows in the first pass's pixels
+    monkeypatch.setattr(E, "candidate_windows", lambda mask, margin, near, k: two[:k])
+    monkeypatch.setattr(E, "mask_window", lambda mask, margin, near=None: two[0])
+    scores = iter([0.2, 0.9])  # the second candidate is surer
+    monkeypatch.setattr(E, "_confidence", lambda seg: next(scores))
+    k3 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, first_pass_near=0.5, first_pass_candidates=3))
+    got = E.predict(model, k3, s["image"], s["K"], kpts, torch.device("cpu"), keep_field=True)
+    one = E.predict(model, dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, first_pass_near=0.5)),
+                    s["image"], s["K"], kpts, torch.device("cpu"), keep_field=True)
+    assert not np.allclose(got["field"]["K"], one["field"]["K"])  # k = 1: the first window's view
+    scores = iter([0.9, 0.2])  # now the first is surer: the same view as k = 1
+    again = E.predict(model, k3, s["image"], s["K"], kpts, torch.device("cpu"), keep_field=True)
+    assert np.allclose(again["field"]["K"], one["field"]["K"])
+    seg = torch.tensor([[[[0.0, 5.0]], [[1.0, 0.0]]]])  # two pixels: one foreground at p = 1/(1+e^-1)
+    monkeypatch.undo()
+    assert E._confidence(seg) == pytest.approx(1 / (1 + np.exp(-1.0)), rel=1e-6)
+    assert E._confidence(torch.zeros(1, 2, 2, 2) + torch.tensor([1.0, 0.0])[None, :, None, None]) == 0.0
+    with pytest.raises(ValueError, match="first_pass_candidates"):
+        dataclasses.replace(cfg.train, first_pass_candidates=2)  # needs first_pass_near
+
+
 def test_the_oracle_window_is_cut_around_the_true_mask(synth_root, checkpoint, monkeypatch, tmp_path):
     """``window="gt"``: no first pass; the second pass's view is object_window of the true mask's window."""
     model, cfg, ckpt = E.load_model(checkpoint, torch.device("cpu"))

@@ -34,6 +34,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                   "lr": 1e-3, "warmup_steps": 100, "augment_after_steps": 3000, "pose_after_steps": 4000,
                   "cache_images": True, "eval_every": 500, "eval_images": 20, "eval_split": "test_lm",
                   "first_pass_size": (256, 256), "full_view_size": (256, 256), "first_pass_near": 0.5,
+                  "first_pass_candidates": 3,
                   "num_workers": 1, "log_every": 20, "ckpt_every": 500},
     },
     # Section 3.1: 640 x 480, batch 32, 300 epochs, Adam 1e-3 /10 at 50/75/90 %, ResNet-18.

@@ -253,6 +253,10 @@ class TrainConfig:
             farther than this many times the largest one's size from it are left out (a false
             positive on another object no longer stretches the window); None (default): every
             comparable component counts.
+        first_pass_candidates: with ``crop="object"`` and ``first_pass_near`` set, a test-time
+            setting: up to this many candidate windows (one per large component of the first
+            pass's mask) each get a second pass, and the most confident is kept (1, default: the
+            window of the largest).
         warmup_steps: linear learning-rate warm-up: the rate of optimiser step s (1-based) is
             multiplied by min(1, s / warmup_steps) on top of the milestones; 0 (the paper): none.
         augment_after_steps: augmentation curriculum: the batches of the first this many optimiser
@@ -300,6 +304,7 @@ class TrainConfig:
     first_pass_size: tuple | None = None
     full_view_size: tuple | None = None
     first_pass_near: float | None = None
+    first_pass_candidates: int = 1
 
     def __post_init__(self) -> None:
         size = self.input_size
@@ -338,6 +343,10 @@ class TrainConfig:
         near = self.first_pass_near
         if near is not None and not (isinstance(near, (int, float)) and not isinstance(near, bool) and near >= 0):
             raise ValueError(f"expected train.first_pass_near None or a number >= 0, got {near!r}")
+        k = self.first_pass_candidates
+        if not (isinstance(k, int) and not isinstance(k, bool) and k >= 1) or (k > 1 and near is None):
+            raise ValueError(f"expected train.first_pass_candidates a positive int (above 1 only with "
+                             f"train.first_pass_near set), got {k!r}")
         if not (isinstance(self.crop_margin, (int, float)) and self.crop_margin >= 1):
             raise ValueError(f"expected train.crop_margin a number >= 1, got {self.crop_margin!r}")
         for name in ("warmup_steps", "augment_after_steps", "pose_after_steps", "eval_every"):

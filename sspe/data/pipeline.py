@@ -61,8 +61,8 @@ from sspe.data.targets import vector_field_targets
 from sspe.geometry import project_points
 
 __all__ = [
-    "crop_and_resize", "letterbox", "first_pass_tile", "mask_window", "object_window", "PoseDataset", "to_tensors",
-    "collate", "add_targets", "EpochSampler", "worker_init", "make_loader",
+    "crop_and_resize", "letterbox", "first_pass_tile", "mask_window", "candidate_windows", "object_window",
+    "PoseDataset", "to_tensors", "collate", "add_targets", "EpochSampler", "worker_init", "make_loader",
 ]
 
 #: Components of a mask smaller than this fraction of its largest one are dropped by mask_window.
@@ -129,6 +129,42 @@ def mask_window(mask: np.ndarray, margin: float = 1.5,
     x0, y0, x1, y1 = x0s[keep].min(), y0s[keep].min(), x1s[keep].max(), y1s[keep].max()
     side = float(margin) * float(max(x1 - x0 + 1, y1 - y0 + 1))
     return (0.5 * (x0 + x1), 0.5 * (y0 + y1)), side
+
+
+def candidate_windows(mask: np.ndarray, margin: float, near: float, k: int) -> list:
+    """Up to ``k`` windows of a predicted mask, one per seed: each of its ``k`` largest comparable
+    components (area order) with the components within ``near`` of it (:func:`mask_window`);
+    the same window twice is kept once. The first is ``mask_window(mask, margin, near)``.
+
+    Returns:
+        A list of ((cx, cy), side); empty for an empty mask.
+    """
+    mask = np.asarray(mask, bool)
+    if not (isinstance(k, int) and k >= 1):
+        raise ValueError(f"expected k a positive int, got {k!r}")
+    if not mask.any():
+        return []
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    seeds = [int(c) + 1 for c in np.argsort(-areas, kind="stable")[:k]
+             if areas[c] >= COMPONENT_FRACTION * areas.max()]
+    out = []
+    for seed in seeds:  # the seed, and the comparable components near it that are not larger
+        keep = np.zeros_like(mask)
+        keep[labels == seed] = True
+        x0, y0, w, h = (int(v) for v in stats[seed, :4])
+        reach = near * max(w, h)
+        for c in range(1, count):
+            if c == seed or areas[c - 1] < COMPONENT_FRACTION * areas.max() or areas[c - 1] > areas[seed - 1]:
+                continue  # a larger component is another seed's object
+            cx0, cy0, cw, ch = (int(v) for v in stats[c, :4])
+            gap = max(0, cx0 - (x0 + w - 1), x0 - (cx0 + cw - 1), cy0 - (y0 + h - 1), y0 - (cy0 + ch - 1))
+            if gap <= reach:
+                keep |= labels == c
+        window = mask_window(keep, margin)
+        if window not in out:
+            out.append(window)
+    return out
 
 
 def object_window(sample: Mapping, out_hw: Sequence[int], center: Sequence[float], side: float) -> dict:

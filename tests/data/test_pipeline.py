@@ -7,7 +7,8 @@ import torch
 from sspe.config import make_config
 from sspe.data.bop import BopDataset
 from sspe.data.pipeline import (
-    EpochSampler, PoseDataset, collate, first_pass_tile, letterbox, make_loader, mask_window, object_window,
+    EpochSampler, PoseDataset, candidate_windows, collate, first_pass_tile, letterbox, make_loader, mask_window,
+    object_window,
 )
 from sspe.geometry import project_points
 
@@ -103,6 +104,20 @@ def test_batch_contents_and_targets(bop):
             for i in range(n):
                 d = proj[i] - (x, y)
                 assert np.allclose(vec[i, :, y, x], d / np.linalg.norm(d), atol=1e-3)
+
+
+def test_candidate_windows_one_per_large_component():
+    mask = np.zeros((60, 80), bool)
+    mask[5:20, 5:35] = True  # the largest (450 px)
+    mask[5:20, 37:40] = True  # a piece 2 px from it (45 px: a speck, < 20 %)
+    mask[40:55, 50:70] = True  # another object far away (300 px)
+    first = candidate_windows(mask, 1.5, near=0.5, k=3)
+    assert first[0] == mask_window(mask, 1.5, near=0.5)  # the largest's window comes first
+    assert first[1] == mask_window(mask & (np.arange(60)[:, None] >= 40), 1.5)  # then the far object's
+    assert len(first) == 2 and candidate_windows(mask, 1.5, near=0.5, k=1) == first[:1]
+    assert candidate_windows(np.zeros((4, 4), bool), 1.5, 0.5, 3) == []
+    with pytest.raises(ValueError, match="k a positive int"):
+        candidate_windows(mask, 1.5, 0.5, 0)
 
 
 def test_eval_view_is_deterministic_and_unaugmented(bop):
