@@ -24,7 +24,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["EXIT_USER_ERROR", "is_user_error", "message", "run"]
+__all__ = ["EXIT_USER_ERROR", "is_user_error", "message", "run", "set_threads"]
 
 #: Exit status of a user error (as argparse's for a bad argument).
 EXIT_USER_ERROR = 2
@@ -70,3 +70,13 @@ def run(prog: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> int:
             raise
         print(f"{prog}: error: {message(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
+
+
+def set_threads(threads: int | None) -> None:
+    """Apply a command's ``--threads`` (torch CPU threads; None keeps torch's choice)."""
+    import torch
+
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"expected --threads a positive number, got {threads}")
+        torch.set_num_threads(threads)

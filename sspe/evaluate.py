@@ -387,10 +387,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args, argv: list[str]) -> int:
-    if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError(f"expected --threads a positive number, got {args.threads}")
-        torch.set_num_threads(args.threads)
+    cli.set_threads(args.threads)
     with lock_output(args.out):  # an unwritable --out fails now, not after the evaluation
         payload = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
                            args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],

@@ -229,10 +229,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args, argv: list[str]) -> int:
-    if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError(f"expected --threads a positive number, got {args.threads}")
-        torch.set_num_threads(args.threads)
+    cli.set_threads(args.threads)
     from sspe.train import parse_overrides
 
     settings = parse_overrides(args.set)

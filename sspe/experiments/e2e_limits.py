@@ -154,10 +154,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(args, argv: list[str]) -> int:
     from sspe.evaluate import load_model
 
-    if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError(f"expected --threads a positive number, got {args.threads}")
-        torch.set_num_threads(args.threads)
+    cli.set_threads(args.threads)
     model, cfg, ckpt = load_model(args.model, torch.device("cpu"))
     if cfg.train.crop != "object":
         raise ValueError(f"{args.model}: its input policy is train.crop={cfg.train.crop!r}; the window rows "
