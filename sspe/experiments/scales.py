@@ -1,5 +1,6 @@
 """Sizes of the simulated-correspondence studies: ``tiny`` (seconds, CI; on the tiny benchmark), ``cpu`` (the book),
-``cpu-long`` (Study A's long subset) and ``gpu`` (Study B on one GPU).
+``cpu-long`` (Study A's long subset), ``cpu-e2e`` (Study B with the end-to-end recipe) and ``gpu`` (Study B on
+one GPU).
 
 ``cpu``: Study A's full grid (5 variants x 8 objects x 3 seeds, plus the reference rows) with heads
 trained for 2000 steps of batch 32 (64k samples each) at m = 16 vectors per keypoint, sized for
@@ -42,7 +43,9 @@ class StudyScale:
         d_objects, d_seeds: Study D's grid. design_objects, design_seeds: the head-design study's.
         b_objects, b_variants, b_seeds: Study B's grid (end to end, trained at ``preset``);
         b_max_test_images: its evaluation's ``max_images``; b_threads: torch threads per training;
-        b_overrides: :func:`sspe.config.make_config` overrides of its trainings (on top of ``preset``).
+        b_overrides: :func:`sspe.config.make_config` overrides of its trainings (on top of ``preset``);
+        b_windows: the second-pass windows it is evaluated with (:data:`sspe.evaluate.WINDOWS`): "pred",
+            the test pipeline, and "gt", the window cut around the true mask (a detector's box).
         references: also write Study A's reference rows (:mod:`sspe.experiments.references`).
         label: recorded as ``experiment.label`` in Study A's files when set, so that the tables keep
             results of this size apart from the default's (:func:`sspe.results.preset_label`).
@@ -74,6 +77,7 @@ class StudyScale:
     b_max_test_images: int | None = None
     b_threads: int = 1
     b_overrides: dict = field(default_factory=dict)
+    b_windows: tuple = ("pred",)
     references: bool = True
     label: str | None = None
 
@@ -92,12 +96,20 @@ SCALES: dict[str, StudyScale] = {
     "tiny": StudyScale("tiny", "tiny", objects=("holepuncher",), seeds=(0,), steps=6, batch_size=4,
                         m_vectors=16, max_test_images=4, eval_batch=4, feature_images=2,
                         feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,), design_seeds=(0,),
-                        b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2),
+                        b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2,
+                        b_windows=("pred", "gt")),
     "cpu": StudyScale("cpu", "cpu"),
     # The long subset: m = 64 vectors per keypoint and 8000 steps (256k samples per head) on 2 objects
     # x 3 seeds: how far do the heads go with more information and more training?
     "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0, 1, 2), steps=8000,
                            m_vectors=64, label="m = 64, 8000 steps"),
+    # Study B with the end-to-end recipe that learns on 2 cores (the cpu-e2e preset: 64 x 64 windows, the
+    # augmentation curriculum, whole-image tiles for the first pass) on a 6000-step schedule (the shipped
+    # model: 16000), so that a model trains in about 20 minutes; scored through the test pipeline and,
+    # to compare the heads without the first pass, in the window cut around the true mask.
+    "cpu-e2e": StudyScale("cpu-e2e", "cpu-e2e", b_seeds=(0, 1), b_threads=2, b_windows=("pred", "gt"),
+                          b_overrides={"train.max_steps": 6000, "train.augment_after_steps": 1500,
+                                       "train.pose_after_steps": 1500}),
     # Study B on one GPU in about 10 minutes (3 workers sharing it): the cpu preset's 128 x 128
     # object windows at the paper's width and batch, 4x the steps. Sized from the cpu preset's
     # cost, not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.

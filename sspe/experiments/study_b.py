@@ -61,8 +61,10 @@ def run_dir(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
     return ctx.work / STUDY / ctx.scale.name / obj / f"{variant}_seed{seed}_{key}"
 
 
-def result_path(ctx: StudyContext, variant: str, obj: str, split: str, seed: int) -> Path:
-    return ctx.study_dir(STUDY) / obj / f"{variant}_{split}_seed{seed}.json"
+def result_path(ctx: StudyContext, variant: str, obj: str, split: str, seed: int, window: str = "pred") -> Path:
+    """The evaluation file of one model on one split; ``window="gt"`` (the oracle window) adds ``_window-gt``."""
+    suffix = "" if window == "pred" else f"_window-{window}"
+    return ctx.study_dir(STUDY) / obj / f"{variant}_{split}{suffix}_seed{seed}.json"
 
 
 def _dataset(ctx: StudyContext) -> str:
@@ -147,23 +149,24 @@ def _train_summary(folder: Path) -> dict:
 def run_model(ctx: StudyContext, obj: str, variant: str, seed: int, position: int = 0) -> list[str]:
     """Train (or reuse) one model and write its missing evaluation files; returns the files written."""
     dataset = _dataset(ctx)
-    todo = [s for s in ctx.test_splits if not result_is_valid(
-        result_path(ctx, variant, obj, s, seed),
+    todo = [(s, w) for s in ctx.test_splits for w in ctx.scale.b_windows if not result_is_valid(
+        result_path(ctx, variant, obj, s, seed, w),
         {"kind": "evaluation", "variant": variant, "object": obj, "split": s, "seed": seed, "dataset": dataset,
-         "experiment.study": STUDY, "experiment.scale": ctx.scale.name})]
+         "experiment.study": STUDY, "experiment.scale": ctx.scale.name,
+         **({} if w == "pred" else {"evaluation.window": w})})]  # files from before the window option: "pred"
     if not todo:
         return []
     folder = train_model(ctx, obj, variant, seed, position)
     written = []
-    for split in todo:
+    for split, window in todo:
         start = time.perf_counter()
         payload = evaluate(folder / "last.pt", ctx.data, split, max_images=ctx.scale.b_max_test_images,
                            device="auto", seed=seed, command=ctx.command, progress=ctx.progress,
-                           position=position)
+                           position=position, window=window)
         payload["experiment"] = {"study": STUDY, "scale": ctx.scale.name, "preset": ctx.scale.preset,
                                  "training": _train_summary(folder)}
         payload["provenance"] = {**ctx.run_provenance(), "wall_time_s": round(time.perf_counter() - start, 3)}
-        path = result_path(ctx, variant, obj, split, seed)
+        path = result_path(ctx, variant, obj, split, seed, window)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_results(path, payload)
         written.append(str(path))

@@ -67,10 +67,11 @@ def test_quick_run_writes_valid_results(quick):
 def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(quick):
     _, out, work, _ = quick
     b = sorted((out / "study_b" / "tiny" / "holepuncher").glob("SSPE-*.json"))
-    assert [p.name for p in b] == sorted(f"{v}_{s}_seed0.json" for v in ("SSPE-r", "SSPE-ours")
-                                         for s in ("test_lm", "test_lmo"))
+    assert [p.name for p in b] == sorted(f"{v}_{s}{w}_seed0.json" for v in ("SSPE-r", "SSPE-ours")
+                                         for s in ("test_lm", "test_lmo") for w in ("", "_window-gt"))
     for path in b:
         r = load_results(path)
+        assert r["evaluation"]["window"] == ("gt" if "_window-gt" in path.name else "pred")
         assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny" and r["config"]["preset"] == "tiny"
         assert set(r["methods"]) == {r["variant"], "PVNet"}
         assert r["experiment"]["study"] == "study_b" and r["experiment"]["training"]["status"] == "finished"
@@ -318,7 +319,7 @@ def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, c
             head.write_bytes(blob)
 
 
-@pytest.mark.parametrize("name", ["tiny", "cpu", "gpu"])
+@pytest.mark.parametrize("name", ["tiny", "cpu", "cpu-e2e", "gpu"])
 def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
     from sspe.experiments.common import StudyContext
     from sspe.experiments.scales import study_scale
