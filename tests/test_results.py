@@ -349,6 +349,20 @@ def test_a_labelled_study_size_is_its_own_setting():
     assert len(ours) == 10 and sum("[8000 steps]" in c for c in ours) == 5
 
 
+def test_an_oracle_window_evaluation_is_its_own_setting():
+    base = ablation_results({"SSPE-m": 5.0, "SSPE-r": 5.0, "SSPE-rp": 5.5, "SSPE-lc": 7.0, "SSPE-ours": 4.0})
+    oracle = copy.deepcopy(base)
+    for r in oracle:
+        r["evaluation"] = {"window": "gt"}
+        r["experiment"] = {"label": "6000 steps"}
+    preset = base[0]["config"]["preset"]
+    assert res.preset_label({**base[0], "evaluation": {"window": "pred"}}) == preset
+    assert res.preset_label(oracle[0]) == f"{preset} [6000 steps; oracle window]"
+    t = res.table2(base + oracle)  # same models: two settings, no clash
+    ours = [c for c in t.columns if "(ours" in c]
+    assert len(ours) == 10 and sum("oracle window" in c for c in ours) == 5
+
+
 def test_a_results_file_that_is_not_utf8_is_named(tmp_path):
     """Issue 13, item 5: UnicodeDecodeError named no file."""
     path = tmp_path / "r.json"

@@ -114,12 +114,16 @@ def is_occluded(dataset: str, split: str) -> bool:
 
 
 def preset_label(r: Mapping) -> str:
-    """The scale part of a result's setting: its config's ``preset``, followed by the study scale's
-    ``experiment.label`` in brackets when the file has one (a study run at a non-default size, e.g.
-    ``"cpu [8000 steps]"``), so that results of two sizes form two settings."""
-    label = r.get("experiment", {}).get("label") if isinstance(r.get("experiment"), Mapping) else None
+    """The scale part of a result's setting: its config's ``preset``, followed in brackets by the study
+    scale's ``experiment.label`` when the file has one (a study run at a non-default size, e.g.
+    ``"cpu [8000 steps]"``) and by ``oracle window`` for an evaluation whose second-pass window was
+    cut around the true mask (``evaluation.window == "gt"``), so that each forms its own setting."""
+    experiment, evaluation = r.get("experiment"), r.get("evaluation")
+    label = experiment.get("label") if isinstance(experiment, Mapping) else None
+    window = evaluation.get("window", "pred") if isinstance(evaluation, Mapping) else "pred"
+    parts = [p for p in (label, "oracle window" if window == "gt" else None) if p]
     preset = str(r["config"].get("preset", "?"))
-    return f"{preset} [{label}]" if label else preset
+    return f"{preset} [{'; '.join(parts)}]" if parts else preset
 
 
 def _setting(r: Mapping) -> tuple[str, str, str]:

@@ -12,7 +12,8 @@ The tables in the paper's layout are :func:`sspe.results.table1`, :func:`~sspe.r
 * :func:`recall_vs_visibility` / :func:`plot_recall_vs_visibility`: recall against the visible
   fraction of the object (why the occluded set is harder);
 * :func:`end_to_end_table`: Study B's models, head against voting + PnP on the same vectors;
-  :func:`plot_training_curves`: their stored loss curves.
+  :func:`window_table`: the same, averaged over seeds, through the pipeline and in the oracle window
+  side by side; :func:`plot_training_curves`: their stored loss curves.
 
 Every function takes result payloads (:func:`sspe.results.load_results_dir`) of evaluation files;
 the learned head of a file is its method named like its variant, voting + PnP is ``"PVNet"``.
@@ -33,7 +34,7 @@ from sspe.results import Table, load_results_dir, preset_label
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
-           "plot_training_curves", "end_to_end_table"]
+           "plot_training_curves", "end_to_end_table", "window_table"]
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
@@ -304,3 +305,44 @@ def end_to_end_table(results) -> Table:
                   "training (min)"], rows,
                  ["Both methods read the same predicted mask and vectors of one network; an image whose "
                   "predicted mask is empty is a failure of both.", "Mean rotation errors over valid images."])
+
+
+def _window(r: Mapping) -> str:
+    evaluation = r.get("evaluation")
+    return evaluation.get("window", "pred") if isinstance(evaluation, Mapping) else "pred"
+
+
+def window_table(results, split: str) -> Table:
+    """Study B on one split: per (object, variant), the head's and voting's ADD(-S) recall averaged
+    over seeds, through the test pipeline (the first pass's window) and in the oracle window (cut
+    around the true mask), with the range over seeds in brackets when there are several.
+
+    Raises:
+        ValueError: no evaluation of ``split`` among ``results``.
+    """
+    cells: dict = defaultdict(lambda: defaultdict(dict))  # (object, variant) -> (window, method) -> {seed: recall}
+    for r in _check_results(results):
+        if r["split"] != split:
+            continue
+        for method in (r["variant"], VOTING):
+            key = (_window(r), "head" if method == r["variant"] else "voting")
+            cells[(r["object"], r["variant"])][key][r["seed"]] = r["methods"][method]["summary"]["add_recall"]
+    if not cells:
+        raise ValueError(f"expected evaluations of split {split!r}, got none")
+
+    def cell(values: Mapping) -> str | None:
+        if not values:
+            return None
+        v = np.array([values[k] for k in sorted(values)])
+        return f"{v.mean():.1f}" + (f" [{v.min():.0f}–{v.max():.0f}]" if len(v) > 1 else "")
+
+    rows = []
+    for (obj, variant), by in sorted(cells.items()):
+        seeds = sorted({s for values in by.values() for s in values})
+        rows.append([obj, variant, len(seeds)] + [cell(by.get((w, m), {})) for w in ("pred", "gt")
+                                                  for m in ("head", "voting")])
+    return Table(f"End to end on {split}: ADD(-S) recall (%), mean over seeds [range]",
+                 ["object", "variant", "seeds", "head", "voting", "head, oracle window", "voting, oracle window"],
+                 rows, ["head and voting read the same network's predicted mask and vectors; the oracle window "
+                        "is cut around the true mask (as a perfect detector would), so it leaves the first "
+                        "pass out of the comparison."])
