@@ -210,51 +210,64 @@ def test_estimate_against_numpy_and_scipy():
 
 def test_table2_cells_and_average():
     results = ablation_results(OFFSETS)
-    t = res.table2(results)
-    ours_cols = [c for c in t.columns if "(ours" in c]
-    assert len(ours_cols) == 5
-    assert all("synthetic-cpu/test_lmo" in c and "preset cpu" in c and "3 seeds" in c for c in ours_cols)
-    can = t.row("can")
-    assert can["SSPE-m (paper)"] == 71.9
-    col = next(c for c in ours_cols if c.startswith("SSPE-lc "))
+    (t,) = res.table2(results)
+    assert "ours: synthetic-cpu/test_lmo, preset cpu, 3 seeds" in t.title
+    assert t.columns == ["object", *OFFSETS]
+    labels = [r[0] for r in t.rows]
+    assert labels[:4] == ["can (paper)", "can (ours)", "driller (paper)", "driller (ours)"]
+    assert labels[-2:] == ["average (paper)", "average (ours)"] and "glue* (paper)" in labels
+    # an object the paper did not measure has our row only
+    extra = res.table2(ablation_results(OFFSETS) + [evaluation(v, "ape", s, {v: 3.0}) for v in OFFSETS
+                                                     for s in SEEDS])[0]
+    assert "ape (ours)" in [r[0] for r in extra.rows] and "ape (paper)" not in [r[0] for r in extra.rows]
+    assert t.row("can (paper)")["SSPE-m"] == 71.9
+    can = t.row("can (ours)")["SSPE-lc"]
     expected = [r["methods"]["SSPE-lc"]["summary"]["add_recall"] for r in results
                 if r["variant"] == "SSPE-lc" and r["object"] == "can"]
-    assert can[col].mean == pytest.approx(np.mean(expected)) and can[col].n == 3
-    assert can[col].std == pytest.approx(np.std(expected, ddof=1))
-    assert t.row("glue*")[col] is None  # no glue in our results: paper row stays, ours empty
+    assert can.mean == pytest.approx(np.mean(expected)) and can.n == 3
+    assert can.std == pytest.approx(np.std(expected, ddof=1))
+    assert t.row("glue* (ours)")["SSPE-lc"] is None  # no glue in our results: paper row stays, ours empty
     # Average: mean over seeds of the per-seed object average (a plain loop).
     per_seed = [np.mean([r["methods"]["SSPE-lc"]["summary"]["add_recall"] for r in results
                          if r["variant"] == "SSPE-lc" and r["seed"] == s]) for s in SEEDS]
-    avg = t.row("average")[col]
+    avg = t.row("average (ours)")["SSPE-lc"]
     assert avg.mean == pytest.approx(np.mean(per_seed)) and avg.std == pytest.approx(np.std(per_seed, ddof=1))
-    assert t.row("average")["SSPE-ours (paper)"] == 59.6
+    assert t.row("average (paper)")["SSPE-ours"] == 59.6
     md, html = t.to_markdown(), t.to_html()
-    assert "| can | 71.9 |" in md and f"{can[col].mean:.1f} ± " in md and "–" in md
-    assert html.count("<tr>") == len(t.rows) + 1 and "<th>SSPE-m (paper)</th>" in html
-    # LINEMOD-like results do not enter the occluded ablation.
-    assert all("(ours" not in c for c in res.table2(ablation_results(OFFSETS, "test_lm")).columns)
+    assert "| can (paper) | 71.9 |" in md and f"{can.mean:.1f} ± " in md and "–" in md
+    assert html.count("<tr>") == len(t.rows) + 1 and "<th>SSPE-m</th>" in html
+    # the interval on its own line under the estimate; numbers on one line, text wraps
+    assert f'<span class="nb ci">[{can.ci_low:.1f}, {can.ci_high:.1f}]</span>' in html and '<td class="est">' in html
+    assert '<td class="num">71.9</td>' in html and '<td class="text">can (paper)</td>' in html
+    # LINEMOD-like results do not enter the occluded ablation: the paper's rows only.
+    (paper_only,) = res.table2(ablation_results(OFFSETS, "test_lm"))
+    assert "ours:" not in paper_only.title and [r[0] for r in paper_only.rows][:2] == ["can", "driller"]
 
 
 def test_table1_layout_and_pvnet_source():
     results = ablation_results(OFFSETS) + ablation_results({"SSPE-ours": 9.0, "SSPE-r": 4.0}, "test_lm")
     part1, part2 = res.table1(results)
-    assert part1.columns[1:6] == [f"{m} (paper)" for m in ("PVNet", "DPVR", "SSPE", "SSPE-r", "SSPE-ours")]
-    ours1 = part1.columns[6:]
-    assert [c.split(" ")[0] for c in ours1] == ["PVNet", "SSPE-r", "SSPE-ours"]
-    assert ours1[0].startswith("PVNet via SSPE-ours (ours: synthetic-cpu/test_lmo")
-    assert [r[0] for r in part1.rows] == ["ape", "can", "cat", "driller", "duck", "eggbox*", "glue*",
-                                          "holepuncher", "average"]
+    assert part1.columns == ["object", "PVNet", "DPVR", "SSPE", "SSPE-r", "SSPE-ours"]
+    assert "ours: synthetic-cpu/test_lmo" in part1.title
+    assert any("PVNet (ours): PVNet on the vectors of the SSPE-ours models" in n for n in part1.notes)
+    assert [r[0] for r in part1.rows][::2] == [f"{o} (paper)" for o in (
+        "ape", "can", "cat", "driller", "duck", "eggbox*", "glue*", "holepuncher", "average")]
     pv = [r["methods"]["PVNet"]["summary"]["add_recall"] for r in results
           if r["variant"] == "SSPE-ours" and r["object"] == "duck" and r["split"] == "test_lmo"]
-    assert part1.row("duck")[ours1[0]].mean == pytest.approx(np.mean(pv))
-    assert part1.row("average")["DPVR (paper)"] == 43.5
+    duck = part1.row("duck (ours)")
+    assert duck["PVNet"].mean == pytest.approx(np.mean(pv)) and duck["DPVR"] is None and duck["SSPE"] is None
+    assert part1.row("average (paper)")["DPVR"] == 43.5
     assert any("per-seed mean over 3 objects (3 seeds)" in n for n in part1.notes)
-    assert part2.columns[1:5] == [f"{m} (paper)" for m in ("PVNet", "DPVR", "SSPE-r", "SSPE-ours")]
-    assert any("test_lm," in c for c in part2.columns) and not any("test_lmo" in c for c in part2.columns)
+    assert part2.columns == ["object", "PVNet", "DPVR", "SSPE-r", "SSPE-ours"]
+    assert "test_lm," in part2.title and "test_lmo" not in part2.title
+    # No results of ours: the paper's numbers only, one table per part.
+    assert [len(t.columns) for t in res.table1([])] == [6, 5]
+    assert res.table1([])[0].row("ape")["PVNet"] is not None
     # A dedicated PVNet model takes precedence over voting on the SSPE-ours network.
     dedicated = [evaluation("PVNet", o, s, {"PVNet": 11.0}) for o in OBJS for s in SEEDS]
-    col = next(c for c in res.table1(results + dedicated)[0].columns if c.startswith("PVNet (ours"))
-    assert res.table1(results + dedicated)[0].row("can")[col].mean == pytest.approx(11.0)
+    first = res.table1(results + dedicated)[0]
+    assert first.row("can (ours)")["PVNet"].mean == pytest.approx(11.0)
+    assert not any("PVNet (ours): PVNet on the vectors" in n for n in first.notes)
 
 
 def test_tables_accept_a_folder(tmp_path):
@@ -344,9 +357,8 @@ def test_a_labelled_study_size_is_its_own_setting():
         r["experiment"] = {"label": "8000 steps"}
     assert res.preset_label(base[0]) == base[0]["config"]["preset"]
     assert res.preset_label(longer[0]) == f"{base[0]['config']['preset']} [8000 steps]"
-    t = res.table2(base + longer)  # same objects and seeds: two settings, no clash
-    ours = [c for c in t.columns if "(ours" in c]
-    assert len(ours) == 10 and sum("[8000 steps]" in c for c in ours) == 5
+    tables = res.table2(base + longer)  # same objects and seeds: two settings, two tables, no clash
+    assert len(tables) == 2 and sum("preset cpu [8000 steps]" in t.title for t in tables) == 1
 
 
 def test_an_oracle_window_evaluation_is_its_own_setting():
@@ -358,9 +370,8 @@ def test_an_oracle_window_evaluation_is_its_own_setting():
     preset = base[0]["config"]["preset"]
     assert res.preset_label({**base[0], "evaluation": {"window": "pred"}}) == preset
     assert res.preset_label(oracle[0]) == f"{preset} [6000 steps; oracle window]"
-    t = res.table2(base + oracle)  # same models: two settings, no clash
-    ours = [c for c in t.columns if "(ours" in c]
-    assert len(ours) == 10 and sum("oracle window" in c for c in ours) == 5
+    tables = res.table2(base + oracle)  # same models: two settings, two tables, no clash
+    assert len(tables) == 2 and sum("[6000 steps; oracle window]" in t.title for t in tables) == 1
 
 
 def test_a_results_file_that_is_not_utf8_is_named(tmp_path):

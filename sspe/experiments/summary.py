@@ -80,11 +80,13 @@ def error_table(results, part: str = "occluded",
     if part not in ("occluded", "linemod"):
         raise ValueError(f"expected part 'occluded' or 'linemod', got {part!r}")
     values = _values(_load(results), part)
+    settings = sorted(values)
+    shared = len({s[:2] for s in settings}) == 1  # one dataset/split: the presets tell the settings apart
     columns, sources = ["object"], []
-    for setting in sorted(values):
+    for setting in settings:
         for name in methods:
             if name in values[setting]:
-                columns.append(f"{name} ({'/'.join(setting)})")
+                columns.append(name if len(settings) == 1 else f"{name} ({setting[2] if shared else '/'.join(setting)})")
                 sources.append(values[setting][name])
     objects = sorted({o for src in sources for o in src})
     rows = [[o] + [_finite_estimate(src[o].values()) if o in src else None for src in sources] for o in objects]
@@ -97,7 +99,9 @@ def error_table(results, part: str = "occluded",
     notes = ["Median ADD(-S) error in % of the object's diameter (lower is better; < 10 is the 0.1 d "
              "threshold); mean ± std over seeds; '–' where a median is infinite (most images failed).",
              "Average: per seed, the mean over objects; then mean ± std over seeds."]
-    return Table(f"Median ADD(-S) error, % of diameter ({part})", columns, rows, notes)
+    where = "/".join(settings[0]) if len(settings) == 1 else "/".join(settings[0][:2]) if shared else None
+    title = f"Median ADD(-S) error, % of diameter ({part}{'; ' + where if where else ''})"
+    return Table(title, columns, rows, notes)
 
 
 def error_claims(results) -> Table:
@@ -219,14 +223,33 @@ def _heads_row(label: str, results) -> list | None:
     return [label, cells, status]
 
 
-def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, model_metrics: dict | None = None) -> Table:
-    """Five rows: what the result files say about the paper's method in this setting.
+def _variants_row(results) -> list:
+    """Study B at the cpu-e2e scale: the heads and voting in the oracle window on test_lm."""
+    label = "The variants end to end (Study B, cpu-e2e; test_lm, oracle window)"
+    oracle = [r for r in _load(results) if (r.get("evaluation") or {}).get("window") == "gt"]
+    heads = object_average(oracle, "test_lm", lambda r: [r["variant"]])
+    voting = [r["methods"]["PVNet"]["summary"]["add_recall"] for r in oracle if r["split"] == "test_lm"]
+    if not heads or not voting:
+        return [label, "not measured", "open"]
+    n_obj, n_seeds = len({r["object"] for r in oracle}), len({r["seed"] for r in oracle})
+    cells = (", ".join(f"{v} {x:.1f} %" for v, x in sorted(heads.items()))
+             + f"; voting on the same networks' fields at most {max(voting):.1f} %")
+    above = min(heads.values()) > max(voting)
+    status = (("every head above voting" if above else "voting not below every head")
+              + f"; ranking open ({n_obj} object(s) x {n_seeds} seed(s))")
+    return [label, cells, status]
+
+
+def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, model_metrics: dict | None = None,
+                study_b_e2e=None) -> Table:
+    """Five rows (six with ``study_b_e2e``): what the result files say about the paper's method in this setting.
 
     Args:
         study_a: Study A's evaluation files at the ``cpu`` scale (heads on simulated fields).
         study_a_long: its long subset (``cpu-long``), may be empty.
         claims_table: :func:`sspe.results.claims` of the same files (the ablation and headline rows).
         model_metrics: the shipped end-to-end model's ``all_test_lm`` metrics (its record).
+        study_b_e2e: Study B's evaluation files at the ``cpu-e2e`` scale (None: no row; empty: "not measured").
     """
     rows = []
     for label, res in (("Do the pose heads learn? (Study A, cpu: simulated fields)", study_a),
@@ -253,6 +276,8 @@ def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, mod
                      else "voting usable"])
     else:
         rows.append(["End to end on a CPU", "no shipped model", "open"])
+    if study_b_e2e is not None:
+        rows.append(_variants_row(study_b_e2e))
     return Table("The bottom line (computed from the result files)", ["question", "what the files say", "status"],
                  rows, notes=["ADD(-S) 0.1 d recall, object-averaged, mean over seeds; voting is RANSAC voting + "
                               "PnP on the same fields. On the synthetic benchmark, on a CPU: not LINEMOD."])

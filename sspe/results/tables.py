@@ -90,16 +90,36 @@ class Table:
             lines.append("| " + " | ".join(self.cell_text(c).replace("|", "\\|") for c in r) + " |")
         return "\n".join(lines + [""] + [f"- {n}" for n in self.notes])
 
+    def cell_html(self, cell: Any) -> str:
+        """One ``<td>``. Plain numbers (class ``num``) stay on one line; an estimate (class ``est``)
+        may break before its ``± std`` and its interval (class ``ci``) when the column is short of
+        room; text (class ``text``) wraps at spaces and after a ``/``."""
+        if isinstance(cell, Estimate):
+            d = cell.digits
+            parts = [f"{cell.mean:.{d}f}"] + ([] if cell.std is None else [f"± {cell.std:.{d}f}"])
+            body = " ".join(f'<span class="nb">{escape(p)}</span>' for p in parts)
+            if self.show_ci and cell.ci_low is not None:
+                body += f' <span class="nb ci">[{cell.ci_low:.{d}f}, {cell.ci_high:.{d}f}]</span>'
+            return f'<td class="est">{body}</td>'
+        if isinstance(cell, str):
+            return f'<td class="text">{_breakable(cell)}</td>'
+        return f'<td class="num">{escape(self.cell_text(cell))}</td>'
+
     def to_html(self) -> str:
-        head = "".join(f"<th>{escape(c)}</th>" for c in self.columns)
-        body = "".join("<tr>" + "".join(f"<td>{escape(self.cell_text(c))}</td>" for c in r) + "</tr>"
-                       for r in self.rows)
+        head = "".join(f"<th>{_breakable(c)}</th>" for c in self.columns)
+        body = "".join("<tr>" + "".join(self.cell_html(c) for c in r) + "</tr>" for r in self.rows)
         notes = "".join(f"<li>{escape(n)}</li>" for n in self.notes)
         return (f'<table class="sspe-table"><caption>{escape(self.title)}</caption>'
                 f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>" + (f"<ul>{notes}</ul>" if notes else ""))
 
     def _repr_html_(self) -> str:
         return self.to_html()
+
+
+def _breakable(text: str) -> str:
+    """``text`` escaped for HTML, with a line-break opportunity after each ``/`` and ``,`` (settings
+    such as ``synthetic-cpu-simulated/test_lmo/cpu`` have no space to wrap at)."""
+    return escape(text).replace("/", "/<wbr>").replace(",", ",<wbr>")
 
 
 def _as_results(results) -> list[dict]:
@@ -178,46 +198,53 @@ def _average(per_obj: Mapping[str, Mapping[int, float]]) -> tuple[Estimate | Non
     return est, f"{len(objects)} objects ({len(seeds)} seeds)"
 
 
-def _comparison_table(paper: Mapping, paper_objects: tuple[str, ...], ours: Mapping,
-                      names: tuple[str, ...]) -> tuple[list[str], list[list[Any]], list[str]]:
-    """Columns, rows and notes: the paper's columns, then ours per setting x column name."""
-    columns = [f"{m} (paper)" for m in paper["values"]]
-    sources, notes = [], []
-    for setting in sorted(ours):
-        dataset, split, preset = setting
-        for name in names:
-            key = _source(ours[setting], name)
-            if key is None:
-                continue
-            n_seeds = len({s for v in ours[setting][key].values() for s in v})
-            via = f" via {key[0]}" if key[0] != name else ""
-            columns.append(f"{name}{via} (ours: {dataset}/{split}, preset {preset}, {n_seeds} seeds)")
-            sources.append(ours[setting][key])
-    objects = list(paper_objects) + sorted({o for s in sources for o in s} - set(paper_objects))
-    rows = []
-    for obj in objects:
-        row = [_label(obj)] + [paper["values"][m].get(obj) for m in paper["values"]]
-        row += [Estimate.of(src[obj][s] for s in sorted(src[obj])) if obj in src else None for src in sources]
-        rows.append(row)
-    avg = ["average"] + [paper["average"][m] for m in paper["values"]]
-    whats = {}
-    for col, src in zip(columns[len(paper["values"]):], sources):
-        est, what = _average(src)
-        avg.append(est)
-        whats.setdefault(what, []).append(col)
-    rows.append(avg)
-    for what, cols in whats.items():
-        which = "our columns" if len(whats) == 1 else ", ".join(cols)
-        notes.append(f"Average of {which}: mean ± std over seeds of the per-seed mean over {what}."
-                     if what else f"Average of {which}: no seed has every object.")
-    return ["object"] + columns, rows, notes
+def _comparison_tables(title: str, paper: Mapping, paper_objects: tuple[str, ...], ours: Mapping,
+                       names: tuple[str, ...], notes: list[str], show_ci: bool = False) -> list[Table]:
+    """One table per setting of ``ours`` (only the paper's numbers when there is none), one column per
+    method (the paper's, then ours that the paper lacks) and, per object, the paper's row
+    ``<object> (paper)`` above ours, ``<object> (ours)``; the setting (dataset/split, preset, seeds)
+    in the caption. Rows, not columns, pair the two sources, so that the table fits a text column."""
+    values = paper["values"]
+    methods = [*values, *[n for n in names if n not in values]]
+    tables = []
+    for setting in sorted(ours) or [None]:
+        found = {} if setting is None else {n: _source(ours[setting], n) for n in names}
+        src = {n: ours[setting][k] for n, k in found.items() if k is not None}
+        extra = [f"{n} (ours): {n} on the vectors of the {found[n][0]} models." for n in src if found[n][0] != n]
+        objects = list(paper_objects) + sorted({o for per_obj in src.values() for o in per_obj} - set(paper_objects))
+        paper_label = " (paper)" if src else ""
+        rows = []
+        for obj in objects:
+            if obj in paper_objects:  # an object the paper did not measure has only our row
+                rows.append([_label(obj) + paper_label] + [values[m].get(obj) if m in values else None
+                                                           for m in methods])
+            if src:
+                rows.append([_label(obj) + " (ours)"] + [
+                    Estimate.of(src[m][obj][s] for s in sorted(src[m][obj])) if m in src and obj in src[m] else None
+                    for m in methods])
+        rows.append(["average" + paper_label] + [paper["average"].get(m) for m in methods])
+        whats = set()
+        if src:
+            averages = {m: _average(per_obj) for m, per_obj in src.items()}
+            rows.append(["average (ours)"] + [averages[m][0] if m in averages else None for m in methods])
+            whats = {what for _, what in averages.values()}
+        caption = title
+        if setting is not None:
+            dataset, split, preset = setting
+            n_seeds = max(len({s for v in per_obj.values() for s in v}) for per_obj in src.values())
+            caption = f"{title}; ours: {dataset}/{split}, preset {preset}, {n_seeds} seeds"
+        avg_notes = [f"Average of ours: mean ± std over seeds of the per-seed mean over {w}." if w else
+                     "Average of ours: no seed has every object." for w in sorted(whats, key=str)]
+        tables.append(Table(caption, ["object"] + methods, rows, avg_notes + extra + notes, show_ci=show_ci))
+    return tables
 
 
 def table1(results) -> list[Table]:
-    """Table 1 in the paper's layout: [Part I (occluded), Part II (LINEMOD-like)].
+    """Table 1 in the paper's layout: Part I (occluded), then Part II (LINEMOD-like), one table per
+    setting of ours (only the paper's columns when there are no results).
 
-    Paper columns are the published numbers; ours (PVNet via voting, SSPE-r, SSPE-ours) are mean ±
-    std over seeds of ADD(-S) recall per setting (dataset/split, preset).
+    The ``(paper)`` rows are the published numbers; the ``(ours)`` rows (PVNet via voting, SSPE-r,
+    SSPE-ours) are mean ± std over seeds of ADD(-S) recall per setting (dataset/split, preset).
 
     Args:
         results: result payloads or a folder of result files.
@@ -226,14 +253,14 @@ def table1(results) -> list[Table]:
     out = []
     for part, title in (("occluded", "Table 1, Part I: Occlusion LINEMOD (ADD(-S) 0.1d, %)"),
                         ("linemod", "Table 1, Part II: LINEMOD (ADD(-S) 0.1d, %)")):
-        columns, rows, notes = _comparison_table(PAPER["table1"][part], OBJECTS_TABLE1, _values(res, part),
-                                                 ("PVNet", "SSPE-r", "SSPE-ours"))
-        out.append(Table(title, columns, rows, notes + PAPER["table1"]["notes"] + [_STAR]))
+        out += _comparison_tables(title, PAPER["table1"][part], OBJECTS_TABLE1, _values(res, part),
+                                  ("PVNet", "SSPE-r", "SSPE-ours"), PAPER["table1"]["notes"] + [_STAR])
     return out
 
 
-def table2(results, part: str | None = "occluded") -> Table:
-    """Table 2 (ablation): the paper's five variants beside ours, mean ± std [95 % t-interval].
+def table2(results, part: str | None = "occluded") -> list[Table]:
+    """Table 2 (ablation): the paper's five variants beside ours, mean ± std [95 % t-interval]; one
+    table per setting of ours.
 
     Args:
         results: result payloads or a folder of result files.
@@ -241,11 +268,10 @@ def table2(results, part: str | None = "occluded") -> Table:
     """
     if part not in ("occluded", "linemod", None):
         raise ValueError(f"expected part 'occluded', 'linemod' or None, got {part!r}")
-    title = "Table 2: ablation (ADD(-S) 0.1d, %)"
-    columns, rows, notes = _comparison_table(PAPER["table2"], OBJECTS_TABLE2, _values(_as_results(results), part),
-                                             tuple(PAPER["table2"]["values"]))
-    return Table(title, columns, rows, notes + [_STAR, "Ours: mean ± sample std over seeds "
-                                                "[95 % t-interval of the mean]."], show_ci=True)
+    return _comparison_tables("Table 2: ablation (ADD(-S) 0.1d, %)", PAPER["table2"], OBJECTS_TABLE2,
+                              _values(_as_results(results), part), tuple(PAPER["table2"]["values"]),
+                              [_STAR, "Ours: mean ± sample std over seeds [95 % t-interval of the mean]."],
+                              show_ci=True)
 
 
 #: Recall (%) below which both sides of a comparison are "at the floor": their difference is noise

@@ -34,7 +34,7 @@ from sspe.results import Table, load_results_dir, preset_label
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
-           "plot_training_curves", "end_to_end_table", "window_table"]
+           "plot_training_curves", "end_to_end_table", "window_of", "window_table"]
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
@@ -290,24 +290,27 @@ def plot_training_curves(curves: Sequence[Mapping], terms: Sequence[str] = ("seg
 
 
 def end_to_end_table(results) -> Table:
-    """Study B: per (object, variant, split) the head's and voting's recall and errors, and the cost."""
+    """Study B: per (object, variant, split, seed) the head's and voting's recall and errors, and the cost."""
+    def pair(a, b, fmt="{:.1f}"):
+        return " / ".join("–" if v is None else fmt.format(v) for v in (a, b))
+
     rows = []
     for r in sorted(_check_results(results), key=lambda r: (r["object"], r["variant"], r["split"], r["seed"])):
         head, vote = r["methods"][r["variant"]]["summary"], r["methods"][VOTING]["summary"]
         train = r.get("experiment", {}).get("training", {})
         wall = train.get("wall_time_s")
         rows.append([r["object"], r["variant"], r["split"], r["seed"], head["add_recall"], vote["add_recall"],
-                     head["mean_rot_err_deg"], vote["mean_rot_err_deg"], head["n_invalid"], head["n_images"],
-                     None if wall is None else wall / 60])
+                     pair(head["mean_rot_err_deg"], vote["mean_rot_err_deg"]),
+                     pair(head["n_invalid"], head["n_images"], "{:d}"), None if wall is None else wall / 60])
     return Table("End to end (Study B): the learned head against voting + PnP on the same network's vectors",
                  ["object", "variant", "split", "seed", "head ADD(-S) %", "voting ADD(-S) %",
-                  "head rot. err. (deg)", "voting rot. err. (deg)", "empty masks", "instances",
-                  "training (min)"], rows,
+                  "rot. err. head / voting (deg)", "empty masks / instances", "training (min)"], rows,
                  ["Both methods read the same predicted mask and vectors of one network; an image whose "
                   "predicted mask is empty is a failure of both.", "Mean rotation errors over valid images."])
 
 
-def _window(r: Mapping) -> str:
+def window_of(r: Mapping) -> str:
+    """An evaluation's second-pass window: "pred" (the pipeline; files without the field) or "gt"."""
     evaluation = r.get("evaluation")
     return evaluation.get("window", "pred") if isinstance(evaluation, Mapping) else "pred"
 
@@ -325,7 +328,7 @@ def window_table(results, split: str) -> Table:
         if r["split"] != split:
             continue
         for method in (r["variant"], VOTING):
-            key = (_window(r), "head" if method == r["variant"] else "voting")
+            key = (window_of(r), "head" if method == r["variant"] else "voting")
             cells[(r["object"], r["variant"])][key][r["seed"]] = r["methods"][method]["summary"]["add_recall"]
     if not cells:
         raise ValueError(f"expected evaluations of split {split!r}, got none")

@@ -14,6 +14,7 @@ need it skip when it is absent. It runs inside ``unshare -n`` (no network at all
 
 from __future__ import annotations
 
+import html as html_lib
 import json
 import re
 import shutil
@@ -38,6 +39,26 @@ SCREEN = (1280, 2000)
 RAW_TEX = re.compile(r"\$\$|\\begin\{|\\end\{|\\\[|\\\]|\\\(|\\\)|\$[^$\n]*\\[A-Za-z]+[^$\n]*\$")
 MD_TABLE_RULE = re.compile(r"^\s*\|?\s*:?-{3,}:?\s*(?:\|\s*:?-{3,}:?\s*)+\|?\s*$", re.M)
 CODE_FENCE = re.compile(r"^(`{3,}|~{3,}).*?^\1\s*$", re.M | re.S)
+# Measures, once the page has settled (MathJax typeset), whether it scrolls sideways and every table
+# that does not fit its column: the text column (the article's content box), or the wider one of a
+# cell tagged full-width. Writes the result as JSON into <body data-layout>.
+LAYOUT_SCRIPT = """<script>
+window.addEventListener("load", function () { setTimeout(function () {
+  var de = document.documentElement, article = document.querySelector("article.bd-article") || document.body;
+  var out = {page_width: de.scrollWidth, view_width: de.clientWidth, tables: []};
+  document.querySelectorAll("table").forEach(function (t) {
+    var col = t.closest("div.cell.tag_full-width, div.cell.tag_full_width") || article;
+    var c = col.getBoundingClientRect(), cs = getComputedStyle(col), r = t.getBoundingClientRect();
+    var right = c.right - parseFloat(cs.paddingRight), width = right - c.left - parseFloat(cs.paddingLeft);
+    if (r.width > width + 1 || r.right > right + 1) {
+      var cap = t.querySelector("caption");
+      out.tables.push({width: Math.round(r.width), column: Math.round(width),
+                       title: (cap ? cap.textContent : t.textContent).trim().slice(0, 80)});
+    }
+  });
+  document.body.setAttribute("data-layout", JSON.stringify(out));
+}, 4000); });
+</script>"""
 HIDDEN = {"head", "script", "style", "pre", "code", "textarea", "noscript", "template", "svg", "mjx-container"}
 
 
@@ -81,6 +102,19 @@ class Chromium:
         if done.returncode != 0:
             pytest.fail(f"chromium exited {done.returncode} on {page.name}:\n{done.stderr[-3000:]}")
         return ChromiumRun(done.stdout, page_requests(netlog))
+
+    def layout(self, page: Path, work: Path) -> dict:
+        """The page's layout at :data:`SCREEN` width, measured in the browser (:data:`LAYOUT_SCRIPT`)
+        on a copy of the page beside it (so that its relative links hold), removed afterwards."""
+        probe = page.with_name(page.stem + ".layout-probe.html")
+        probe.write_text(page.read_text(encoding="utf8").replace("</body>", LAYOUT_SCRIPT + "</body>"), encoding="utf8")
+        try:
+            run = self.run(probe, work, "--dump-dom", f"--window-size={SCREEN[0]},{SCREEN[1]}")
+        finally:
+            probe.unlink()
+        found = re.search(r'data-layout="([^"]*)"', run.stdout)
+        assert found, f"the layout probe did not run on {page.name}"
+        return json.loads(html_lib.unescape(found.group(1)))
 
     def dump_dom(self, page: Path, work: Path) -> tuple[Node, ChromiumRun]:
         run = self.run(page, work, "--dump-dom")
@@ -197,6 +231,17 @@ def page_problems(docname: str, html_dir: Path, dom: Node, requests: list[str]) 
     return problems
 
 
+def layout_problems(docname: str, layout: dict) -> list[str]:
+    """A page that scrolls sideways, and each table wider than its column (:data:`LAYOUT_SCRIPT`)."""
+    problems = []
+    if layout["page_width"] > layout["view_width"]:
+        problems.append(f"{docname}: the page scrolls sideways at {SCREEN[0]} px "
+                        f"({layout['page_width']} px of content in {layout['view_width']} px)")
+    for t in layout["tables"]:
+        problems.append(f"{docname}: table {t['title']!r} is {t['width']} px wide in a {t['column']} px column")
+    return problems
+
+
 # --------------------------------------------------------------------------------------------------
 # Tests
 
@@ -270,6 +315,27 @@ def test_page_renders_offline(chromium, built_html, docname, tmp_path):
     dom, run = chromium.dump_dom(page, tmp_path)
     problems = page_problems(docname, built_html, dom, run.outside_requests)
     assert problems == [], f"{docname}:\n  " + "\n  ".join(problems)
+
+
+@pytest.mark.browser
+def test_layout_check_catches_a_wide_table_and_a_page_that_scrolls_sideways(chromium, tmp_path):
+    cells = "".join(f"<td>column{i}</td>" for i in range(60))
+    page = tmp_path / "wide.html"
+    page.write_text('<html><body style="margin:0"><article class="bd-article" style="width:600px;padding:0 20px">'
+                    '<table><caption>narrow</caption><tr><td>1</td><td>2</td></tr></table>'
+                    f'<div style="overflow-x:auto"><table><caption>wide one</caption><tr>{cells}</tr></table></div>'
+                    '</article><div style="width:3000px">a strip wider than the window</div></body></html>')
+    problems = layout_problems("wide", chromium.layout(page, tmp_path / "run"))
+    assert len(problems) == 2, problems
+    assert "scrolls sideways" in problems[0] and "'wide one'" in problems[1] and "in a 600 px column" in problems[1]
+    assert not page.with_name("wide.layout-probe.html").exists()
+
+
+@pytest.mark.browser
+@pytest.mark.parametrize("docname", PAGES)
+def test_page_fits_the_window_and_its_tables_fit_the_column(chromium, built_html, docname, tmp_path):
+    problems = layout_problems(docname, chromium.layout(built_html / f"{docname}.html", tmp_path))
+    assert problems == [], "\n".join(problems)
 
 
 @pytest.mark.browser

@@ -145,13 +145,11 @@ def test_rerun_resumes(quick):
 
 def test_tables_and_claims_build_from_quick_results(quick):
     _, out, _, _ = quick
-    t2 = table2(out / "study_a")
-    ours = [c for c in t2.columns if "(ours" in c]
-    setting = "synthetic-tiny-simulated/test_lmo, preset tiny, 1 seeds"
-    assert len(ours) == 5 and all(setting in c for c in ours)
-    row = t2.row("holepuncher")
-    assert all(row[c] is not None and 0 <= row[c].mean <= 100 for c in ours)
-    assert "SSPE-ours (ours" in t2.to_markdown()
+    (t2,) = table2(out / "study_a")
+    assert "ours: synthetic-tiny-simulated/test_lmo, preset tiny, 1 seeds" in t2.title
+    row = t2.row("holepuncher (ours)")
+    assert len(t2.columns) == 6 and all(row[c] is not None and 0 <= row[c].mean <= 100 for c in t2.columns[1:])
+    assert "| holepuncher (ours) |" in t2.to_markdown()
     t = claims(out)
     settings = {r[0]: r[2] for r in t.rows}
     assert settings["pairs beat single vectors"] == "synthetic-tiny-simulated/test_lmo/tiny"

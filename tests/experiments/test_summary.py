@@ -58,14 +58,20 @@ def results():
 def test_error_table_cells(results):
     t = error_table(results, "occluded")
     assert t.columns[0] == "object" and len(t.columns) == 5  # rp, lc, ours, PVNet
+    assert t.title.endswith("(occluded; synthetic-cpu-simulated/test_lmo/cpu)")  # one setting: in the caption
     row = t.row("can")
-    rp = row["SSPE-rp (synthetic-cpu-simulated/test_lmo/cpu)"]
+    rp = row["SSPE-rp"]
     assert rp.mean == pytest.approx(np.mean([50.0, 51.0, 52.0])) and rp.n == 3
-    assert row["SSPE-ours (synthetic-cpu-simulated/test_lmo/cpu)"] is None  # infinite medians
-    assert row["PVNet (synthetic-cpu-simulated/test_lmo/cpu)"].mean == pytest.approx(2.0)
-    avg = t.row("average")["SSPE-lc (synthetic-cpu-simulated/test_lmo/cpu)"]
+    assert row["SSPE-ours"] is None  # infinite medians
+    assert row["PVNet"].mean == pytest.approx(2.0)
+    avg = t.row("average")["SSPE-lc"]
     assert avg.mean == pytest.approx(np.mean([(45 + s + 65 + s) / 2 for s in range(3)]))
     assert error_table(results, "linemod").rows == [["average"]]
+    # two presets of one dataset/split: the preset names the columns
+    other = [{**r, "config": {**r["config"], "preset": "tiny"}} for r in results]
+    both = error_table(results + other, "occluded")
+    assert "SSPE-rp (cpu)" in both.columns and "SSPE-rp (tiny)" in both.columns
+    assert both.title.endswith("(occluded; synthetic-cpu-simulated/test_lmo)")
     with pytest.raises(ValueError, match="part"):
         error_table(results, "all")
 
@@ -140,3 +146,16 @@ def test_bottom_line_rows_from_the_files():
     assert t.rows[1][1:] == ["not measured", "open"]
     assert t.rows[2][2] == "1 of 3 reproduced" and t.rows[3][2] == "not reproduced"
     assert t.rows[4][2] == "open: voting below 20 %" and "head 6.0 %" in t.rows[4][1]
+    # Study B at the cpu-e2e scale: the oracle-window files of test_lm, object-averaged per variant
+    e2e = []
+    for seed in (0, 1):
+        for variant, head in (("SSPE-r", 10.0), ("SSPE-ours", 20.0)):
+            for window in ("pred", "gt"):
+                r = _evaluation(variant, "holepuncher", seed, "test_lm",
+                                {variant: head + seed + (window == "gt"), "PVNet": 1.0 + seed})
+                e2e.append({**r, "evaluation": {"window": window}})
+    six = bottom_line(files, [], claims, metrics, e2e)
+    assert len(six.rows) == 6 and six.rows[:5] == t.rows
+    assert six.rows[5][1] == "SSPE-ours 21.5 %, SSPE-r 11.5 %; voting on the same networks' fields at most 2.0 %"
+    assert six.rows[5][2] == "every head above voting; ranking open (1 object(s) x 2 seed(s))"
+    assert bottom_line(files, [], claims, metrics, []).rows[5][1:] == ["not measured", "open"]
