@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import copy
 import json
 
@@ -295,16 +296,18 @@ def test_claims_verdicts():
     t = res.claims(results + [study("can", s, 0.3 + 0.01 * s, 0.1) for s in SEEDS])
     rows = {r[0]: dict(zip(t.columns, r)) for r in t.rows}
     pairs = rows["pairs beat single vectors"]
-    assert pairs["verdict"] == "reproduced" and pairs["pairs"] == 9 and pairs["paper effect"] == 0.5
+    assert pairs["verdict"] == "reproduced" and pairs["seeds x objects"] == "3 x 3"
+    assert pairs["paper effect"] == 0.5
     assert pairs["our effect"].mean == pytest.approx(1.5) and pairs["our effect"].std > 0
     triplet = rows["the triplet term helps"]
     assert triplet["verdict"] == "not reproduced" and triplet["our effect"].ci_high < 0
-    # Paired differences by a plain loop: ours - lc per (object, seed).
+    # Paired differences by a plain loop: ours - lc per (object, seed), averaged over objects per seed.
     val = {(r["variant"], r["object"], r["seed"]): r["methods"][r["variant"]]["summary"]["add_recall"]
            for r in results}
-    diffs = [val["SSPE-ours", o, s] - val["SSPE-lc", o, s] for o in OBJS for s in SEEDS]
-    assert triplet["our effect"].mean == pytest.approx(np.mean(diffs))
-    assert triplet["our effect"].std == pytest.approx(np.std(diffs, ddof=1))
+    diffs = np.array([[val["SSPE-ours", o, s] - val["SSPE-lc", o, s] for s in SEEDS] for o in OBJS])
+    assert triplet["our effect"].mean == pytest.approx(diffs.mean())
+    assert triplet["our effect"].std == pytest.approx(np.std(diffs.mean(axis=0), ddof=1))
+    assert triplet["our effect"].n == len(SEEDS)
     ours_mean = np.mean([val["SSPE-ours", o, s] for o in OBJS for s in SEEDS])
     lc_mean = np.mean([val["SSPE-lc", o, s] for o in OBJS for s in SEEDS])
     assert triplet["levels (%)"] == f"{ours_mean:.1f} / {lc_mean:.1f}"
@@ -324,7 +327,7 @@ def test_claims_without_data_and_single_pair():
     one = [evaluation("SSPE-lc", "can", 0, {"SSPE-lc": 60.0}),
            evaluation("SSPE-rp", "can", 0, {"SSPE-rp": 50.0})]
     row = res.claims(one).row("pairs beat single vectors")
-    assert row["pairs"] == 1 and row["verdict"] == "inconclusive"  # one pair: no interval
+    assert row["seeds x objects"] == "1 x 1" and row["verdict"] == "inconclusive"  # one seed: no interval
 
 
 def test_verdict_rules():
@@ -391,3 +394,20 @@ def test_a_comparison_with_both_sides_at_the_floor_gets_no_verdict():
     high = [evaluation(v, o, s, {v: value + 0.1 * s}) for o in OBJS for s in SEEDS
             for v, value in (("SSPE-lc", res.FLOOR_RECALL + 1.0), ("SSPE-rp", 2.0))]
     assert res.claims(high).row("pairs beat single vectors")["verdict"] == "reproduced"  # one side above it
+
+
+def test_seed_differences_average_over_objects_first_then_the_seeds_are_the_replicates():
+    rng = np.random.default_rng(3)
+    a_arr, b_arr = rng.uniform(0, 50, (4, 3)), rng.uniform(0, 50, (4, 3))  # (objects, seeds)
+    a = {f"o{i}": {s: float(a_arr[i, s]) for s in range(3)} for i in range(4)}
+    b = {f"o{i}": {s: float(b_arr[i, s]) for s in range(3)} for i in range(4)}
+    b["o3"].pop(2)  # one object misses a seed: that seed averages over the other three
+    per_seed, n_objects = res.seed_differences(a, b)
+    diff = a_arr - b_arr
+    expected = [diff[:, 0].mean(), diff[:, 1].mean(), diff[:3, 2].mean()]
+    assert per_seed == pytest.approx(expected) and n_objects == 4
+    est = res.Estimate.of(per_seed)
+    assert est.n == 3  # the interval is over the 3 seeds, not the 11 pairs
+    # pairs whose difference is not finite are left out (the median-error claims)
+    inf = {"o0": {0: math.inf, 1: 1.0}}
+    assert res.seed_differences(inf, {"o0": {0: 1.0, 1: 0.5}}) == ([0.5], 1)

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sspe.results import Estimate, Table, load_results_dir, validate_results, write_results
+from sspe.results import Estimate, Table, load_results_dir, seed_differences, validate_results, write_results
 
 from sspe.experiments.common import StudyContext, result_is_valid
 from sspe.experiments.evaluation import evaluate_heads
@@ -236,7 +236,8 @@ def _effect(est: Estimate | None, higher_is_better: bool, labels: tuple) -> str:
 def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall",
                   study: OptionStudy = PAPER_VS_CODE) -> Table:
     """An option study's summary (default Study D): each option's score per object, and its paired
-    difference to its baseline row (same object and seed) over objects x seeds, with a 95 % t-interval.
+    difference to its baseline row (same object and seed) at the level of seeds
+    (:func:`sspe.results.seed_differences`), with a 95 % t-interval over the seeds.
 
     Args:
         results: result payloads or a folder of result files (others than the study's are ignored).
@@ -274,8 +275,7 @@ def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall",
         base = values.get(spec.baseline, {}) if spec.baseline else {}
         cells = [Estimate.of(per[o].values()) if per.get(o) and all(map(math.isfinite, per[o].values()))
                  else None for o in objects]
-        diffs = [per[o][s] - base[o][s] for o in per if o in base for s in per[o] if s in base[o]
-                 if math.isfinite(per[o][s]) and math.isfinite(base[o][s])]
+        diffs, _ = seed_differences(per, base)  # per seed, the mean over objects; the seeds are the replicates
         est = Estimate.of(diffs) if diffs else None
         labels = spec.labels or study.labels
         rows.append([option, spec.description, *cells, est, _effect(est, metric == "add_recall", labels)])
@@ -283,8 +283,9 @@ def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall",
             else "median ADD(-S) error in % of the diameter (lower is better; '–': infinite)")
     notes = [f"{study.title} on simulated correspondences, split {split}: {study.what}; {what}, "
              f"mean ± std over seeds.",
-             f"Difference: mean paired (same object and seed) difference option − {study.baseline_word} over "
-             f"objects x seeds [95 % t-interval]; '{study.labels[0]}' / '{study.labels[1]}' where it excludes 0."]
+             f"Difference: the paired (same object and seed) difference option − {study.baseline_word}, "
+             f"averaged over the objects of each seed, then mean over seeds [95 % t-interval over the seeds]; "
+             f"'{study.labels[0]}' / '{study.labels[1]}' where it excludes 0."]
     return Table(f"{study.title} ({split})",
                  ["option", "what", *objects, f"option − {study.baseline_word}", "effect"], rows, notes,
                  show_ci=True)

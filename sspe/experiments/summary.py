@@ -19,8 +19,8 @@ import numpy as np
 
 from sspe.experiments.scales import ABLATION_VARIANTS
 
-from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, validate_results,
-                          verdict)
+from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, seed_differences,
+                          validate_results, verdict)
 
 __all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average",
            "bottom_line", "E2E_VOTING_TARGET"]
@@ -107,9 +107,9 @@ def error_table(results, part: str = "occluded",
 def error_claims(results) -> Table:
     """The paper's ablation claims (:data:`sspe.results.CLAIMS`) tested on the median ADD(-S) error.
 
-    The effect is the mean paired difference (worse - better) of the median error in % of the
-    diameter over objects x seeds of one setting, with a 95 % t-interval; positive is the paper's
-    direction. Pairs with an infinite median are left out.
+    The effect is the paired difference (worse - better) of the median error in % of the diameter,
+    at the level of seeds (:func:`sspe.results.seed_differences`), with a 95 % t-interval over the
+    seeds; positive is the paper's direction. Pairs with an infinite median are left out.
     """
     res = _load(results)
     rows = []
@@ -118,19 +118,20 @@ def error_claims(results) -> Table:
         for setting, cols in sorted(_values(res, part).items()):
             if better not in cols or worse not in cols:
                 continue
-            a, b = cols[better], cols[worse]
-            diffs = [b[o][s] - a[o][s] for o in sorted(set(a) & set(b)) for s in sorted(set(a[o]) & set(b[o]))
-                     if math.isfinite(a[o][s]) and math.isfinite(b[o][s])]
+            diffs, n_objects = seed_differences(cols[better], cols[worse], lambda a, b: b - a)
             if diffs:
                 found = True
                 est = Estimate.of(diffs, digits=2)
-                rows.append([name, f"{worse} − {better}", "/".join(setting), est, est.n, verdict(est)])
+                rows.append([name, f"{worse} − {better}", "/".join(setting), est, f"{est.n} x {n_objects}",
+                             verdict(est)])
         if not found:
-            rows.append([name, f"{worse} − {better}", part, None, 0, "no data"])
-    notes = ["Effect: mean paired difference of the median ADD(-S) error (% of diameter), worse − better, "
-             "over objects x seeds, ± sample std [95 % t-interval]; 'reproduced' needs the interval above 0."]
+            rows.append([name, f"{worse} − {better}", part, None, "0", "no data"])
+    notes = ["Effect: the paired difference of the median ADD(-S) error (% of diameter), worse − better, "
+             "averaged over the objects of each seed, then mean over seeds ± sample std [95 % t-interval "
+             "over the seeds]; pairs with an infinite median are left out; 'reproduced' needs the interval "
+             "above 0."]
     return Table("Claims on the median ADD(-S) error", ["claim", "comparison", "setting", "effect (points)",
-                                                         "pairs", "verdict"], rows, notes, show_ci=True)
+                                                         "seeds x objects", "verdict"], rows, notes, show_ci=True)
 
 
 #: The rows of :func:`gap_table`, in order: the variants, the two reference rows, voting on all pixels.

@@ -20,7 +20,8 @@ from scipy import stats
 from sspe.results.paper import CLAIMS, OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
 from sspe.results.schema import load_results_dir, validate_results
 
-__all__ = ["Estimate", "Table", "is_occluded", "preset_label", "table1", "table2", "verdict", "claims", "FLOOR_RECALL",
+__all__ = ["Estimate", "Table", "is_occluded", "preset_label", "table1", "table2", "verdict", "claims",
+           "seed_differences", "FLOOR_RECALL",
            "AT_THE_FLOOR"]
 
 # --------------------------------------------------------------------------- statistics and tables
@@ -300,8 +301,25 @@ def _level(a: Mapping, b: Mapping) -> float:
     return sum(values) / len(values)
 
 
-def _paired(a: Mapping, b: Mapping) -> list[float]:
-    return [a[o][s] - b[o][s] for o in sorted(set(a) & set(b)) for s in sorted(set(a[o]) & set(b[o]))]
+def seed_differences(a: Mapping, b: Mapping, diff=lambda x, y: x - y) -> tuple[list[float], int]:
+    """Paired differences at the level of seeds: for each seed, the mean over the objects that both
+    sides have at that seed of ``diff(a[o][s], b[o][s])`` (pairs where ``diff`` is not finite are left
+    out); returns ([one value per seed], number of objects used).
+
+    The objects are the benchmark's fixed set and the seed is what is drawn at random, so an interval
+    over these values (one per seed) treats the seeds, not the objects x seeds, as the independent
+    replicates.
+    """
+    per_seed, objects = [], set()
+    for s in sorted({s for o in set(a) & set(b) for s in set(a[o]) & set(b[o])}):
+        values = []
+        for o in sorted(set(a) & set(b)):
+            if s in a[o] and s in b[o] and math.isfinite(d := diff(a[o][s], b[o][s])):
+                values.append(d)
+                objects.add(o)
+        if values:
+            per_seed.append(sum(values) / len(values))
+    return per_seed, len(objects)
 
 
 def _silhouettes(results: list[dict]) -> dict:
@@ -322,9 +340,10 @@ _CLUSTER, _SIL = "pairwise features cluster better", "silhouette SSPE-ours − S
 def claims(results) -> Table:
     """Each claim of the paper with our effect size, its 95 % interval and a verdict.
 
-    The effect is the mean paired difference (better - worse) of ADD(-S) recall over objects x seeds
-    of one setting, with a t-interval treating the pairs as independent; the clustering claim uses
-    the silhouette difference of the feature-clustering studies. One row per claim and setting.
+    The effect is the paired difference (better - worse) of ADD(-S) recall, averaged over the
+    objects of each seed and then over the seeds of one setting, with a t-interval over the seeds
+    (:func:`seed_differences`); the clustering claim uses the silhouette difference of the
+    feature-clustering studies. One row per claim and setting.
 
     Args:
         results: result payloads or a folder of result files.
@@ -335,30 +354,35 @@ def claims(results) -> Table:
         found = False
         for setting, cols in sorted(_values(res, part).items()):
             a, b = _source(cols, better), _source(cols, worse)
-            diffs = _paired(cols[a], cols[b]) if a and b else []
+            diffs, n_objects = seed_differences(cols[a], cols[b]) if a and b else ([], 0)
             if diffs:
                 found = True
                 est = Estimate.of(diffs)
                 la, lb = _level(cols[a], cols[b]), _level(cols[b], cols[a])
-                rows.append([name, f"{better} − {worse}", "/".join(setting), paper_effect, est, est.n,
-                             f"{la:.1f} / {lb:.1f}", AT_THE_FLOOR if max(la, lb) < FLOOR_RECALL else verdict(est)])
+                rows.append([name, f"{better} − {worse}", "/".join(setting), paper_effect, est,
+                             f"{est.n} x {n_objects}", f"{la:.1f} / {lb:.1f}",
+                             AT_THE_FLOOR if max(la, lb) < FLOOR_RECALL else verdict(est)])
         if not found:
-            rows.append([name, f"{better} − {worse}", part, paper_effect, None, 0, "–", "no data"])
+            rows.append([name, f"{better} − {worse}", part, paper_effect, None, "0", "–", "no data"])
     sil = _silhouettes(res)
     for setting, diffs in sorted(sil.items()):
         est = Estimate.of(diffs, digits=3)
-        rows.append([_CLUSTER, _SIL, "/".join(setting), "t-SNE (qualitative)", est, est.n, "–", verdict(est)])
+        rows.append([_CLUSTER, _SIL, "/".join(setting), "t-SNE (qualitative)", est, f"{est.n} stud{'y' if est.n == 1 else 'ies'}", "–",
+                     verdict(est)])
     if not sil:
-        rows.append([_CLUSTER, _SIL, "-", "t-SNE (qualitative)", None, 0, "–", "no data"])
+        rows.append([_CLUSTER, _SIL, "-", "t-SNE (qualitative)", None, "0", "–", "no data"])
     rows.append(["SSPE-ours improves on the previous best (DPVR) on Occlusion LINEMOD",
                  "100 (SSPE-ours / DPVR − 1), %", "-",
-                 float(PAPER["claims"]["lmo_gain_over_previous_best_percent"]), None, 0, "–", "no data"])
-    notes = ["Effect: mean paired difference over objects x seeds (recall points; silhouette units for "
-             "clustering), ± sample std, [95 % t-interval]. 'reproduced' needs the interval above 0.",
+                 float(PAPER["claims"]["lmo_gain_over_previous_best_percent"]), None, "0", "–", "no data"])
+    notes = ["Effect (recall points): per seed, the mean over objects of the paired difference; then the "
+             "mean over seeds ± sample std [95 % t-interval over the seeds] (seed-level statistics: the "
+             "objects are a fixed set, the seeds the replicates). 'reproduced' needs the interval above 0; "
+             "one seed gives no interval.",
+             "Clustering: one silhouette difference per feature-clustering study (object and seed).",
              f"Levels: the mean recall of each side over the same pairs (better / worse); where both are "
              f"below {FLOOR_RECALL:g} % the row says '{AT_THE_FLOOR}' instead of a verdict: neither side "
              "has learned the task, so their difference says nothing about the claim.",
              "Our PVNet is voting + PnP on the same network's vectors, not PVNet's published model.",
              "DPVR is not part of this companion, so its claim has no data."]
     return Table("Claims of the paper", ["claim", "comparison", "setting", "paper effect", "our effect",
-                                        "pairs", "levels (%)", "verdict"], rows, notes, show_ci=True)
+                                        "seeds x objects", "levels (%)", "verdict"], rows, notes, show_ci=True)

@@ -155,7 +155,7 @@ def test_tables_and_claims_build_from_quick_results(quick):
     assert settings["pairs beat single vectors"] == "synthetic-tiny-simulated/test_lmo/tiny"
     assert settings["ours beats SSPE-r on LINEMOD"] == "synthetic-tiny-simulated/test_lm/tiny"
     cluster = [r for r in t.rows if r[0] == "pairwise features cluster better"]
-    assert cluster[0][5] == 1 and cluster[0][4] is not None  # one seed: an effect, no interval
+    assert cluster[0][5] == "1 study" and cluster[0][4] is not None  # one seed: an effect, no interval
     d = study_d_table(out / "study_d")
     assert [r[0] for r in d.rows] == list(OPTIONS) and d.columns[2] == "holepuncher"
     assert d.rows[0][-2] is None and d.rows[1][2] is not None

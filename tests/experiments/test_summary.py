@@ -80,7 +80,7 @@ def test_error_claims(results):
     t = error_claims(results)
     rows = {r[0]: r for r in t.rows}
     pairs = rows["pairs beat single vectors"]
-    assert pairs[1] == "SSPE-rp − SSPE-lc" and pairs[3].mean == pytest.approx(5.0) and pairs[4] == 6
+    assert pairs[1] == "SSPE-rp − SSPE-lc" and pairs[3].mean == pytest.approx(5.0) and pairs[4] == "3 x 2"
     assert pairs[3].std == pytest.approx(0.0) and pairs[5] == "reproduced"  # the interval is [5, 5]
     assert rows["the triplet term helps"][5] == "no data"  # SSPE-ours' medians are infinite
     assert rows["stronger masking helps"][5] == "no data"
