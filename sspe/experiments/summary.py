@@ -22,8 +22,8 @@ from sspe.experiments.scales import ABLATION_VARIANTS
 from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, seed_differences,
                           validate_results, verdict)
 
-__all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average",
-           "bottom_line", "E2E_VOTING_TARGET"]
+__all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average", "reading",
+           "claim_readings", "bottom_line", "E2E_VOTING_TARGET"]
 
 
 def median_error_pct(method: dict) -> float:
@@ -132,6 +132,40 @@ def error_claims(results) -> Table:
              "above 0."]
     return Table("Claims on the median ADD(-S) error", ["claim", "comparison", "setting", "effect (points)",
                                                          "seeds x objects", "verdict"], rows, notes, show_ci=True)
+
+
+def reading(recall: str, error: str) -> str:
+    """One reading of a claim from its two verdicts (:func:`sspe.results.verdict` on the recall and on
+    the median error), so that a reader is not left with two answers."""
+    pair = {recall, error}
+    if recall == error:
+        return {"reproduced": "reproduced", "not reproduced": "not reproduced"}.get(recall, recall)
+    if pair == {"reproduced", "not reproduced"}:
+        return "contradictory: the two metrics disagree"
+    if "no data" in pair or sum(v.startswith("both at the floor") for v in pair):
+        other = (pair - {"no data"} - {v for v in pair if v.startswith("both at the floor")})
+        return f"{next(iter(other))} (one metric)" if other else "no data"
+    decided = next(v for v in pair if v != "inconclusive")
+    return f"weakly {decided}: one metric {decided}, the other inconclusive"
+
+
+def claim_readings(recall_claims: Table, error_claims_table: Table) -> Table:
+    """The ablation claims with both verdicts side by side and one :func:`reading` per claim and setting.
+
+    Args:
+        recall_claims: :func:`sspe.results.claims` (verdict in the last column).
+        error_claims_table: :func:`error_claims` of the same files.
+    """
+    recall = {(r[0], r[2]): r[-1] for r in recall_claims.rows}
+    rows = []
+    for r in error_claims_table.rows:  # the claims the median error can test, in the paper's order
+        on_recall = recall.get((r[0], r[2]), "no data")
+        rows.append([r[0], r[2], on_recall, r[-1], reading(on_recall, r[-1])])
+    return Table("The ablation claims: one reading from the recall and the median error",
+                 ["claim", "setting", "recall", "median error", "reading"], rows,
+                 ["The recall counts poses within 0.1 d; the median error moves with every pose, also those far "
+                  "from the threshold, so it can show an effect the recall cannot. Where they disagree in "
+                  "direction the claim is not settled."])
 
 
 #: The rows of :func:`gap_table`, in order: the variants, the two reference rows, voting on all pixels.

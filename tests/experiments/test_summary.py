@@ -159,3 +159,25 @@ def test_bottom_line_rows_from_the_files():
     assert six.rows[5][1] == "SSPE-ours 21.5 %, SSPE-r 11.5 %; voting on the same networks' fields at most 2.0 %"
     assert six.rows[5][2] == "every head above voting; ranking open (1 object(s) x 2 seed(s))"
     assert bottom_line(files, [], claims, metrics, []).rows[5][1:] == ["not measured", "open"]
+
+
+def test_one_reading_per_claim_from_the_two_verdicts():
+    from sspe.experiments.summary import claim_readings, reading
+    from sspe.results import AT_THE_FLOOR, Table
+
+    assert reading("reproduced", "reproduced") == "reproduced"
+    assert reading("not reproduced", "not reproduced") == "not reproduced"
+    assert reading("inconclusive", "inconclusive") == "inconclusive"
+    assert reading("not reproduced", "reproduced") == "contradictory: the two metrics disagree"
+    assert reading("inconclusive", "reproduced") == "weakly reproduced: one metric reproduced, the other inconclusive"
+    assert reading("not reproduced", "inconclusive").startswith("weakly not reproduced")
+    assert reading(AT_THE_FLOOR, "reproduced") == "reproduced (one metric)"
+    assert reading("no data", "no data") == "no data"
+    recall = Table("r", ["claim", "c", "setting", "verdict"], [["a", "x", "s1", "reproduced"],
+                                                                ["b", "x", "s1", "inconclusive"]])
+    error = Table("e", ["claim", "c", "setting", "verdict"], [["a", "x", "s1", "inconclusive"],
+                                                               ["b", "x", "s1", "reproduced"], ["c", "x", "s2", "no data"]])
+    t = claim_readings(recall, error)
+    assert [r[:4] for r in t.rows] == [["a", "s1", "reproduced", "inconclusive"], ["b", "s1", "inconclusive", "reproduced"],
+                                       ["c", "s2", "no data", "no data"]]
+    assert t.rows[0][4].startswith("weakly reproduced") and t.rows[2][4] == "no data"
