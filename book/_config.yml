@@ -33,12 +33,17 @@ sphinx:
       - sphinx_design
       - sphinx_book_theme
       - sphinx-mathjax-offline
+      # book/_ext/sspe_notebooks.py: each chapter as an .ipynb to download (local_extensions below).
+      - sspe_notebooks
     # No require.js / widget manager from CDNs, even if an output carries widget state.
     nb_ipywidgets_js: {}
     # The traceback of a failing cell goes into the build log, not only into reports/*.err.log.
     nb_execution_show_tb: true
     html_show_copyright: false
     suppress_warnings: ["mystnb.unknown_mime_type"]
+
+  local_extensions:
+    sspe_notebooks: _ext
 
 html:
   use_repository_button: false

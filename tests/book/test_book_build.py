@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import re
+import shutil
 import textwrap
 
 import pytest
@@ -33,6 +34,7 @@ def small_book(root, chapters: dict[str, str]) -> None:
     """The real ``_config.yml`` with a one-cell root page and ``chapters`` (docname -> page text)."""
     root.mkdir(parents=True, exist_ok=True)
     (root / "_config.yml").write_text((BOOK / "_config.yml").read_text())
+    shutil.copytree(BOOK / "_ext", root / "_ext", ignore=shutil.ignore_patterns("__pycache__"))
     toc = "format: jb-book\nroot: index\n"
     if chapters:
         toc += "chapters:\n" + "".join(f"  - file: {name}\n" for name in chapters)

@@ -72,3 +72,9 @@ def test_the_student_build_has_no_solution_text(built_html, tiny_benchmark, tmp_
     assert not [name for name, t in text.items() if SOLUTION_LINE in t]
     assert not [name for name, r in raw.items() if re.search(TITLE, r)]
     assert "left out of this edition" in text["01_introduction.html"]
+    # the notebooks to download come from the same stripped sources
+    notebooks = {p.name: p.read_text(encoding="utf8")
+                 for p in (tmp_path / "s" / "_build" / "html" / "_notebooks").glob("*.ipynb")}
+    full_notebook = (built_html / "_notebooks" / "01_introduction.ipynb").read_text(encoding="utf8")
+    assert len(notebooks) >= 10 and "{admonition} Solution" in full_notebook
+    assert not [name for name, t in notebooks.items() if "{admonition} Solution" in t]
