@@ -103,13 +103,13 @@ SCALES: dict[str, StudyScale] = {
     # x 3 seeds: how far do the heads go with more information and more training?
     "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0, 1, 2), steps=8000,
                            m_vectors=64, label="m = 64, 8000 steps"),
-    # Study B with the end-to-end recipe that learns on 2 cores (the cpu-e2e preset: 64 x 64 windows, the
-    # augmentation curriculum, whole-image tiles for the first pass) on a 6000-step schedule (the shipped
-    # model: 16000), so that a model trains in about 20 minutes; scored through the test pipeline and,
-    # to compare the heads without the first pass, in the window cut around the true mask.
-    "cpu-e2e": StudyScale("cpu-e2e", "cpu-e2e", b_seeds=(0, 1), b_threads=2, b_windows=("pred", "gt"),
-                          b_overrides={"train.max_steps": 6000, "train.augment_after_steps": 1500,
-                                       "train.pose_after_steps": 1500}),
+    # Study B with the end-to-end recipe that learns on 2 cores (the cpu-e2e preset, the shipped model's
+    # recipe: 64 x 64 windows, the augmentation curriculum, whole-image tiles for the first pass, 16000
+    # steps), scored through the test pipeline and, to compare the heads without the first pass, in the
+    # window cut around the true mask. A 6000-step schedule (pose terms from step 1500) left SSPE-ours'
+    # head at 2-3 % on holepuncher, so the full schedule it is: about 50-80 minutes a model on 2 cores,
+    # 10-16 hours for the grid (make results-b runs the cpu scale; this one is run explicitly).
+    "cpu-e2e": StudyScale("cpu-e2e", "cpu-e2e", b_seeds=(0, 1), b_threads=2, b_windows=("pred", "gt")),
     # Study B on one GPU in about 10 minutes (3 workers sharing it): the cpu preset's 128 x 128
     # object windows at the paper's width and batch, 4x the steps. Sized from the cpu preset's
     # cost, not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.

@@ -258,33 +258,35 @@ def _heads_row(label: str, results) -> list | None:
     return [label, cells, status]
 
 
-def _variants_row(results) -> list:
-    """Study B at the cpu-e2e scale: the heads and voting in the oracle window on test_lm."""
-    label = "The variants end to end (Study B, cpu-e2e; test_lm, oracle window)"
-    oracle = [r for r in _load(results) if (r.get("evaluation") or {}).get("window") == "gt"]
-    heads = object_average(oracle, "test_lm", lambda r: [r["variant"]])
-    voting = [r["methods"]["PVNet"]["summary"]["add_recall"] for r in oracle if r["split"] == "test_lm"]
-    if not heads or not voting:
-        return [label, "not measured", "open"]
-    n_obj, n_seeds = len({r["object"] for r in oracle}), len({r["seed"] for r in oracle})
+def _variants_row(records) -> list:
+    """End-to-end networks of several variants trained with one recipe, from their export records
+    (:mod:`sspe.export`): the heads and voting on all test_lm instances, through the pipeline."""
+    label = "The variants end to end (one recipe, its networks' own fields; test_lm)"
+    metrics = {r["variant"]: r["metrics"]["all_test_lm"] for r in records}
+    if len(metrics) < 2:
+        return [label, "one variant trained" if metrics else "not measured", "open"]
+    heads = {v: m["head_add_recall"] for v, m in metrics.items()}
+    voting = max(m["add_recall"] for m in metrics.values())
     cells = (", ".join(f"{v} {x:.1f} %" for v, x in sorted(heads.items()))
-             + f"; voting on the same networks' fields at most {max(voting):.1f} %")
-    above = min(heads.values()) > max(voting)
-    status = (("every head above voting" if above else "voting not below every head")
-              + f"; ranking open ({n_obj} object(s) x {n_seeds} seed(s))")
+             + f"; voting on the same networks' fields at most {voting:.1f} %")
+    objects = sorted({r["object"] for r in records})
+    status = (("every head above voting" if min(heads.values()) > voting else "voting not below every head")
+              + f"; ranking open (one network per variant, {', '.join(objects)})")
     return [label, cells, status]
 
 
 def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, model_metrics: dict | None = None,
-                study_b_e2e=None) -> Table:
-    """Five rows (six with ``study_b_e2e``): what the result files say about the paper's method in this setting.
+                variant_records=None) -> Table:
+    """Five rows (six with ``variant_records``): what the result files say about the paper's method in this
+    setting.
 
     Args:
         study_a: Study A's evaluation files at the ``cpu`` scale (heads on simulated fields).
         study_a_long: its long subset (``cpu-long``), may be empty.
         claims_table: :func:`sspe.results.claims` of the same files (the ablation and headline rows).
         model_metrics: the shipped end-to-end model's ``all_test_lm`` metrics (its record).
-        study_b_e2e: Study B's evaluation files at the ``cpu-e2e`` scale (None: no row; empty: "not measured").
+        variant_records: export records (:mod:`sspe.export`) of end-to-end networks of several variants
+            trained with one recipe, e.g. the shipped model's and ``book/results/end_to_end/`` (None: no row).
     """
     rows = []
     for label, res in (("Do the pose heads learn? (Study A, cpu: simulated fields)", study_a),
@@ -311,8 +313,8 @@ def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, mod
                      else "voting usable"])
     else:
         rows.append(["End to end on a CPU", "no shipped model", "open"])
-    if study_b_e2e is not None:
-        rows.append(_variants_row(study_b_e2e))
+    if variant_records is not None:
+        rows.append(_variants_row(variant_records))
     return Table("The bottom line (computed from the result files)", ["question", "what the files say", "status"],
                  rows, notes=["ADD(-S) 0.1 d recall, object-averaged, mean over seeds; voting is RANSAC voting + "
                               "PnP on the same fields. On the synthetic benchmark, on a CPU: not LINEMOD."])

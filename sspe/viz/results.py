@@ -13,7 +13,8 @@ The tables in the paper's layout are :func:`sspe.results.table1`, :func:`~sspe.r
   fraction of the object (why the occluded set is harder);
 * :func:`end_to_end_table`: Study B's models, head against voting + PnP on the same vectors;
   :func:`window_table`: the same, averaged over seeds, through the pipeline and in the oracle window
-  side by side; :func:`plot_training_curves`: their stored loss curves.
+  side by side; :func:`variants_table`: end-to-end models from their export records;
+  :func:`plot_training_curves`: their stored loss curves.
 
 Every function takes result payloads (:func:`sspe.results.load_results_dir`) of evaluation files;
 the learned head of a file is its method named like its variant, voting + PnP is ``"PVNet"``.
@@ -34,7 +35,7 @@ from sspe.results import Table, load_results_dir, preset_label
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
-           "plot_training_curves", "end_to_end_table", "window_of", "window_table"]
+           "plot_training_curves", "end_to_end_table", "window_of", "window_table", "variants_table"]
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
@@ -349,3 +350,31 @@ def window_table(results, split: str) -> Table:
                  rows, ["head and voting read the same network's predicted mask and vectors; the oracle window "
                         "is cut around the true mask (as a perfect detector would), so it leaves the first "
                         "pass out of the comparison."])
+
+
+def variants_table(records: Sequence[Mapping]) -> Table:
+    """End-to-end models trained with one recipe, side by side from their export records
+    (:mod:`sspe.export`): per variant and split, the learned head's and voting's ADD(-S) recall
+    through the test pipeline and in the oracle window, the field's angle and the mask IoU.
+
+    Raises:
+        ValueError: a record without the metrics of an export.
+    """
+    rows = []
+    for rec in records:
+        metrics = rec.get("metrics") if isinstance(rec, Mapping) else None
+        if not isinstance(metrics, Mapping) or "all_test_lm" not in metrics:
+            raise ValueError("expected export records (sspe.export) with metrics['all_test_lm']")
+        for split in ("test_lm", "test_lmo"):
+            m = metrics.get(f"all_{split}")
+            if not m:
+                continue
+            oracle = m.get("oracle_window", {})
+            rows.append([rec["variant"], split, m["n_images"], m["head_add_recall"], m["add_recall"],
+                         oracle.get("head_add_recall"), oracle.get("add_recall"), m["angle_deg"], m["mask_iou"]])
+    return Table("End to end with one recipe: the variants' own networks, every test instance",
+                 ["variant", "split", "instances", "head ADD(-S) %", "voting ADD(-S) %",
+                  "head, oracle window %", "voting, oracle window %", "vector angle (deg)", "mask IoU"], rows,
+                 ["Each variant's network trained end to end with the same recipe and seed; head and voting read "
+                  "its predicted mask and vectors. Oracle window: the second pass's window cut around the true "
+                  "mask. Vector angle: median angular error of the predicted vectors on the true mask."])

@@ -146,19 +146,15 @@ def test_bottom_line_rows_from_the_files():
     assert t.rows[1][1:] == ["not measured", "open"]
     assert t.rows[2][2] == "1 of 3 reproduced" and t.rows[3][2] == "not reproduced"
     assert t.rows[4][2] == "open: voting below 20 %" and "head 6.0 %" in t.rows[4][1]
-    # Study B at the cpu-e2e scale: the oracle-window files of test_lm, object-averaged per variant
-    e2e = []
-    for seed in (0, 1):
-        for variant, head in (("SSPE-r", 10.0), ("SSPE-ours", 20.0)):
-            for window in ("pred", "gt"):
-                r = _evaluation(variant, "holepuncher", seed, "test_lm",
-                                {variant: head + seed + (window == "gt"), "PVNet": 1.0 + seed})
-                e2e.append({**r, "evaluation": {"window": window}})
-    six = bottom_line(files, [], claims, metrics, e2e)
+    # the variants' export records: the heads and voting on test_lm through the pipeline
+    records = [{"variant": v, "object": "holepuncher", "metrics": {"all_test_lm": {"head_add_recall": h,
+                                                                                   "add_recall": a}}}
+               for v, h, a in (("SSPE-r", 11.0, 1.0), ("SSPE-ours", 15.0, 0.0))]
+    six = bottom_line(files, [], claims, metrics, records)
     assert len(six.rows) == 6 and six.rows[:5] == t.rows
-    assert six.rows[5][1] == "SSPE-ours 21.5 %, SSPE-r 11.5 %; voting on the same networks' fields at most 2.0 %"
-    assert six.rows[5][2] == "every head above voting; ranking open (1 object(s) x 2 seed(s))"
-    assert bottom_line(files, [], claims, metrics, []).rows[5][1:] == ["not measured", "open"]
+    assert six.rows[5][1] == "SSPE-ours 15.0 %, SSPE-r 11.0 %; voting on the same networks' fields at most 1.0 %"
+    assert six.rows[5][2] == "every head above voting; ranking open (one network per variant, holepuncher)"
+    assert bottom_line(files, [], claims, metrics, records[:1]).rows[5][1:] == ["one variant trained", "open"]
 
 
 def test_one_reading_per_claim_from_the_two_verdicts():

@@ -8,6 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 from sspe.provenance import provenance  # noqa: E402
 from sspe.results import SCHEMA, Table, write_results  # noqa: E402
@@ -147,3 +148,24 @@ def test_plot_training_curves_draws_one_line_per_model_and_term():
     assert len(fig.axes) == 2 and all(len(ax.get_lines()) == 4 for ax in fig.axes)
     with pytest.raises(ValueError, match="training-curve"):
         V.plot_training_curves([{"study": "other"}])
+
+
+def test_variants_table_reads_export_records():
+    import json
+
+    from sspe.export import read_record
+
+    shipped = read_record(Path(__file__).resolve().parents[2] / "book" / "models" / "holepuncher_SSPE-ours.pt")
+    other = json.loads(json.dumps(shipped))
+    other["variant"] = "SSPE-r"
+    other["metrics"]["all_test_lm"]["head_add_recall"] = 7.0
+    t = V.variants_table([shipped, other])
+    assert [r[:2] for r in t.rows] == [["SSPE-ours", "test_lm"], ["SSPE-ours", "test_lmo"], ["SSPE-r", "test_lm"],
+                                       ["SSPE-r", "test_lmo"]]
+    lm = shipped["metrics"]["all_test_lm"]
+    assert t.rows[0][2:] == [lm["n_images"], lm["head_add_recall"], lm["add_recall"],
+                             lm["oracle_window"]["head_add_recall"], lm["oracle_window"]["add_recall"],
+                             lm["angle_deg"], lm["mask_iou"]]
+    assert t.rows[2][3] == 7.0
+    with pytest.raises(ValueError, match="export records"):
+        V.variants_table([{"variant": "x"}])
