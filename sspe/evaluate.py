@@ -15,11 +15,11 @@ only; the ground-truth mask and pose never enter a prediction):
 * ``train.crop = "full"``: one pass on the letterboxed whole image (the image itself at 480 x 640).
 * ``train.crop = "object"``: a first pass on the whole image, letterboxed to ``train.first_pass_size``
   (default ``train.input_size``), gives a predicted mask; its
-  window (:func:`sspe.data.pipeline.mask_window`, stray specks and, with ``train.first_pass_near``,
+  window (:func:`sspe.data.windows.mask_window`, stray specks and, with ``train.first_pass_near``,
   components away from the largest dropped) is mapped back to the
   original image, cut out and resized, and a second pass of the same network gives the mask and
   vectors used by both methods. With ``train.first_pass_candidates`` k > 1, up to k windows (one per
-  large component, :func:`sspe.data.pipeline.candidate_windows`) each get a second pass and the one
+  large component, :func:`sspe.data.windows.candidate_windows`) each get a second pass and the one
   whose predicted mask is the most confident (mean foreground probability) is kept. Its cost is in
   the network time.
 
@@ -64,7 +64,7 @@ from sspe.checkpoint import load_checkpoint
 from sspe.config import Config
 from sspe.data import linemod
 from sspe.data.bop import BopDataset
-from sspe.data.pipeline import candidate_windows, letterbox, mask_window, object_window
+from sspe.data.windows import candidate_windows, letterbox, mask_window, object_window
 from sspe.nn import build_model
 from sspe.provenance import provenance
 from sspe.results import SCHEMA, write_results
@@ -202,7 +202,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
             ``window="gt"`` (otherwise only carried into ``field["mask_gt"]``).
         window: with ``train.crop = "object"``, where the second pass's window comes from:
             ``"pred"`` (the pipeline: the first pass's predicted mask) or ``"gt"`` (an oracle
-            diagnostic: :func:`~sspe.data.pipeline.mask_window` of ``oracle_mask``, which it then
+            diagnostic: :func:`~sspe.data.windows.mask_window` of ``oracle_mask``, which it then
             requires; no first pass is run).
         keep_field: also return ``field``: the network's input view and output, ``image`` (h, w, 3)
             uint8, ``K`` (3, 3) of the view, ``mask_pred`` (h, w) bool, ``vectors`` (n, 2, h, w)

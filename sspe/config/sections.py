@@ -249,7 +249,7 @@ class TrainConfig:
             network is fully convolutional): at 64 x 64 an object of 100 pixels is 10 pixels wide
             in the first pass and its window comes out loose (``cpu-e2e``).
         first_pass_near: with ``crop="object"``, a test-time setting of the first pass's window
-            (:func:`sspe.data.pipeline.mask_window`'s ``near``): the predicted mask's components
+            (:func:`sspe.data.windows.mask_window`'s ``near``): the predicted mask's components
             farther than this many times the largest one's size from it are left out (a false
             positive on another object no longer stretches the window); None (default): every
             comparable component counts.

@@ -139,7 +139,7 @@ def plot_input_views(source: Mapping, window: tuple | None, views: Mapping[str, 
 
     Args:
         source: the dataset sample (``image`` (H, W, 3), ``mask``, optional pose keys and ``kpts_3d``).
-        window: ((cx, cy), side) of :func:`sspe.data.pipeline.mask_window`, or None.
+        window: ((cx, cy), side) of :func:`sspe.data.windows.mask_window`, or None.
         views: {title: sample} of the inputs made from ``source`` (object window, letterboxed image).
     """
     if not isinstance(views, Mapping):
