@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Study B (end to end) at the `gpu` scale of sspe.experiments.scales on one CUDA GPU, in one call:
-# generate the synthetic benchmark (cpu preset) if absent, then train and evaluate the six models
-# (SSPE-r, -lc, -ours x holepuncher, eggbox) with three workers sharing the GPU.
+# generate the synthetic benchmark (cpu preset) if absent, then train and evaluate the twelve models
+# (SSPE-r, -lc, -ours x holepuncher, eggbox x seeds 0, 1; the cpu-e2e recipe, the shipped model's)
+# with three workers sharing the GPU, each scored through the test pipeline and in the oracle window.
 #
 #   bash scripts/gpu_study_b.sh [RESULTS_ROOT]      # default book/results
 #   bash scripts/gpu_study_b.sh --dry-run           # the same code on a CPU at the quick scale

@@ -110,12 +110,10 @@ SCALES: dict[str, StudyScale] = {
     # head at 2-3 % on holepuncher, so the full schedule it is: about 50-80 minutes a model on 2 cores,
     # 10-16 hours for the grid (make results-b runs the cpu scale; this one is run explicitly).
     "cpu-e2e": StudyScale("cpu-e2e", "cpu-e2e", b_seeds=(0, 1), b_threads=2, b_windows=("pred", "gt")),
-    # Study B on one GPU in about 10 minutes (3 workers sharing it): the cpu preset's 128 x 128
-    # object windows at the paper's width and batch, 4x the steps. Sized from the cpu preset's
-    # cost, not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.
-    "gpu": StudyScale("gpu", "cpu", b_threads=4,
-                      b_overrides={"model.base_channels": 64, "train.batch_size": 32, "train.max_steps": 6000,
-                                   "train.num_workers": 4}),
+    # Study B on one GPU: the cpu-e2e grid (the recipe that learns, 16000 steps, both windows), three
+    # workers sharing the GPU. Its time is not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.
+    "gpu": StudyScale("gpu", "cpu-e2e", b_seeds=(0, 1), b_threads=4, b_windows=("pred", "gt"),
+                      b_overrides={"train.num_workers": 4}),
 }
 
 
