@@ -26,7 +26,7 @@ from threadpoolctl import threadpool_limits
 from sspe.experiments.scales import SCALES
 from sspe.experiments.study_c import END_TO_END, VARIANTS, balanced_subsample, clustering_metrics, load_features
 from sspe.features import chance_purity, check_labels, cosine_separation, keypoint_similarity, tsne_embedding
-from sspe.results import Estimate, Table, load_results
+from sspe.results import Estimate, Table, load_results, preset_label
 from sspe.scale import TsneSettings
 from sspe.viz.constraints import keypoint_colours
 
@@ -68,6 +68,12 @@ class FeatureStudy:
     @property
     def dataset(self) -> str:
         return self.results[self.seeds[0]]["dataset"]
+
+    @property
+    def setting(self) -> str:
+        """``dataset/split/preset``, as the claims table names the setting of its clustering rows."""
+        r = self.results[self.seeds[0]]
+        return "/".join((r["dataset"], r.get("split", "?"), preset_label(r)))
 
     @property
     def n_keypoints(self) -> int:
@@ -215,21 +221,23 @@ def sources_table(studies: Mapping[str, FeatureStudy]) -> Table:
 
 
 def claim_rows(claims: Table, dataset: str | None = None) -> Table:
-    """The rows of :data:`CLAIM` of a :func:`sspe.results.claims` table (of ``dataset`` only, if given),
-    without the columns that are the same for all of them or concern recalls (:data:`_DROPPED`)."""
+    """The rows of :data:`CLAIM` of a :func:`sspe.results.claims` table (of ``dataset`` only, if given:
+    a dataset label or a whole setting, :attr:`FeatureStudy.setting`), without the columns that are
+    the same for all of them or concern recalls (:data:`_DROPPED`)."""
     if not isinstance(claims, Table) or not {"claim", "setting", "verdict"} <= set(claims.columns):
         raise ValueError(f"expected the Table of sspe.results.claims, got {type(claims).__name__}")
     keep = [i for i, c in enumerate(claims.columns) if c not in _DROPPED]
     c, s = claims.columns.index("claim"), claims.columns.index("setting")
     rows = [[r[i] for i in keep] for r in claims.rows
-            if r[c] == CLAIM and (dataset is None or r[s].split("/")[0] == dataset)]
+            if r[c] == CLAIM and (dataset is None or dataset in (r[s], r[s].split("/")[0]))]
     note = ("our effect: mean over seeds of silhouette(SSPE-ours) − silhouette(SSPE-r), ± sample std, "
             "[95 % t-interval]; 'reproduced' needs the interval above 0")
     return Table(f"Claim: {CLAIM}", [claims.columns[i] for i in keep], rows, [note], show_ci=True)
 
 
 def verdict_of(claims: Table, dataset: str) -> str:
-    """The verdict of :data:`CLAIM` on ``dataset`` in a claims table (``"no data"`` if it has no row)."""
+    """The verdict of :data:`CLAIM` on ``dataset`` (a dataset label or a setting) in a claims table
+    (``"no data"`` if it has no row)."""
     table = claim_rows(claims, dataset)
     return table.rows[0][table.columns.index("verdict")] if table.rows else "no data"
 

@@ -420,3 +420,30 @@ def test_studies_have_names_that_say_what_they_are_and_keep_their_letters():
     assert study_key("heads") == study_key("a") == "a" and study_key("paper-vs-code") == "d"
     with pytest.raises(ValueError, match="unknown study 'e'"):
         study_key("e")
+
+
+def test_e2e_features_clusters_given_end_to_end_models(quick, tmp_path, capsys):
+    from sspe.experiments import e2e_features, study_c
+
+    data, _, work, _ = quick
+    runs = {p.parent.name.split("_seed")[0]: p for p in (work / "study_b" / "tiny" / "holepuncher").glob("*/last.pt")}
+    assert set(runs) == set(study_c.VARIANTS)
+    out = tmp_path / "results"
+    base = ["--data", str(data), "--out", str(out), "--work", str(tmp_path / "work"), "--scale", "tiny"]
+    argv = [*base, "--model", f"SSPE-r={runs['SSPE-r']}", "--model", f"SSPE-ours={runs['SSPE-ours']}"]
+    assert e2e_features.main(argv) == 0
+    (result,) = (out / "study_c" / "tiny" / study_c.END_TO_END).glob("*.json")
+    r = load_results(result)
+    assert r["study"] == "feature_clustering" and r["dataset"] == "synthetic-tiny"
+    assert set(r["payload"]["silhouette"]) == {"SSPE-r", "SSPE-ours"}
+    assert r["provenance"]["command"].startswith("python -m sspe.experiments.e2e_features")
+    assert {m["variant"] for m in r["config"]["models"].values()} == {"SSPE-r", "SSPE-ours"}
+    # bad input: one line naming the argument, exit status 2
+    capsys.readouterr()
+    assert e2e_features.main([*base, "--model", f"SSPE-r={runs['SSPE-r']}"]) == 2
+    assert "expected one model each of" in capsys.readouterr().err
+    assert e2e_features.main([*base, "--model", f"SSPE-r={runs['SSPE-ours']}",
+                              "--model", f"SSPE-ours={runs['SSPE-ours']}"]) == 2
+    assert "holds a SSPE-ours model" in capsys.readouterr().err
+    assert e2e_features.main([*base, "--model", "SSPE-r", "--model", "SSPE-ours=x"]) == 2
+    assert "expected VARIANT=PATH" in capsys.readouterr().err

@@ -175,6 +175,10 @@ def test_claim_rows_and_verdict(folder, studies):
     assert vf.verdict_of(table, "synthetic-test-simulated") == "reproduced"  # 3 seeds, all positive
     assert vf.verdict_of(table, "synthetic-test") == "inconclusive"  # one seed: no interval
     assert vf.verdict_of(table, "lm") == "no data"
+    # a study's whole setting selects its row, as the claims table names it
+    for st in studies.values():
+        (row,) = vf.claim_rows(table, st.setting).rows
+        assert row[0] == st.setting and vf.verdict_of(table, st.setting) == vf.verdict_of(table, st.dataset)
     with pytest.raises(ValueError, match="sspe.results.claims"):
         vf.claim_rows(Table("x", ["a"], []))
 
