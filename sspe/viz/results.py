@@ -371,10 +371,12 @@ def variants_table(records: Sequence[Mapping]) -> Table:
                 continue
             oracle = m.get("oracle_window", {})
             rows.append([rec["variant"], split, m["n_images"], m["head_add_recall"], m["add_recall"],
-                         oracle.get("head_add_recall"), oracle.get("add_recall"), m["angle_deg"], m["mask_iou"]])
+                         oracle.get("head_add_recall"), oracle.get("add_recall"), m["angle_deg"], m["mask_iou"],
+                         f"{rec['step']} / {rec['training']['total_steps']}"])
     return Table("End to end with one recipe: the variants' own networks, every test instance",
                  ["variant", "split", "instances", "head ADD(-S) %", "voting ADD(-S) %",
-                  "head, oracle window %", "voting, oracle window %", "vector angle (deg)", "mask IoU"], rows,
+                  "head, oracle window %", "voting, oracle window %", "vector angle (deg)", "mask IoU",
+                  "trained steps"], rows,
                  ["Each variant's network trained end to end with the same recipe and seed; head and voting read "
                   "its predicted mask and vectors. Oracle window: the second pass's window cut around the true "
                   "mask. Vector angle: median angular error of the predicted vectors on the true mask."])

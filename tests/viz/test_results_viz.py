@@ -165,7 +165,7 @@ def test_variants_table_reads_export_records():
     lm = shipped["metrics"]["all_test_lm"]
     assert t.rows[0][2:] == [lm["n_images"], lm["head_add_recall"], lm["add_recall"],
                              lm["oracle_window"]["head_add_recall"], lm["oracle_window"]["add_recall"],
-                             lm["angle_deg"], lm["mask_iou"]]
+                             lm["angle_deg"], lm["mask_iou"], f"{shipped['step']} / {shipped['training']['total_steps']}"]
     assert t.rows[2][3] == 7.0
     with pytest.raises(ValueError, match="export records"):
         V.variants_table([{"variant": "x"}])
