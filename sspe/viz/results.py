@@ -35,7 +35,8 @@ from sspe.results import Table, load_results_dir, preset_label
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
-           "plot_training_curves", "end_to_end_table", "window_of", "window_table", "variants_table"]
+           "plot_training_curves", "end_to_end_table", "window_of", "window_table", "variants_table",
+           "plot_variant_curves"]
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
@@ -380,3 +381,34 @@ def variants_table(records: Sequence[Mapping]) -> Table:
                  ["Each variant's network trained end to end with the same recipe and seed; head and voting read "
                   "its predicted mask and vectors. Oracle window: the second pass's window cut around the true "
                   "mask. Vector angle: median angular error of the predicted vectors on the true mask."])
+
+
+def plot_variant_curves(records: Sequence[Mapping]) -> plt.Figure:
+    """The learning curves of end-to-end networks of several variants (their export records'
+    ``curve``), in the oracle window, which does not depend on the first pass's test-time settings:
+    the median vector angle and the head's ADD(-S) recall on the curve's images against the step.
+
+    Raises:
+        ValueError: a record without a curve.
+    """
+    fig, (ax_angle, ax_head) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for rec in records:
+        curve = rec.get("curve") if isinstance(rec, Mapping) else None
+        if not curve:
+            raise ValueError("expected export records (sspe.export) with a learning curve")
+        points = [p for p in curve if isinstance(p.get("oracle_window"), Mapping)]
+        steps = [p["step"] for p in points]
+        angle = [p["oracle_window"]["angle_deg"] for p in points]
+        head = [p["oracle_window"]["head_add_recall"] for p in points]
+        ax_angle.plot(steps, [np.nan if a is None else a for a in angle], marker=".", label=rec["variant"])
+        ax_head.plot(steps, head, marker=".", label=rec["variant"])
+    n = records[0]["curve"][-1].get("n_images", "?")
+    ax_angle.set(xlabel="optimiser step", ylabel="median vector angle (deg)", yscale="log",
+                 title="the field, in the oracle window")
+    ax_head.set(xlabel="optimiser step", ylabel="head ADD(-S) recall (%)",
+                title=f"the head, oracle window ({n} images)")
+    for ax in (ax_angle, ax_head):
+        ax.grid(alpha=0.3)
+    ax_head.legend(fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -169,3 +169,11 @@ def test_variants_table_reads_export_records():
     assert t.rows[2][3] == 7.0
     with pytest.raises(ValueError, match="export records"):
         V.variants_table([{"variant": "x"}])
+    fig = V.plot_variant_curves([shipped, other])
+    lines = fig.axes[1].get_lines()
+    assert [ln.get_label() for ln in lines] == ["SSPE-ours", "SSPE-r"]
+    assert list(lines[0].get_ydata()) == [p["oracle_window"]["head_add_recall"] for p in shipped["curve"]
+                                          if "oracle_window" in p]
+    with pytest.raises(ValueError, match="learning curve"):
+        V.plot_variant_curves([{"variant": "x"}])
+    plt.close("all")
