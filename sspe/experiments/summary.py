@@ -269,6 +269,10 @@ def _variants_row(records) -> list:
     voting = max(m["add_recall"] for m in metrics.values())
     cells = (", ".join(f"{v} {x:.1f} %" for v, x in sorted(heads.items()))
              + f"; voting on the same networks' fields at most {voting:.1f} %")
+    short = [f"{r['variant']} at step {r['step']} of {r['training']['total_steps']}" for r in records
+             if "step" in r and r.get("training", {}).get("total_steps", r["step"]) > r["step"]]
+    if short:
+        cells += " (" + ", ".join(short) + ")"
     objects = sorted({r["object"] for r in records})
     status = (("every head above voting" if min(heads.values()) > voting else "voting not below every head")
               + f"; ranking open (one network per variant, {', '.join(objects)})")

@@ -155,6 +155,8 @@ def test_bottom_line_rows_from_the_files():
     assert six.rows[5][1] == "SSPE-ours 15.0 %, SSPE-r 11.0 %; voting on the same networks' fields at most 1.0 %"
     assert six.rows[5][2] == "every head above voting; ranking open (one network per variant, holepuncher)"
     assert bottom_line(files, [], claims, metrics, records[:1]).rows[5][1:] == ["one variant trained", "open"]
+    records[0].update(step=12000, training={"total_steps": 16000})  # a run stopped before its end says so
+    assert bottom_line(files, [], claims, metrics, records).rows[5][1].endswith("(SSPE-r at step 12000 of 16000)")
 
 
 def test_one_reading_per_claim_from_the_two_verdicts():
