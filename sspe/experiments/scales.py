@@ -106,9 +106,9 @@ SCALES: dict[str, StudyScale] = {
     # Study B with the end-to-end recipe that learns on 2 cores (the cpu-e2e preset, the shipped model's
     # recipe: 64 x 64 windows, the augmentation curriculum, whole-image tiles for the first pass, 16000
     # steps), scored through the test pipeline and, to compare the heads without the first pass, in the
-    # window cut around the true mask. A 6000-step schedule (pose terms from step 1500) left SSPE-ours'
-    # head at 2-3 % on holepuncher, so the full schedule it is: about 50-80 minutes a model on 2 cores,
-    # 10-16 hours for the grid (make results-b runs the cpu scale; this one is run explicitly).
+    # window cut around the true mask. The full schedule: the heads' recall stays near zero until the
+    # rate drops at step 8000 (the curves of the shipped model and of book/results/end_to_end/); a model
+    # trains in 50-80 minutes on 2 cores, the grid in 10-16 hours (run explicitly, not by make results-b).
     "cpu-e2e": StudyScale("cpu-e2e", "cpu-e2e", b_seeds=(0, 1), b_threads=2, b_windows=("pred", "gt")),
     # Study B on one GPU: the cpu-e2e grid (the recipe that learns, 16000 steps, both windows), three
     # workers sharing the GPU. Its time is not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.

@@ -86,7 +86,8 @@ def error_table(results, part: str = "occluded",
     for setting in settings:
         for name in methods:
             if name in values[setting]:
-                columns.append(name if len(settings) == 1 else f"{name} ({setting[2] if shared else '/'.join(setting)})")
+                tag = setting[2] if shared else "/".join(setting)
+                columns.append(name if len(settings) == 1 else f"{name} ({tag})")
                 sources.append(values[setting][name])
     objects = sorted({o for src in sources for o in src})
     rows = [[o] + [_finite_estimate(src[o].values()) if o in src else None for src in sources] for o in objects]
@@ -139,11 +140,12 @@ def reading(recall: str, error: str) -> str:
     the median error), so that a reader is not left with two answers."""
     pair = {recall, error}
     if recall == error:
-        return {"reproduced": "reproduced", "not reproduced": "not reproduced"}.get(recall, recall)
+        return recall
     if pair == {"reproduced", "not reproduced"}:
         return "contradictory: the two metrics disagree"
-    if "no data" in pair or sum(v.startswith("both at the floor") for v in pair):
-        other = (pair - {"no data"} - {v for v in pair if v.startswith("both at the floor")})
+    silent = {v for v in pair if v == "no data" or v.startswith("both at the floor")}  # no verdict from it
+    if silent:
+        other = pair - silent
         return f"{next(iter(other))} (one metric)" if other else "no data"
     decided = next(v for v in pair if v != "inconclusive")
     return f"weakly {decided}: one metric {decided}, the other inconclusive"

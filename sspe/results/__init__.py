@@ -35,9 +35,9 @@ The package: :mod:`sspe.results.schema` (this schema, reading and writing), :mod
 
 from sspe.results.paper import CLAIMS, PAPER, SYMMETRIC
 from sspe.results.schema import KINDS, SCHEMA, load_results, load_results_dir, validate_results, write_results
-from sspe.results.tables import (AT_THE_FLOOR, FLOOR_RECALL, Estimate, Table, claims, is_occluded, preset_label, seed_differences, table1,
-                                 table2, verdict)
+from sspe.results.tables import (AT_THE_FLOOR, FLOOR_RECALL, Estimate, Table, claims, evaluation_window, is_occluded,
+                                 preset_label, seed_differences, table1, table2, verdict)
 
 __all__ = ["SCHEMA", "KINDS", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results", "load_results",
-           "load_results_dir", "Estimate", "Table", "is_occluded", "preset_label", "seed_differences", "table1", "table2", "verdict",
-           "claims", "FLOOR_RECALL", "AT_THE_FLOOR"]
+           "load_results_dir", "Estimate", "Table", "is_occluded", "evaluation_window", "preset_label",
+           "seed_differences", "table1", "table2", "verdict", "claims", "FLOOR_RECALL", "AT_THE_FLOOR"]

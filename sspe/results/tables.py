@@ -20,9 +20,8 @@ from scipy import stats
 from sspe.results.paper import CLAIMS, OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
 from sspe.results.schema import load_results_dir, validate_results
 
-__all__ = ["Estimate", "Table", "is_occluded", "preset_label", "table1", "table2", "verdict", "claims",
-           "seed_differences", "FLOOR_RECALL",
-           "AT_THE_FLOOR"]
+__all__ = ["Estimate", "Table", "is_occluded", "evaluation_window", "preset_label", "table1", "table2", "verdict",
+           "claims", "seed_differences", "FLOOR_RECALL", "AT_THE_FLOOR"]
 
 # --------------------------------------------------------------------------- statistics and tables
 @dataclass(frozen=True)
@@ -134,15 +133,21 @@ def is_occluded(dataset: str, split: str) -> bool:
     return dataset.lower() == "lmo" or "lmo" in split.lower() or "occlu" in split.lower()
 
 
+def evaluation_window(r: Mapping) -> str:
+    """An evaluation's second-pass window (:data:`sspe.evaluate.WINDOWS`): ``"pred"``, the test
+    pipeline (also for files written before the field existed), or ``"gt"``, the oracle window."""
+    evaluation = r.get("evaluation")
+    return evaluation.get("window", "pred") if isinstance(evaluation, Mapping) else "pred"
+
+
 def preset_label(r: Mapping) -> str:
     """The scale part of a result's setting: its config's ``preset``, followed in brackets by the study
     scale's ``experiment.label`` when the file has one (a study run at a non-default size, e.g.
     ``"cpu [8000 steps]"``) and by ``oracle window`` for an evaluation whose second-pass window was
     cut around the true mask (``evaluation.window == "gt"``), so that each forms its own setting."""
-    experiment, evaluation = r.get("experiment"), r.get("evaluation")
+    experiment = r.get("experiment")
     label = experiment.get("label") if isinstance(experiment, Mapping) else None
-    window = evaluation.get("window", "pred") if isinstance(evaluation, Mapping) else "pred"
-    parts = [p for p in (label, "oracle window" if window == "gt" else None) if p]
+    parts = [p for p in (label, "oracle window" if evaluation_window(r) == "gt" else None) if p]
     preset = str(r["config"].get("preset", "?"))
     return f"{preset} [{'; '.join(parts)}]" if parts else preset
 
@@ -367,8 +372,8 @@ def claims(results) -> Table:
     sil = _silhouettes(res)
     for setting, diffs in sorted(sil.items()):
         est = Estimate.of(diffs, digits=3)
-        rows.append([_CLUSTER, _SIL, "/".join(setting), "t-SNE (qualitative)", est, f"{est.n} stud{'y' if est.n == 1 else 'ies'}", "–",
-                     verdict(est)])
+        studies = f"{est.n} stud{'y' if est.n == 1 else 'ies'}"
+        rows.append([_CLUSTER, _SIL, "/".join(setting), "t-SNE (qualitative)", est, studies, "–", verdict(est)])
     if not sil:
         rows.append([_CLUSTER, _SIL, "-", "t-SNE (qualitative)", None, "0", "–", "no data"])
     rows.append(["SSPE-ours improves on the previous best (DPVR) on Occlusion LINEMOD",

@@ -31,11 +31,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from sspe.results import Table, load_results_dir, preset_label
+from sspe.results import Table, evaluation_window, load_results_dir, preset_label
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
-           "plot_training_curves", "end_to_end_table", "window_of", "window_table", "variants_table",
+           "plot_training_curves", "end_to_end_table", "window_table", "variants_table",
            "plot_variant_curves"]
 
 #: The command that writes each study's files (from the repository root).
@@ -311,12 +311,6 @@ def end_to_end_table(results) -> Table:
                   "predicted mask is empty is a failure of both.", "Mean rotation errors over valid images."])
 
 
-def window_of(r: Mapping) -> str:
-    """An evaluation's second-pass window: "pred" (the pipeline; files without the field) or "gt"."""
-    evaluation = r.get("evaluation")
-    return evaluation.get("window", "pred") if isinstance(evaluation, Mapping) else "pred"
-
-
 def window_table(results, split: str) -> Table:
     """Study B on one split: per (object, variant), the head's and voting's ADD(-S) recall averaged
     over seeds, through the test pipeline (the first pass's window) and in the oracle window (cut
@@ -330,7 +324,7 @@ def window_table(results, split: str) -> Table:
         if r["split"] != split:
             continue
         for method in (r["variant"], VOTING):
-            key = (window_of(r), "head" if method == r["variant"] else "voting")
+            key = (evaluation_window(r), "head" if method == r["variant"] else "voting")
             cells[(r["object"], r["variant"])][key][r["seed"]] = r["methods"][method]["summary"]["add_recall"]
     if not cells:
         raise ValueError(f"expected evaluations of split {split!r}, got none")

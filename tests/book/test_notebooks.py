@@ -10,7 +10,6 @@ import subprocess
 import sys
 
 import nbformat
-import pytest
 
 from .conftest import BOOK, TINY_DATA
 from .html import parse_html
@@ -58,7 +57,6 @@ def test_a_downloaded_notebook_executes_with_nbconvert(built_html, tmp_path):
 
 
 def test_notebook_source_and_writer(tmp_path):
-    pytest.importorskip("jupytext")
     sys.path.insert(0, str(BOOK / "_ext"))
     try:
         import sspe_notebooks

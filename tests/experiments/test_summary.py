@@ -174,8 +174,9 @@ def test_one_reading_per_claim_from_the_two_verdicts():
     recall = Table("r", ["claim", "c", "setting", "verdict"], [["a", "x", "s1", "reproduced"],
                                                                 ["b", "x", "s1", "inconclusive"]])
     error = Table("e", ["claim", "c", "setting", "verdict"], [["a", "x", "s1", "inconclusive"],
-                                                               ["b", "x", "s1", "reproduced"], ["c", "x", "s2", "no data"]])
+                                                               ["b", "x", "s1", "reproduced"],
+                                                               ["c", "x", "s2", "no data"]])
     t = claim_readings(recall, error)
-    assert [r[:4] for r in t.rows] == [["a", "s1", "reproduced", "inconclusive"], ["b", "s1", "inconclusive", "reproduced"],
-                                       ["c", "s2", "no data", "no data"]]
+    assert [r[:4] for r in t.rows] == [["a", "s1", "reproduced", "inconclusive"],
+                                       ["b", "s1", "inconclusive", "reproduced"], ["c", "s2", "no data", "no data"]]
     assert t.rows[0][4].startswith("weakly reproduced") and t.rows[2][4] == "no data"

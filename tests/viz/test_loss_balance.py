@@ -99,7 +99,8 @@ def test_balance_table_recounts(results):
     stuck = L.gradient_balance([_payload(DEFAULT, "ape", "test_lm", 0, [0, 0, 1], [1, 1, 0],
                                          {"pose": 1, "triplet": 1}, 1.0)], [DEFAULT])
     assert L.balance_table(stuck).row(DEFAULT)["gradient ratio triplet / pose"] is None  # median inf
-    assert isinstance(row["L_t"], Estimate) and "0.050 ± 0.000" in table.to_markdown() and '<span class="nb">± 0.000</span>' in table.to_html()
+    assert isinstance(row["L_t"], Estimate) and "0.050 ± 0.000" in table.to_markdown()
+    assert '<span class="nb">± 0.000</span>' in table.to_html()
 
 
 def test_plot_gradient_balance_draws_the_medians_and_the_final_terms(results):

@@ -165,7 +165,8 @@ def test_variants_table_reads_export_records():
     lm = shipped["metrics"]["all_test_lm"]
     assert t.rows[0][2:] == [lm["n_images"], lm["head_add_recall"], lm["add_recall"],
                              lm["oracle_window"]["head_add_recall"], lm["oracle_window"]["add_recall"],
-                             lm["angle_deg"], lm["mask_iou"], f"{shipped['step']} / {shipped['training']['total_steps']}"]
+                             lm["angle_deg"], lm["mask_iou"],
+                             f"{shipped['step']} / {shipped['training']['total_steps']}"]
     assert t.rows[2][3] == 7.0
     with pytest.raises(ValueError, match="export records"):
         V.variants_table([{"variant": "x"}])
@@ -177,3 +178,28 @@ def test_variants_table_reads_export_records():
     with pytest.raises(ValueError, match="learning curve"):
         V.plot_variant_curves([{"variant": "x"}])
     plt.close("all")
+
+
+def test_window_table_averages_seeds_per_window_like_a_loop(results):
+    import copy
+
+    from sspe.results import evaluation_window
+
+    files = []
+    for r in results:  # each file twice: through the pipeline, and in the oracle window 10 points higher
+        gt = copy.deepcopy(r)
+        gt["evaluation"] = {**gt.get("evaluation", {}), "window": "gt"}
+        for m in gt["methods"].values():
+            m["summary"]["add_recall"] += 10.0
+        files += [r, gt]
+    assert {evaluation_window(f) for f in files} == {"pred", "gt"} and evaluation_window({}) == "pred"
+    t = V.window_table(files, "test_lmo")
+    obj, variant = "ape", "SSPE-r"
+    row = next(x for x in t.rows if x[:2] == [obj, variant])
+    mine = [r for r in results if (r["object"], r["variant"], r["split"]) == (obj, variant, "test_lmo")]
+    head = [r["methods"][variant]["summary"]["add_recall"] for r in mine]
+    vote = [r["methods"]["PVNet"]["summary"]["add_recall"] for r in mine]
+    fmt = lambda v: f"{np.mean(v):.1f}" + (f" [{min(v):.0f}–{max(v):.0f}]" if len(v) > 1 else "")  # noqa: E731
+    assert row[2:] == [len(mine), fmt(head), fmt(vote), fmt([h + 10 for h in head]), fmt([v + 10 for v in vote])]
+    with pytest.raises(ValueError, match="split 'nope'"):
+        V.window_table(files, "nope")
