@@ -274,8 +274,34 @@ def test_e2e_limits_rows(synth_root, checkpoint, tmp_path):
     for name in ("pipeline", "oracle_window"):
         assert 0.0 <= rows[name]["mask_iou"] <= 1.0
     assert payload["provenance"]["command"].startswith("python -m sspe.experiments.e2e_limits")
+    tol = payload["keypoint_tolerance"]
+    assert [t["median_px"] for t in tol] == list(e2e_limits.TOLERANCE_PX)
+    assert tol[0]["kpt_err_px"] == 0.0 and tol[0]["add_recall"] == 100.0  # exact keypoints: exact poses
+    assert all(t["kpt_err_px"] > 0 for t in tol[1:])
     assert e2e_limits.main(["--model", str(tmp_path / "missing.pt"), "--data", str(synth_root),
                             "--out", str(tmp_path / "x.json")]) == 2
+
+
+def test_keypoint_noise_has_the_stated_median_distance():
+    """The tolerance levels' noise: its median distance is the level (against a large sample), isotropic,
+    independent per level and keypoint; bad levels are refused."""
+    from sspe.experiments.e2e_limits import keypoint_noise
+
+    kpts = np.array([[10.0, 20.0], [30.0, 5.0]])
+    levels = [0.0, 1.0, 4.0]
+    draws = np.stack([keypoint_noise(kpts, levels, np.random.default_rng(i)) for i in range(4000)])  # (S, L, n, 2)
+    assert draws.shape == (4000, 3, 2, 2)
+    assert np.array_equal(draws[:, 0], np.broadcast_to(kpts, (4000, 2, 2)))  # level 0 moves nothing
+    dist = np.linalg.norm(draws - kpts, axis=-1)  # (S, L, n)
+    for level, r in enumerate(levels[1:], 1):
+        assert abs(np.median(dist[:, level]) - r) < 0.05 * r
+        e = (draws[:, level] - kpts).reshape(-1, 2)
+        assert abs(e[:, 0].std() / e[:, 1].std() - 1) < 0.05 and abs(np.corrcoef(e.T)[0, 1]) < 0.05
+    assert abs(np.corrcoef(dist[:, 1, 0], dist[:, 2, 0])[0, 1]) < 0.05
+    with pytest.raises(ValueError, match="median_px"):
+        keypoint_noise(kpts, [-1.0], np.random.default_rng(0))
+    with pytest.raises(ValueError, match="kpts_2d"):
+        keypoint_noise(kpts[0], [1.0], np.random.default_rng(0))
 
 
 # --------------------------------------------------------------------------- reliability (issue 13)

@@ -21,7 +21,15 @@ Per row: ADD(-S) recall at 0.1 d (%; the dataset's ``models_info`` diameter), th
 error (deg), the median over images of the median voted-keypoint error in view pixels and in % of
 the view's side, and (rows with the network's vectors) the median angular error of the vectors on
 the true mask (deg; infinite for a view that holds none of it, a window on another object) and the
-mean mask IoU. A median that is infinite is None in the file. The file records the model, the data and provenance.
+mean mask IoU. A median that is infinite is None in the file.
+
+``keypoint_tolerance`` asks the converse: how close must the keypoints be? In the same oracle
+windows, the true keypoints are moved by independent isotropic Gaussian noise whose median
+distance is each of :data:`TOLERANCE_PX` (view pixels; per-coordinate std = r / sqrt(2 ln 2))
+and given to PnP; per level, the ADD(-S) recall and the median keypoint error measured. A
+network whose voted keypoints are as far off as a level but score below its recall has errors
+that are not independent (they agree across keypoints, e.g. a shift or a scale of the whole set).
+The file records the model, the data and provenance.
 Exit status 2 on bad input (one line naming it).
 """
 
@@ -39,16 +47,42 @@ from tqdm.auto import tqdm
 from sspe import cli, metrics
 from sspe.data.bop import BopDataset
 from sspe.data.targets import vector_field_targets
-from sspe.geometry import project_points
+from sspe.geometry import PnPFailure, project_points, solve_pnp
 from sspe.learning_curve import mask_iou
 from sspe.provenance import atomic_write_json, provenance
 from sspe.simulate import angular_errors_deg
 from sspe.voting import voting_pnp
 
-__all__ = ["ROWS", "limits", "main"]
+__all__ = ["ROWS", "TOLERANCE_PX", "limits", "keypoint_noise", "main"]
 
 #: The rows, each replacing one more piece of the prediction by the truth (module docstring).
 ROWS = ("pipeline", "oracle_window", "oracle_window_mask", "true_vectors")
+#: Median keypoint errors (view pixels) of the tolerance levels (module docstring).
+TOLERANCE_PX = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+#: median of the distance |e| for e ~ N(0, s^2 I_2) (a Rayleigh distribution): s sqrt(2 ln 2)
+_RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
+
+
+def keypoint_noise(kpts_2d: np.ndarray, median_px, rng: np.random.Generator) -> np.ndarray:
+    """Keypoints moved by independent isotropic Gaussian noise of a given median distance.
+
+    Args:
+        kpts_2d: (n, 2) keypoints (x, y) in pixels.
+        median_px: (L,) median distances r >= 0 of the noise, pixels; per-coordinate std
+            s = r / sqrt(2 ln 2), since |e| of e ~ N(0, s^2 I_2) has median s sqrt(2 ln 2).
+        rng: the generator of the noise.
+
+    Returns:
+        (L, n, 2) float64 noisy keypoints, level by level.
+    """
+    kpts_2d = np.asarray(kpts_2d, dtype=np.float64)
+    r = np.asarray(median_px, dtype=np.float64)
+    if kpts_2d.ndim != 2 or kpts_2d.shape[1] != 2:
+        raise ValueError(f"expected kpts_2d of shape (n, 2), got {kpts_2d.shape}")
+    if r.ndim != 1 or not np.all(np.isfinite(r)) or np.any(r < 0):
+        raise ValueError(f"expected median_px a 1-D array of finite values >= 0, got {median_px!r}")
+    s = r / _RAYLEIGH_MEDIAN  # (L,) per-coordinate std
+    return kpts_2d[None] + s[:, None, None] * rng.standard_normal((len(r), *kpts_2d.shape))
 
 
 def _vote(mask: np.ndarray, vectors: np.ndarray, kpts_3d: np.ndarray, K: np.ndarray, generator) -> tuple:
@@ -74,6 +108,8 @@ def limits(model, cfg, ckpt: dict, root: str | Path, split: str, max_images: int
     add_fn = metrics.add_s if symmetric else metrics.add
     seed = int(cfg.train.seed)
     rows = {r: {"add": [], "rot": [], "kpt_px": [], "kpt_pct": [], "angle": [], "iou": []} for r in ROWS}
+    tol_add = [[] for _ in TOLERANCE_PX]  # per level: ADD of each image
+    tol_err = [[] for _ in TOLERANCE_PX]  # per level: median keypoint error of each image
     indices = image_indices(len(ds), max_images)
     head_gen, vote_gen = torch.Generator(), torch.Generator()
     for count, i in enumerate(tqdm(indices, disable=not progress, desc=f"limits {ckpt['object']} {split}",
@@ -107,6 +143,14 @@ def limits(model, cfg, ckpt: dict, root: str | Path, split: str, max_images: int
                 cases.append(("oracle_window_mask", *_vote(mask_gt, field["vectors"], kpts_3d, K_view, vote_gen),
                               angle, 1.0))
                 true = vector_field_targets(mask_gt, kpts_view.astype(np.float64)).astype(np.float32)
+                noisy = keypoint_noise(kpts_view, TOLERANCE_PX, np.random.default_rng(per_image))
+                for level, kpts in enumerate(noisy):
+                    try:
+                        Rn, tn = solve_pnp(kpts_3d, kpts, K_view)
+                        tol_add[level].append(add_fn(points, Rn, tn, s["R"], s["t"]))
+                    except PnPFailure:
+                        tol_add[level].append(math.inf)
+                    tol_err[level].append(float(np.median(np.linalg.norm(kpts - kpts_view, axis=1))))
                 vote_gen.manual_seed(per_image)
                 cases.append(("true_vectors", *_vote(mask_gt, true, kpts_3d, K_view, vote_gen), 0.0, 1.0))
             for name, R, t, valid, voted, angle, iou in cases:
@@ -130,7 +174,11 @@ def limits(model, cfg, ckpt: dict, root: str | Path, split: str, max_images: int
                      "kpt_err_px": median(r["kpt_px"]), "kpt_err_pct_of_view": median(r["kpt_pct"]),
                      "angle_deg": None if name == "true_vectors" else median(r["angle"]),
                      "mask_iou": None if name in ("oracle_window_mask", "true_vectors") else float(np.mean(r["iou"]))}
-    return {"rows": out, "n_images": len(indices), "n_instances_in_split": len(ds),
+    tolerance = [{"median_px": r, "kpt_err_px": median(e),
+                  "add_recall": 100.0 * float(np.mean(metrics.is_correct_add(np.asarray(a), diameter,
+                                                                             metrics.ADD_THRESHOLD)))}
+                 for r, a, e in zip(TOLERANCE_PX, tol_add, tol_err) if a]
+    return {"rows": out, "keypoint_tolerance": tolerance, "n_images": len(indices), "n_instances_in_split": len(ds),
             "metric": "ADD-S" if symmetric else "ADD", "diameter_mm": float(diameter)}
 
 
@@ -172,6 +220,8 @@ def _main(args, argv: list[str]) -> int:
         fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
         print(f"{name:20s} {r['add_recall']:6.1f} {fmt(r['rot_err_deg'], '8.1f')} {fmt(r['kpt_err_px'], '7.2f')} "
               f"{fmt(r['kpt_err_pct_of_view'], '6.1f')} {fmt(r['angle_deg'], '6.1f')} {fmt(r['mask_iou'], '5.2f')}")
+    print("true keypoints with independent noise: " + ", ".join(
+        f"{t['median_px']:g} px -> {t['add_recall']:.0f} %" for t in result["keypoint_tolerance"]))
     print(f"wrote {args.out}")
     return 0
 

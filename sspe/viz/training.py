@@ -10,7 +10,9 @@ and Adam at 1e-3 divided by 10 after 50, 75 and 90 % of the data. This module dr
 * :func:`preset_table`: the presets of :mod:`sspe.config` side by side;
 * :func:`teaching_run`: the length of the book's live training run (:attr:`sspe.scale.BookScale.teaching_steps`);
 * :data:`CURVE_PANELS`, :func:`plot_learning_curve`: a run's learning curve (``curve.jsonl``,
-  :mod:`sspe.learning_curve`) against training time, with the targets drawn.
+  :mod:`sspe.learning_curve`) against training time, with the targets drawn;
+* :func:`plot_keypoint_tolerance`: voting + PnP's recall against the keypoints' error
+  (:func:`sspe.experiments.e2e_limits.limits`), with the network's own keypoints marked.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from sspe.schedule import lr_factor
 
 __all__ = [
     "TeachingRun", "teaching_run", "CODE_EPOCHS", "WEIGHTS", "weighted_terms",
-    "plot_loss_curves", "CURVE_PANELS", "plot_learning_curve", "lr_curve", "plot_lr_schedule", "PRESET_FIELDS", "preset_table",
+    "plot_loss_curves", "CURVE_PANELS", "plot_learning_curve", "plot_keypoint_tolerance", "lr_curve", "plot_lr_schedule", "PRESET_FIELDS", "preset_table",
 ]
 
 
@@ -238,6 +240,45 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
     else:
         fig.tight_layout()
     return fig
+
+
+def plot_keypoint_tolerance(limits: Mapping[str, Mapping], ax: Axes | None = None, target: float | None = None) -> Axes:
+    """How close the keypoints must be: recall of PnP on noisy true keypoints against their error.
+
+    Args:
+        limits: split -> the output of :func:`sspe.experiments.e2e_limits.limits` (a model record's
+            ``limits``): its ``keypoint_tolerance`` levels are drawn as a line, and its rows with the
+            network's vectors as points at their median voted-keypoint error and recall.
+        ax: optional Axes to draw on.
+        target: optional recall (%) drawn as a dotted line.
+
+    Returns:
+        The Axes: x the median keypoint error (view pixels), y the ADD(-S) recall at 0.1 d (%).
+    """
+    if not limits or any("keypoint_tolerance" not in lim or "rows" not in lim for lim in limits.values()):
+        raise ValueError("expected split -> limits with 'rows' and 'keypoint_tolerance' "
+                         "(sspe.experiments.e2e_limits.limits)")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.4, 3.8))
+    markers = {"pipeline": ("o", "test pipeline"), "oracle_window": ("s", "window from the true mask"),
+               "oracle_window_mask": ("^", "+ the true mask")}
+    for split, lim in limits.items():
+        tol = lim["keypoint_tolerance"]
+        line, = ax.plot([t["kpt_err_px"] for t in tol], [t["add_recall"] for t in tol], marker=".",
+                        label=f"true keypoints + independent noise ({split})")
+        for row, (marker, label) in markers.items():
+            r = lim["rows"].get(row)
+            if r is not None and r["kpt_err_px"] is not None:
+                ax.plot([r["kpt_err_px"]], [r["add_recall"]], marker=marker, ls="none", ms=7, mfc="none",
+                        color=line.get_color(), label=f"network: {label} ({split})")
+    if target is not None:
+        ax.axhline(target, color="0.3", ls=":", lw=1.2)
+    ax.set_xlabel("median voted-keypoint error (view pixels)")
+    ax.set_ylabel(f"{next(iter(limits.values())).get('metric', 'ADD')} recall at 0.1 d (%)")
+    ax.set_ylim(-3, 103)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=9)
+    return ax
 
 
 # --------------------------------------------------------------------------- the schedule

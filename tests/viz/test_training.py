@@ -194,3 +194,22 @@ def test_lr_curve_follows_the_warm_up():
     train = make_config("SSPE-ours", preset="paper", **{"train.epochs": 10, "train.warmup_steps": 4}).train
     steps, lr = T.lr_curve(train, steps_per_epoch=20)
     np.testing.assert_allclose(lr[:5] / train.lr, [0.25, 0.5, 0.75, 1.0, 1.0])
+
+
+def test_plot_keypoint_tolerance_draws_levels_and_the_networks_rows():
+    row = lambda px, add: {"kpt_err_px": px, "add_recall": add}  # noqa: E731
+    lim = {"metric": "ADD", "rows": {"pipeline": row(5.7, 0.0), "oracle_window": row(5.3, 1.0),
+                                     "oracle_window_mask": row(None, 0.0), "true_vectors": row(0.0, 100.0)},
+           "keypoint_tolerance": [{"median_px": r, "kpt_err_px": r * 1.01, "add_recall": a}
+                                  for r, a in ((0.0, 100.0), (2.0, 40.0), (6.0, 3.0))]}
+    ax = T.plot_keypoint_tolerance({"test_lm": lim}, target=20.0)
+    curve = ax.lines[0]
+    assert np.allclose(curve.get_xdata(), [0.0, 2.02, 6.06]) and np.allclose(curve.get_ydata(), [100, 40, 3])
+    points = [line for line in ax.lines if line.get_label().startswith("network:")]
+    # the rows with the network's vectors and a finite error; not the exact vectors, not a None
+    assert [(line.get_xdata()[0], line.get_ydata()[0]) for line in points] == [(5.7, 0.0), (5.3, 1.0)]
+    assert any(np.allclose(line.get_ydata(), 20.0) for line in ax.lines)  # the target
+    assert ax.get_ylabel().startswith("ADD")
+    with pytest.raises(ValueError, match="keypoint_tolerance"):
+        T.plot_keypoint_tolerance({"test_lm": {"rows": lim["rows"]}})
+    plt.close("all")
