@@ -15,8 +15,8 @@ Usage::
     python scripts/build_book.py --quick         # tiny scale (same as SSPE_QUICK=1)
     python scripts/build_book.py --output /tmp/b # HTML in /tmp/b/_build/html, source tree untouched
 
-Exit status: 0 when the book built cleanly, 1 otherwise. The full build log is written to
-``<output>/_build/build.log``.
+Exit status: 0 when the book built cleanly, 1 otherwise. The log: ``<output>/_build/build.log``.
+``--record-times FILE`` writes each chapter's execution time (:mod:`sspe.bench.book`).
 """
 
 from __future__ import annotations
@@ -139,10 +139,8 @@ def read_chapters(book: Path) -> list[Chapter]:
         fmt = ((meta.get("jupytext") or {}).get("text_representation") or {}).get("format_name")
         is_notebook = path.suffix == ".md" and fmt == "myst"
         if _CODE_CELL.search(text) and not is_notebook:
-            problems.append(
-                f"{stem}: has {{code-cell}} blocks but no jupytext front matter with "
-                f"'format_name: myst', so its cells would never run"
-            )
+            problems.append(f"{stem}: has {{code-cell}} blocks but no jupytext front matter with "
+                            f"'format_name: myst', so its cells would never run")
         chapters.append(Chapter(stem, path, is_notebook))
     if problems:
         raise ValueError("table of contents problems:\n  " + "\n  ".join(problems))
@@ -166,6 +164,7 @@ class BuildResult:
         failed: docname -> traceback text (from reports/*.err.log, else the log) of broken chapters.
         warnings: Sphinx warnings and errors other than the execution failures.
         log_tail: the last lines of the log (shown when the build died without a named cause).
+        scale: the scale the chapters ran at (``sspe.scale``).
     """
 
     returncode: int | None
@@ -176,6 +175,7 @@ class BuildResult:
     failed: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     log_tail: list[str] = field(default_factory=list)
+    scale: str = ""
 
     @property
     def ok(self) -> bool:
@@ -332,7 +332,7 @@ def build_book(book: Path, output: Path, *, quick: bool = False, timeout: float 
     command = [sys.executable, "-c", JUPYTER_BOOK, "build", str(book), "-W", "-n", "--keep-going", "--all",
                "--path-output", str(output)]
     started = time.monotonic()
-    result = BuildResult(returncode=None, html_dir=html_dir, log_path=log_path, seconds=0.0)
+    result = BuildResult(returncode=None, html_dir=html_dir, log_path=log_path, seconds=0.0, scale=scale_name)
     log_tail: deque[str] = deque(maxlen=40)
     tmp_log = log_path.with_name(log_path.name + ".tmp")
     progress = _Progress(book, len(notebooks), echo)
@@ -424,6 +424,8 @@ def build_parser(description: str, output_help: str) -> argparse.ArgumentParser:
     parser.add_argument("--output", type=Path, default=None, help=output_help)
     parser.add_argument("--quick", action="store_true", help="tiny scale: set SSPE_QUICK=1")
     parser.add_argument("--timeout", type=float, default=None, help="seconds for the whole build")
+    parser.add_argument("--record-times", type=Path, default=None, help="after a clean build, write each "
+                        "chapter's execution time to this JSON file (sspe.bench.book)")
     return parser
 
 
@@ -436,6 +438,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"book build FAILED before it started: {exc}", file=sys.stderr)
         return 1
     report(result)
+    if result.ok and args.record_times:  # the chapters' times as a result file (sspe.bench.book)
+        from sspe.bench import book, write_result
+        write_result(args.record_times, book.chapter_times_record(
+            result.executed, result.scale, result.seconds, ["python", "scripts/build_book.py", *(argv or sys.argv[1:])]))
     return 0 if result.ok else 1
 
 
