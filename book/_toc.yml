@@ -12,6 +12,7 @@ chapters:
   - file: 09_speed
   - file: 10_real_data
   - file: 11_your_object
+  - file: install
   - file: paper_vs_code
   - file: notation
   - file: references

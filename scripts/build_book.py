@@ -187,8 +187,7 @@ def _format_seconds(seconds: float) -> str:
 
 
 def _cell_error(report_text: str) -> str:
-    """The failing cell and its traceback from a myst-nb report, without colour codes or the
-    executor's own frames (which are the same for every failure)."""
+    """The failing cell and its traceback from a myst-nb report, without colours or the executor's frames."""
     text = _ANSI.sub("", report_text)
     marker = text.find("An error occurred while executing the following cell:")
     return text[marker:] if marker >= 0 else text
@@ -197,10 +196,9 @@ def _cell_error(report_text: str) -> str:
 def _docname(path_text: str, book: Path) -> str:
     path = Path(path_text.strip())
     try:
-        rel = path.resolve().relative_to(book.resolve())
+        return path.resolve().relative_to(book.resolve()).with_suffix("").as_posix()
     except ValueError:
         return path.stem
-    return rel.with_suffix("").as_posix()
 
 
 def _scale_of(env: dict[str, str]) -> tuple[str, Path, bool]:
@@ -239,9 +237,9 @@ def _reader(stream, lines: queue.Queue):
 class _Progress:
     """Follows myst-nb's log lines and prints one line per executed chapter.
 
-    A chapter starts at "Executing notebook" and succeeded if "Executed notebook in" follows before
-    the next chapter or the end of Sphinx's reading phase. (Sphinx holds warnings back until reading
-    ends, so a failure is known by the missing success line, and confirmed by its report file.)
+    A chapter starts at "Executing notebook" and succeeded if "Executed notebook in" follows before the next
+    chapter or the end of Sphinx's reading phase (Sphinx holds warnings back until reading ends, so a failure
+    is known by the missing success line, and confirmed by its report file).
     """
 
     _PHASE = re.compile(r"^(reading sources\.\.\.|looking for now-outdated|pickling environment|"
@@ -407,14 +405,10 @@ def report(result: BuildResult, echo=print) -> None:
         echo(f"{len(result.failed)} broken chapter(s): {', '.join(result.failed)}")
         for name, traceback in result.failed.items():
             echo(f"\n==== {name} ====\n{traceback.rstrip()}")
-    if result.warnings:
-        echo("\nwarnings (the build treats each as an error):")
-        for line in result.warnings:
-            echo(f"  {line}")
-    if result.log_tail:
-        echo("\nlast lines of the build log:")
-        for line in result.log_tail:
-            echo(f"  {line}")
+    for title, lines in (("warnings (the build treats each as an error)", result.warnings),
+                         ("last lines of the build log", result.log_tail)):
+        if lines:
+            echo(f"\n{title}:\n" + "\n".join(f"  {line}" for line in lines))
 
 
 def build_parser(description: str, output_help: str) -> argparse.ArgumentParser:
@@ -437,11 +431,15 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"book build FAILED before it started: {exc}", file=sys.stderr)
         return 1
+    return finish(result, args.record_times, ["python", "scripts/build_book.py", *(argv or sys.argv[1:])])
+
+
+def finish(result: BuildResult, record_times: Path | None, command: list[str]) -> int:
+    """Report the build and, after a clean one, write its chapters' times (sspe.bench.book); the exit status."""
     report(result)
-    if result.ok and args.record_times:  # the chapters' times as a result file (sspe.bench.book)
+    if result.ok and record_times:
         from sspe.bench import book, write_result
-        write_result(args.record_times, book.chapter_times_record(
-            result.executed, result.scale, result.seconds, ["python", "scripts/build_book.py", *(argv or sys.argv[1:])]))
+        write_result(record_times, book.chapter_times_record(result.executed, result.scale, result.seconds, command))
     return 0 if result.ok else 1
 
 

@@ -86,8 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"student book build FAILED before it started: {exc}", file=sys.stderr)
         return 1
-    build_book.report(result)
-    return 0 if result.ok else 1
+    return build_book.finish(result, args.record_times, ["python", "scripts/student_book.py", *(argv or sys.argv[1:])])
 
 
 if __name__ == "__main__":

@@ -62,15 +62,17 @@ def offline_prefix() -> tuple[str, ...]:
     return ()
 
 
-def run_driver(book: Path, output: Path, *, timeout_s: float, data: Path | None = None) -> subprocess.CompletedProcess:
+def run_driver(book: Path, output: Path, *, timeout_s: float, data: Path | None = None,
+               extra: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
     """Run the driver at the tiny scale as ``make book`` would, without network where the machine
-    allows it (so no chapter can download anything); its output is in ``.stdout``."""
+    allows it (so no chapter can download anything), ``extra`` added to its arguments; its output
+    is in ``.stdout``."""
     env = dict(os.environ)
     env.pop("SSPE_DATA", None)
     if data is not None:
         env["SSPE_DATA"] = str(data)
     command = [*offline_prefix(), sys.executable, str(DRIVER), "--book", str(book), "--output", str(output), "--quick",
-               "--timeout", str(timeout_s)]
+               "--timeout", str(timeout_s), *extra]
     try:
         return subprocess.run(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True, timeout=timeout_s + 120)
@@ -93,12 +95,14 @@ class BuiltBook:
         html_dir: ``<output>/_build/html``.
         chapters: the driver's ``Chapter`` list for ``book/_toc.yml``.
         new_source_files: files that appeared in ``book/`` during the build (should be none).
+        times_path: where the build was asked to record its chapters' times (``--record-times``).
     """
 
     process: subprocess.CompletedProcess
     html_dir: Path
     chapters: list
     new_source_files: set[str]
+    times_path: Path
 
     @property
     def failure(self) -> str:
@@ -132,9 +136,11 @@ def tiny_benchmark() -> Path | None:
 def quick_book(tmp_path_factory, driver, tiny_benchmark) -> BuiltBook:
     output = tmp_path_factory.mktemp("quick_book")
     before = source_files(BOOK)
-    process = run_driver(BOOK, output, timeout_s=BUILD_TIMEOUT_S, data=tiny_benchmark)
+    times = output / "chapter_times.json"
+    process = run_driver(BOOK, output, timeout_s=BUILD_TIMEOUT_S, data=tiny_benchmark,
+                         extra=("--record-times", str(times)))
     return BuiltBook(process=process, html_dir=output / "_build" / "html", chapters=driver.read_chapters(BOOK),
-                     new_source_files=source_files(BOOK) - before)
+                     new_source_files=source_files(BOOK) - before, times_path=times)
 
 
 @pytest.fixture(scope="session")

@@ -54,6 +54,20 @@ def test_quick_book_builds(quick_book):
     assert f"open file://{quick_book.html_dir / 'index.html'}" in out
 
 
+def test_quick_book_records_each_chapters_time(built_html, quick_book):
+    """--record-times: every executed chapter's time, the scale and the command, from the progress lines."""
+    from sspe.bench.book import read_chapter_times
+
+    record = read_chapter_times(quick_book.times_path)
+    notebooks = [c.docname for c in quick_book.chapters if c.is_notebook]
+    assert record["scale"] == "tiny" and sorted(record["chapters"]) == sorted(notebooks)
+    for name, seconds in record["chapters"].items():  # the same seconds as the chapter's progress line
+        shown = re.search(rf"^\[\d+/\d+\] {re.escape(name)} \.\.\. ([0-9.]+) s$", quick_book.process.stdout, re.M)
+        assert abs(float(shown.group(1)) - seconds) <= 0.5 + 0.05 * seconds, (name, seconds, shown.group(0))
+    assert sum(record["chapters"].values()) <= record["total_s"]
+    assert "--record-times" in record["provenance"]["command"]
+
+
 def test_quick_book_pages_exist_and_ran_at_tiny_scale(built_html, quick_book):
     for chapter in quick_book.chapters:
         assert (built_html / f"{chapter.docname}.html").is_file(), f"no page for chapter {chapter.docname}"
@@ -74,9 +88,11 @@ def test_broken_chapter_fails_the_build_and_is_named(tmp_path):
         "broken": page("Broken", "raise RuntimeError('deliberate failure in the broken chapter')"),
         "good_after": page("Also good", "print('still fine')"),
     })
-    done = run_driver(book, tmp_path / "out", timeout_s=300)
+    times = tmp_path / "times.json"
+    done = run_driver(book, tmp_path / "out", timeout_s=300, extra=("--record-times", str(times)))
     out = done.stdout
     assert done.returncode != 0, f"a failing cell did not fail the build:\n{out}"
+    assert not times.exists()  # a failed build records no times
     assert re.search(r"^\[\d/4\] broken \.\.\. FAILED", out, re.M), out
     assert "1 broken chapter(s): broken\n" in out, out
     assert "==== broken ====" in out and "RuntimeError: deliberate failure in the broken chapter" in out, out
