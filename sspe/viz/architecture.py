@@ -25,6 +25,7 @@ from torch import nn
 
 from sspe.config import Config
 from sspe.nn import SSPEModel, build_model
+from sspe.viz.style import WIDTH_IN
 
 __all__ = ["Block", "parameter_counts", "mlp_widths", "architecture_blocks", "draw_architecture",
            "format_count"]
@@ -187,11 +188,11 @@ def _box(ax, block: Block, col: int, row: int, dashed: bool = False) -> None:
                                 facecolor=_COLOURS[block.stage], edgecolor="0.25",
                                 linestyle="--" if dashed else "-", linewidth=1.0, zorder=2))
     ax.text(x, y + _H / 2 - 0.14, block.title, ha="center", va="top", fontsize=9.5, fontweight="bold", zorder=3)
-    ax.text(x, y + _H / 2 - 0.5, "\n".join(block.lines), ha="center", va="top", fontsize=8.5, linespacing=1.3,
+    ax.text(x, y + _H / 2 - 0.5, "\n".join(block.lines), ha="center", va="top", fontsize=9, linespacing=1.3,
             zorder=3)
     if block.params is not None:
         ax.text(x, y - _H / 2 + 0.08, f"{format_count(block.params)} params", ha="center", va="bottom",
-                fontsize=8, style="italic", color="0.3", zorder=3)
+                fontsize=9, style="italic", color="0.3", zorder=3)
     if block.loss is not None:
         ax.text(x + _W / 2 + 0.05, y - _H / 2, block.loss, ha="left", va="top", fontsize=12, color="#b2182b",
                 zorder=3)
@@ -220,10 +221,13 @@ def _band(ax, rows: tuple[int, int], cols: int, colour: str, label: str) -> None
     ax.text(left + 0.12, top - 0.08, label, ha="left", va="top", fontsize=10, fontweight="bold", zorder=3)
 
 
-#: Grid cells (column, row) of the boxes: a snake, left to right, right to left, left to right.
-_LAYOUT = {"image": (0, 0), "backbone": (1, 0), "decoder": (2, 0), "outputs": (3, 0), "voting": (4, 0),
-           "sample": (3, 1), "pairs": (2, 1), "phi_s": (1, 1), "features": (0, 1),
-           "aggregator": (0, 2), "concat": (1, 2), "phi_g": (2, 2), "pose": (3, 2)}
+#: Grid cells (column, row) of the boxes, three columns wide (the book's column): a snake, left to right,
+#: then right to left, and so on; RANSAC voting + PnP branches off the network's outputs.
+_LAYOUT = {"image": (0, 0), "backbone": (1, 0), "decoder": (2, 0), "outputs": (2, 1), "voting": (1, 1),
+           "sample": (2, 2), "pairs": (1, 2), "phi_s": (0, 2), "features": (0, 3),
+           "aggregator": (1, 3), "concat": (2, 3), "phi_g": (2, 4), "pose": (1, 4)}
+_COLS = 3
+_LOSS_CELL = (0, 4)
 _FLOW = ("image", "backbone", "decoder", "outputs", "sample", "pairs", "phi_s", "features", "aggregator",
          "concat", "phi_g", "pose")
 
@@ -231,8 +235,8 @@ _FLOW = ("image", "backbone", "decoder", "outputs", "sample", "pairs", "phi_s", 
 def draw_architecture(config: Config, model: SSPEModel | None = None, figsize: tuple | None = None) -> Figure:
     """Draw Figure 1 (the network of ``config``) with labels and parameter counts from the model.
 
-    The correspondence estimator is the top row; the pose estimator (when the config has one) the two
-    rows below it, read along the arrows; the dashed box is the two-stage RANSAC voting + PnP path
+    The correspondence estimator is the top two rows; the pose estimator (when the config has one) the
+    three rows below them, read along the arrows; the dashed box is the two-stage RANSAC voting + PnP path
     (the only pose of the PVNet variant).
 
     Args:
@@ -246,34 +250,35 @@ def draw_architecture(config: Config, model: SSPEModel | None = None, figsize: t
     if figsize is not None and not (len(figsize) == 2 and all(float(v) > 0 for v in figsize)):
         raise ValueError(f"expected figsize None or (width, height) > 0 in inches, got {figsize!r}")
     blocks = {b.key: b for b in architecture_blocks(config, model)}
-    rows = 3 if "sample" in blocks else 1
-    fig, ax = plt.subplots(figsize=figsize or ((12.0, 7.4) if rows == 3 else (12.0, 2.9)))
-    _band(ax, (0, 0), 5, _COLOURS["correspondence"], "correspondence estimator (PVNet)")
-    if rows == 3:
-        _band(ax, (1, 2), 5, _COLOURS["pose"], "pose estimator (SSPE head): end-to-end differentiable")
+    head = "sample" in blocks
+    rows = 5 if head else 2
+    fig, ax = plt.subplots(figsize=figsize or ((WIDTH_IN, 9.4) if head else (WIDTH_IN, 3.9)))
+    _band(ax, (0, 1), _COLS, _COLOURS["correspondence"], "correspondence estimator (PVNet)")
+    if head:
+        _band(ax, (2, 4), _COLS, _COLOURS["pose"], "pose estimator (SSPE head): differentiable")
     for key, block in blocks.items():
-        _box(ax, block, *_LAYOUT[key], dashed=key == "voting" and rows == 3)
+        _box(ax, block, *_LAYOUT[key], dashed=key == "voting" and head)
     flow = [key for key in _FLOW if key in blocks]
     for a, b in zip(flow[:-1], flow[1:]):
         _arrow(ax, _LAYOUT[a], _LAYOUT[b])
-    _arrow(ax, _LAYOUT["outputs"], _LAYOUT["voting"], dashed=rows == 3)
-    x, y = _centre(4, 0)
-    ax.text(x, y - _H / 2 - 0.12, "two-stage baseline" if rows == 3 else "the pose", ha="center", va="top",
-            fontsize=8.5, color="0.35")
-    if rows == 3:
-        x, y = _centre(3, 0)
-        ax.text(x + 0.1, y - _H / 2 - 0.45, "vectors + mask", ha="left", va="center", fontsize=8.5, color="0.35")
-    if rows == 3:  # the loss of Eq. (7), in the free cell, with the config's weights
+    _arrow(ax, _LAYOUT["outputs"], _LAYOUT["voting"], dashed=head)
+    x, y = _centre(*_LAYOUT["voting"])
+    ax.text(x, y - _H / 2 - 0.12, "two-stage baseline" if head else "the pose", ha="center", va="top",
+            fontsize=9, color="0.35")
+    if head:
+        x, y = _centre(*_LAYOUT["outputs"])
+        ax.text(x + 0.1, y - _H / 2 - 0.45, "vectors + mask", ha="left", va="center", fontsize=9, color="0.35")
+    if head:  # the loss of Eq. (7), in the free cell, with the config's weights
         loss = config.loss
         terms = [(r"$\mathcal{L}_s$", "segmentation", loss.lambda_s), (r"$\mathcal{L}_k$", "vectors", loss.lambda_k),
                  (r"$\mathcal{L}_p$", "pose (Eq. 6)", loss.lambda_p), (r"$\mathcal{L}_t$", "triplet (Eq. 2)", loss.lambda_t)]
-        x, y = _centre(4, 1)
+        x, y = _centre(*_LOSS_CELL)
         lines = [f"{sym}  {what}: $\\lambda$ = {weight:g}" for sym, what, weight in terms]
         ax.text(x - _W / 2, y + _H / 2 - 0.1, "loss, Eq. (7)", ha="left", va="top", fontsize=9.5,
                 fontweight="bold", color="#b2182b")
-        ax.text(x - _W / 2, y + _H / 2 - 0.5, "\n".join(lines), ha="left", va="top", fontsize=8.5,
+        ax.text(x - _W / 2, y + _H / 2 - 0.5, "\n".join(lines), ha="left", va="top", fontsize=9,
                 color="#b2182b", linespacing=1.6)
-    left, right = -_W / 2 - 0.3, _centre(4, 0)[0] + _W / 2 + 0.3
+    left, right = -_W / 2 - 0.3, _centre(_COLS - 1, 0)[0] + _W / 2 + 0.3
     ax.set_xlim(left, right)
     ax.set_ylim(_centre(0, rows - 1)[1] - _H / 2 - 0.45, _H / 2 + 0.95)
     ax.set_aspect("equal")

@@ -23,6 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from sspe.geometry import project_points
+from sspe.viz.style import WIDTH_IN
 
 __all__ = ["keypoint_residual_px", "plot_sample", "plot_sample_grid", "plot_input_views"]
 
@@ -104,17 +105,18 @@ def plot_sample(ax: Axes, sample: Mapping, title: str | None = None) -> Axes:
 
 
 def plot_sample_grid(rows: Mapping[str, Sequence[Mapping]], titles: Mapping[str, Sequence[str]] | None = None,
-                     size: float = 2.3) -> Figure:
+                     size: float | None = None) -> Figure:
     """Rows of samples (:func:`plot_sample`), each row labelled, e.g. several augmentation draws.
 
     Args:
         rows: {row label: samples}; rows may differ in length.
         titles: optional {row label: one title per sample}.
-        size: inches per panel.
+        size: inches per panel (default: the row fills the book's column, :data:`sspe.viz.style.WIDTH_IN`).
     """
     if not isinstance(rows, Mapping) or not rows or any(len(v) == 0 for v in rows.values()):
         raise ValueError("expected a non-empty mapping of row label -> non-empty list of samples")
     ncols = max(len(v) for v in rows.values())
+    size = WIDTH_IN / ncols if size is None else size
     fig, axes = plt.subplots(len(rows), ncols, figsize=(size * ncols, size * len(rows) + 0.4), squeeze=False)
     for r, (label, samples) in enumerate(rows.items()):
         names = list((titles or {}).get(label, [None] * len(samples)))
@@ -129,7 +131,7 @@ def plot_sample_grid(rows: Mapping[str, Sequence[Mapping]], titles: Mapping[str,
         axes[r, 0].set_ylabel(label, fontsize=10)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+        fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.06 if handles else 0, 1, 1))
     return fig
 
@@ -145,7 +147,7 @@ def plot_input_views(source: Mapping, window: tuple | None, views: Mapping[str, 
     if not isinstance(views, Mapping):
         raise ValueError(f"expected views as a mapping title -> sample, got {type(views).__name__}")
     widths = [_image(v).shape[1] / _image(v).shape[0] for v in (source, *views.values())]
-    fig, axes = plt.subplots(1, 1 + len(views), figsize=(3.4 * sum(widths), 3.6), squeeze=False,
+    fig, axes = plt.subplots(1, 1 + len(views), figsize=(WIDTH_IN, WIDTH_IN / sum(widths) + 0.5), squeeze=False,
                              gridspec_kw={"width_ratios": widths})
     plot_sample(axes[0, 0], source, "dataset image")
     if window is not None:

@@ -146,7 +146,7 @@ def plot_line_constraint(ax: Axes, mask, pixels, directions, kpt=None, colours=(
     if kpt is not None:
         ax.plot(*np.asarray(kpt, float), marker="*", markersize=13, color="gold", markeredgecolor="k",
                 linestyle="none", label="true keypoint")
-    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    ax.legend(loc="lower right", fontsize=9, framealpha=0.9)
     return ax
 
 

@@ -28,6 +28,7 @@ from torch import nn
 
 from sspe.geometry import project_points
 from sspe.viz.data import _int, as_image, as_mask, overlay_masks, set_view
+from sspe.viz.style import WIDTH_IN
 from sspe.voting import count_inliers, inlier_mask, line_intersections
 
 __all__ = [
@@ -196,7 +197,7 @@ def plot_vector_field(image, vectors, mask, keypoint_xy=None, step: int | None =
     return ax
 
 
-def plot_field_panels(image, rows: Mapping[str, tuple], keypoint: int = 0, kpts_2d=None, size: float = 2.6,
+def plot_field_panels(image, rows: Mapping[str, tuple], keypoint: int = 0, kpts_2d=None, size: float = WIDTH_IN / 3,
                       zoom: float | None = None):
     """Compare masks and vector fields, one row per source (e.g. ground truth, prediction).
 
@@ -349,7 +350,7 @@ def plot_voting(image, votes: Mapping[str, np.ndarray], voted=None, truth=None, 
     view = [pixels] + [np.asarray(p, dtype=np.float64).reshape(1, 2) for p in (voted, truth) if p is not None]
     set_view(ax, np.concatenate(view), zoom, (H, W))
     ax.set_aspect("equal")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=3, fontsize=7, markerscale=1.5,
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=3, fontsize=9, markerscale=1.5,
               framealpha=0.8)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -421,6 +422,6 @@ def plot_pose_boxes(image, K, points, poses: Mapping[str, tuple], ax=None, color
     set_view(ax, np.concatenate(drawn), zoom, image.shape[:2])
     ax.axis("off")
     if poses:
-        ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+        ax.legend(loc="upper right", fontsize=9, framealpha=0.8)
     ax.set_title(title or "", fontsize=9)
     return ax

@@ -295,7 +295,7 @@ def plot_masks(image: np.ndarray, masks: Sequence[np.ndarray], labels: Sequence[
         if labels is not None:
             ax.plot([], [], color=color, lw=4, label=labels[k])
     if labels is not None and masks:
-        ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+        ax.legend(loc="upper right", fontsize=9, framealpha=0.8)
     set_view(ax, [], None, image.shape[:2])
     ax.axis("off")
     ax.set_title(title or "", fontsize=9)
@@ -324,7 +324,7 @@ def plot_visib_hist(visib_fract: Sequence[float], bins: int = 20, ax=None, thres
     ax.set_ylabel("instances")
     ax.set_xlim(0, 1)
     if threshold is not None or label is not None:
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=9)
     return ax
 
 
@@ -368,7 +368,7 @@ def plot_keypoints_3d(points: np.ndarray, keypoints: np.ndarray, ax=None, max_po
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="upper left", fontsize=9)
     ax.set_title(title or "", fontsize=10)
     return ax
 
@@ -401,7 +401,7 @@ def plot_keypoints_2d(image: np.ndarray, kpts_2d: np.ndarray, ax=None, mask: np.
     if ok[0]:
         ax.scatter(kpts[:1, 0], kpts[:1, 1], s=120, marker="*", **style)
     for k in np.flatnonzero(ok):
-        ax.annotate(str(k), kpts[k], xytext=(4, -4), textcoords="offset points", color="white", fontsize=8,
+        ax.annotate(str(k), kpts[k], xytext=(4, -4), textcoords="offset points", color="white", fontsize=9,
                     bbox={"boxstyle": "round,pad=0.1", "fc": color, "ec": "none", "alpha": 0.8})
     set_view(ax, kpts, zoom, image.shape[:2])
     ax.axis("off")

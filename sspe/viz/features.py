@@ -29,6 +29,7 @@ from sspe.features import chance_purity, check_labels, cosine_separation, keypoi
 from sspe.results import Estimate, Table, load_results, preset_label
 from sspe.scale import TsneSettings
 from sspe.viz.constraints import keypoint_colours
+from sspe.viz.style import WIDTH_IN, panels
 
 __all__ = ["COMMANDS", "CLAIM", "METRICS", "FeatureStudy",
            "load_study", "recompute_metrics", "differences",
@@ -319,9 +320,8 @@ def plot_embedding(ax: Axes, coords, labels, n_keypoints: int | None = None, tit
     return ax
 
 
-def _grid(studies: dict, width: float = 5.2) -> tuple[Figure, np.ndarray]:
-    fig, axes = plt.subplots(len(studies), len(VARIANTS), figsize=(width * len(VARIANTS), 4.6 * len(studies)),
-                             squeeze=False)
+def _grid(studies: dict, height: float = 3.9) -> tuple[Figure, np.ndarray]:
+    fig, axes = plt.subplots(len(studies), len(VARIANTS), figsize=(WIDTH_IN, height * len(studies)), squeeze=False)
     for ax, label in zip(axes[:, 0], studies):
         ax.set_ylabel(label, fontsize=10)
     return fig, axes
@@ -348,7 +348,7 @@ def plot_tsne(studies: Mapping[str, FeatureStudy], settings: TsneSettings, seed:
 def plot_similarity(studies: Mapping[str, FeatureStudy], seed: int | None = None) -> Figure:
     """Mean cosine similarity between keypoints' features (:func:`keypoint_similarity`), laid out as plot_tsne."""
     studies = _studies(studies)
-    fig, axes = _grid(studies, width=4.6)
+    fig, axes = _grid(studies, height=3.6)
     for row, st in zip(axes, studies.values()):
         s = _seed(st, seed)
         for ax, v in zip(row, VARIANTS):
@@ -368,7 +368,7 @@ def plot_similarity(studies: Mapping[str, FeatureStudy], seed: int | None = None
 def plot_metrics(studies: Mapping[str, FeatureStudy]) -> Figure:
     """Silhouette and k-NN purity per seed (dots; a line joins a seed's two models) with chance levels."""
     studies = _studies(studies)
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(5.5 * len(METRICS), 4.2))
+    fig, axes = panels(len(METRICS), cols=1, height=3.3)
     labels = list(studies)
     ticks = [3 * j + i for j in range(len(studies)) for i in range(len(VARIANTS))]
     for j, st in enumerate(studies.values()):
@@ -387,6 +387,7 @@ def plot_metrics(studies: Mapping[str, FeatureStudy]) -> Figure:
         ax.set_xticks(ticks, list(VARIANTS) * len(studies))
         ax.set_xlim(ticks[0] - 0.8, ticks[-1] + 0.8)
         ax.set_title(f"{name} (dots: seeds, bars: mean, dotted: no structure)", fontsize=10)
+        ax.tick_params(axis="x", labelsize=9)
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return fig

@@ -28,6 +28,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from sspe.results import Estimate, Table
+from sspe.viz.style import panels
 
 __all__ = ["Balance", "gradient_balance", "plot_gradient_balance", "balance_table"]
 
@@ -157,7 +158,7 @@ def plot_gradient_balance(balance: Mapping[str, Balance], labels: Mapping[str, s
         raise ValueError("expected a non-empty {option: Balance} dict from gradient_balance")
     labels = dict(labels or {})
     floor = _floor(balance)
-    fig, (ax, bars) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": (3, 2)})
+    fig, (ax, bars) = panels(2, cols=1, height=3.4)
     styles = {"pose": ("-", r"$\lambda_p \mathcal{L}_p$"), "triplet": ("--", r"$\lambda_t \mathcal{L}_t$")}
     for i, (option, b) in enumerate(balance.items()):
         colour = f"C{i}"
@@ -173,7 +174,7 @@ def plot_gradient_balance(balance: Mapping[str, Balance], labels: Mapping[str, s
     ax.set_ylabel(r"gradient norm on $\Phi_s$")
     ax.set_title(r"$\|\nabla_{\Phi_s}\|$ of the two terms (median over runs)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=9)
     width = 0.38
     x = np.arange(len(balance))
     for j, (term, attr) in enumerate((("pose", "weighted_pose"), ("triplet", "weighted_triplet"))):
@@ -187,12 +188,12 @@ def plot_gradient_balance(balance: Mapping[str, Balance], labels: Mapping[str, s
     for level in collapsed:
         bars.axhline(level, color="0.3", ls=":", lw=1)
     bars.annotate(r"$\lambda_t \alpha$: collapsed features", (0, max(collapsed)), xycoords=("axes fraction", "data"),
-                  xytext=(3, 3), textcoords="offset points", fontsize=8, color="0.3")
-    bars.set_xticks(x, [labels.get(o, o) for o in balance], fontsize=8)
+                  xytext=(3, 3), textcoords="offset points", fontsize=9, color="0.3")
+    bars.set_xticks(x, [labels.get(o, o) for o in balance], fontsize=9)
     bars.set_yscale("log")
     bars.set_title("final weighted terms (last 10 % of the steps)")
     bars.grid(alpha=0.3, axis="y", which="both")
-    bars.legend(fontsize=8, loc="lower right")
+    bars.legend(fontsize=9, loc="lower right")
     fig.tight_layout()
     return fig
 

@@ -32,6 +32,7 @@ import numpy as np
 from matplotlib.axes import Axes
 
 from sspe.results import Table, evaluation_window, load_results_dir, preset_label
+from sspe.viz.style import WIDTH_IN, panels
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
@@ -129,7 +130,7 @@ def plot_variant_recalls(recalls: Mapping[str, Mapping[int, float]], paper: Mapp
     """Bars: mean over seeds; dots: seeds; hollow diamonds: the paper's averages (``paper``)."""
     if not recalls:
         raise ValueError("expected recalls for at least one variant")
-    ax = ax or plt.subplots(figsize=(7, 3.6))[1]
+    ax = ax or plt.subplots(figsize=(WIDTH_IN, 3.6))[1]
     names = list(recalls)
     for i, name in enumerate(names):
         values = np.array(list(recalls[name].values()), dtype=float)
@@ -144,7 +145,7 @@ def plot_variant_recalls(recalls: Mapping[str, Mapping[int, float]], paper: Mapp
     ax.set_ylabel("ADD(-S) recall at 0.1 d (%)")
     ax.set_ylim(0, 100)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper right", fontsize=9)
     if title:
         ax.set_title(title, fontsize=10)
     return ax
@@ -178,7 +179,7 @@ def plot_error_cdf(curves: Mapping[str, np.ndarray], threshold: float = 0.1, ax:
     """Fraction of test instances with an ADD(-S) error below x (x in diameters, log scale)."""
     if not curves:
         raise ValueError("expected at least one error curve")
-    ax = ax or plt.subplots(figsize=(7, 3.6))[1]
+    ax = ax or plt.subplots(figsize=(WIDTH_IN, 3.6))[1]
     for i, (name, errs) in enumerate(curves.items()):
         errs = np.sort(np.asarray(errs, dtype=float))
         if errs.ndim != 1 or not len(errs):
@@ -189,14 +190,14 @@ def plot_error_cdf(curves: Mapping[str, np.ndarray], threshold: float = 0.1, ax:
                 color="0.3" if name == VOTING else f"C{i}", lw=2 if name == VOTING else 1.4,
                 ls="--" if name == VOTING else "-")
     ax.axvline(threshold, color="k", lw=0.8, ls=":")
-    ax.text(threshold, 2, f" {threshold:g} d", fontsize=8)
+    ax.text(threshold, 2, f" {threshold:g} d", fontsize=9)
     ax.set_xscale("log")
     ax.set_xlim(5e-3, 5)
     ax.set_ylim(0, 100)
     ax.set_xlabel("ADD(-S) error / object diameter")
     ax.set_ylabel("instances below (%)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=9, loc="upper left")
     if title:
         ax.set_title(title, fontsize=10)
     return ax
@@ -237,7 +238,7 @@ def plot_recall_vs_visibility(binned: Mapping, ax: Axes | None = None, title: st
     """Recall per visibility bin, one line per method; the bin counts on a second axis."""
     if "edges" not in binned or "count" not in binned:
         raise ValueError("expected the output of recall_vs_visibility")
-    ax = ax or plt.subplots(figsize=(7, 3.6))[1]
+    ax = ax or plt.subplots(figsize=(WIDTH_IN, 3.6))[1]
     edges = np.asarray(binned["edges"])
     centres = (edges[:-1] + edges[1:]) / 2
     width = np.diff(edges)
@@ -255,7 +256,7 @@ def plot_recall_vs_visibility(binned: Mapping, ax: Axes | None = None, title: st
     ax.set_ylim(0, 100)
     ax.set_xlim(edges[0], edges[-1])
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=9, loc="upper left")
     if title:
         ax.set_title(title, fontsize=10)
     return ax
@@ -274,8 +275,12 @@ def plot_training_curves(curves: Sequence[Mapping], terms: Sequence[str] = ("seg
         raise ValueError("expected at least one training-curve result (study 'training_curve')")
     if not terms:
         raise ValueError("expected at least one loss term")
-    fig, axes = plt.subplots(1, len(terms), figsize=figsize or (4.2 * len(terms), 3.4), squeeze=False)
-    for ax, term in zip(axes[0], terms):
+    if figsize is None:
+        fig, axes = panels(len(terms), cols=2, height=2.9)
+    else:
+        fig, grid = plt.subplots(1, len(terms), figsize=figsize, squeeze=False)
+        axes = list(grid[0])
+    for ax, term in zip(axes, terms):
         for i, c in enumerate(sorted(curves, key=lambda c: (c["object"], c["variant"]))):
             if term in c["payload"]:
                 ax.plot(c["payload"]["step"], c["payload"][term], color=f"C{i}", lw=1.2,
@@ -285,8 +290,8 @@ def plot_training_curves(curves: Sequence[Mapping], terms: Sequence[str] = ("seg
                       "triplet": "triplet", "total": "total"}.get(term, term), fontsize=10)
         ax.set_xlabel("optimiser step")
         ax.grid(alpha=0.3, which="both")
-    axes[0][0].set_ylabel(f"loss (mean of {curves[0]['payload'].get('every', 1)} steps)")
-    axes[0][-1].legend(fontsize=7)
+    axes[0].set_ylabel(f"loss (mean of {curves[0]['payload'].get('every', 1)} steps)")
+    axes[-1].legend(fontsize=9)
     fig.tight_layout()
     return fig
 
@@ -385,7 +390,7 @@ def plot_variant_curves(records: Sequence[Mapping]) -> plt.Figure:
     Raises:
         ValueError: a record without a curve.
     """
-    fig, (ax_angle, ax_head) = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, (ax_angle, ax_head) = panels(2, cols=2, height=3.2)
     for rec in records:
         curve = rec.get("curve") if isinstance(rec, Mapping) else None
         if not curve:
@@ -403,6 +408,6 @@ def plot_variant_curves(records: Sequence[Mapping]) -> plt.Figure:
                 title=f"the head, oracle window ({n} images)")
     for ax in (ax_angle, ax_head):
         ax.grid(alpha=0.3)
-    ax_head.legend(fontsize=10)
+    ax_head.legend(fontsize=9)
     fig.tight_layout()
     return fig

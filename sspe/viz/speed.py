@@ -195,11 +195,11 @@ def plot_time_vs_correspondences(result: Mapping, ax: Axes | None = None) -> Axe
         ax.axhline(1e3 * seconds, color="tab:blue", ls=ls, label=label)
     for i in np.flatnonzero(v["all_pixels"]):
         ax.annotate("all mask pixels", (m[i], 1e3 * v["total_s"][i]), xytext=(-8, -4), textcoords="offset points",
-                    ha="right", va="top", fontsize=8)
+                    ha="right", va="top", fontsize=9)
     ax.set_xlabel("correspondences m (voting pixels per keypoint)")
     ax.set_ylabel("median time per image (ms)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=9)
     return ax
 
 
@@ -214,9 +214,9 @@ def plot_speedup(result: Mapping, ax: Axes | None = None) -> Axes:
     ratio = v["total_s"] / head
     ax.loglog(v["m"], ratio, "o-", color="tab:green")
     for x, r in zip(v["m"], ratio):
-        ax.annotate(f"{r:.1f}x", (x, r), xytext=(0, 6), textcoords="offset points", ha="center", fontsize=8)
+        ax.annotate(f"{r:.1f}x", (x, r), xytext=(0, 6), textcoords="offset points", ha="center", fontsize=9)
     ax.axhline(1.0, color="0.4", ls="--", lw=1)
-    ax.annotate("break-even", (v["m"][0], 1.0), xytext=(0, 3), textcoords="offset points", fontsize=8, color="0.3")
+    ax.annotate("break-even", (v["m"][0], 1.0), xytext=(0, 3), textcoords="offset points", fontsize=9, color="0.3")
     ax.set_xlabel("correspondences m (voting pixels per keypoint)")
     ax.set_ylabel("(voting + PnP) / head")
     lo, hi = min(ratio.min(), 1.0), max(ratio.max(), 1.0)

@@ -30,6 +30,7 @@ from sspe.config import Config, LossConfig, TrainConfig
 from sspe.results import Table
 from sspe.runlog import TERMS
 from sspe.scale import BOOK_SCALES
+from sspe.viz.style import WIDTH_IN, panels
 from sspe.schedule import lr_factor
 
 __all__ = [
@@ -137,7 +138,7 @@ def plot_loss_curves(log: Mapping[str, np.ndarray], loss: LossConfig, resumed_at
     if isinstance(smooth, bool) or not isinstance(smooth, int) or smooth < 1:
         raise ValueError(f"expected smooth a positive int, got {smooth!r}")
     steps = np.asarray(log["step"])
-    fig, (ax_raw, ax_w) = plt.subplots(1, 2, figsize=(12, 4.6))
+    fig, (ax_raw, ax_w) = panels(2, cols=1, height=3.6, sharex=True)
     for t in terms:
         y = np.asarray(log[t], dtype=np.float64)
         line, = ax_raw.plot(steps, y, color=_TERM_COLOUR[t], alpha=0.35 if smooth > 1 else 1.0,
@@ -158,10 +159,10 @@ def plot_loss_curves(log: Mapping[str, np.ndarray], loss: LossConfig, resumed_at
         if resumed_at is not None:
             ax.axvline(resumed_at, color="0.4", ls="--", lw=1)
             ax.annotate("resumed", (resumed_at, 0), xycoords=("data", "axes fraction"), xytext=(3, 4),
-                        textcoords="offset points", fontsize=8, color="0.3")
+                        textcoords="offset points", fontsize=9, color="0.3")
         ax.set_xlabel("optimiser step")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, frameon=False)
+        ax.legend(fontsize=9, ncol=2, framealpha=0.8)
     ax_raw.set_ylabel("loss")
     fig.tight_layout()
     return fig
@@ -199,7 +200,7 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
     if x not in axis:
         raise ValueError(f"expected x in {sorted(axis)}, got {x!r}")
     xs = np.array([axis[x](p) for p in points], dtype=np.float64)
-    fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(13, 3.6))
+    fig, axes = panels(len(CURVE_PANELS), cols=2, height=2.9)
     oracle_drawn = False
     for ax, (title, series, ylabel, log_scale) in zip(axes, CURVE_PANELS):
         for key, label in series:
@@ -229,14 +230,14 @@ def plot_learning_curve(points: Sequence[Mapping], targets: Mapping[str, float] 
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         if len(series) > 1:
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=9)
     if oracle_drawn:  # one key for the line styles, below the panels
         from matplotlib.lines import Line2D
 
         styles = [Line2D([], [], color="0.3", marker="o", ms=3, label="through the test pipeline (first-pass window)"),
                   Line2D([], [], color="0.3", ls="--", marker=".", ms=3, label="window cut around the true mask")]
         fig.legend(handles=styles, loc="lower center", ncol=2, fontsize=9, frameon=False)
-        fig.tight_layout(rect=(0, 0.07, 1, 1))
+        fig.tight_layout(rect=(0, 0.05, 1, 1))
     else:
         fig.tight_layout()
     return fig
@@ -259,7 +260,7 @@ def plot_keypoint_tolerance(limits: Mapping[str, Mapping], ax: Axes | None = Non
         raise ValueError("expected split -> limits with 'rows' and 'keypoint_tolerance' "
                          "(sspe.experiments.e2e_limits.limits)")
     if ax is None:
-        _, ax = plt.subplots(figsize=(6.4, 3.8))
+        _, ax = plt.subplots(figsize=(WIDTH_IN, 3.8))
     markers = {"pipeline": ("o", "test pipeline"), "oracle_window": ("s", "window from the true mask"),
                "oracle_window_mask": ("^", "+ the true mask")}
     for split, lim in limits.items():
@@ -320,7 +321,7 @@ def plot_lr_schedule(schedules: Mapping[str, TrainConfig], steps_per_epoch: int,
     if not isinstance(schedules, Mapping) or not schedules:
         raise ValueError(f"expected a non-empty mapping label -> TrainConfig, got {schedules!r}")
     if ax is None:
-        _, ax = plt.subplots(figsize=(7, 3.2))
+        _, ax = plt.subplots(figsize=(WIDTH_IN, 3.2))
     for k, (label, train) in enumerate(schedules.items()):
         steps, lr = lr_curve(train, steps_per_epoch)
         colour = f"C{k}"
@@ -331,12 +332,12 @@ def plot_lr_schedule(schedules: Mapping[str, TrainConfig], steps_per_epoch: int,
                 epoch = round(m * total) / steps_per_epoch
                 ax.axvline(epoch, color=colour, ls=":", lw=1)
                 ax.annotate(f"{100 * m:g} %", (epoch, 1), xycoords=("data", "axes fraction"), xytext=(2, -10),
-                            textcoords="offset points", fontsize=8, color=colour)
+                            textcoords="offset points", fontsize=9, color=colour)
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("learning rate")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=9, loc="lower left")
     return ax
 
 
