@@ -24,6 +24,7 @@ from matplotlib.axes import Axes
 
 from sspe.losses import cosine_matrix
 from sspe.voting import line_intersections
+from sspe.viz.style import PALETTE
 
 __all__ = [
     "keypoint_colours", "plot_vector_field",
@@ -45,8 +46,11 @@ def _check_grouped(features: torch.Tensor) -> torch.Tensor:
 
 
 def keypoint_colours(n: int) -> list:
-    """n distinct colours, one per keypoint (tab10, then tab20)."""
-    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
+    """n distinct colours, one per keypoint: the book's colour-blind-safe palette and grey for up to
+    nine (the paper's n), matplotlib's tab20 beyond."""
+    if n <= len(PALETTE) + 1:
+        return list((*PALETTE, "#999999")[:n])
+    cmap = plt.get_cmap("tab20")
     return [cmap(i % cmap.N) for i in range(n)]
 
 

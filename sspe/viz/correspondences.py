@@ -28,7 +28,7 @@ from torch import nn
 
 from sspe.geometry import project_points
 from sspe.viz.data import _int, as_image, as_mask, overlay_masks, set_view
-from sspe.viz.style import WIDTH_IN
+from sspe.viz.style import COLOURS, WIDTH_IN
 from sspe.voting import count_inliers, inlier_mask, line_intersections
 
 __all__ = [
@@ -331,7 +331,7 @@ def plot_voting(image, votes: Mapping[str, np.ndarray], voted=None, truth=None, 
     H, W = image.shape[:2]
     ax.imshow(image, alpha=0.6)
     ax.scatter(pixels[~inl, 0], pixels[~inl, 1], s=2, c="0.3", marker="s", linewidths=0, label="other mask pixels")
-    ax.scatter(pixels[inl, 0], pixels[inl, 1], s=2, c="tab:green", marker="s", linewidths=0,
+    ax.scatter(pixels[inl, 0], pixels[inl, 1], s=2, c=COLOURS["green"], marker="s", linewidths=0,
                label="inliers of the best")
     order = np.argsort(counts)  # best drawn last, on top
     sc = ax.scatter(hyp[order, 0], hyp[order, 1], c=counts[order], cmap="viridis", s=14,

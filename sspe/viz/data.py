@@ -20,6 +20,9 @@ from typing import Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from matplotlib.colors import to_rgb
+
+from sspe.viz.style import COLOURS, PALETTE
 
 __all__ = [
     "MASK_COLORS", "SSPE_FILES", "as_image", "as_mask", "set_view", "bop_tree", "orbit_pose", "render_models",
@@ -27,9 +30,9 @@ __all__ = [
     "plot_keypoints_2d", "image_instances",
 ]
 
-#: Colours (RGB in [0, 1]) given to masks in turn by :func:`overlay_masks` and :func:`plot_masks`.
-MASK_COLORS: tuple[tuple[float, float, float], ...] = tuple(
-    tuple(float(c) for c in plt.get_cmap("tab10")(k)[:3]) for k in range(10))
+#: Colours (RGB in [0, 1]) given to masks in turn by :func:`overlay_masks` and :func:`plot_masks`: the
+#: book's colour-blind-safe palette (:data:`sspe.viz.style.PALETTE`).
+MASK_COLORS: tuple[tuple[float, float, float], ...] = tuple(tuple(float(c) for c in to_rgb(h)) for h in PALETTE)
 #: Files that ``sspe`` itself adds to a dataset (``BopDataset.keypoints``' cache), hidden by bop_tree.
 SSPE_FILES = ("keypoints_obj_*.json",)
 
@@ -360,8 +363,8 @@ def plot_keypoints_3d(points: np.ndarray, keypoints: np.ndarray, ax=None, max_po
     if len(points) > max_points:
         points = points[np.random.default_rng(seed).choice(len(points), max_points, replace=False)]
     ax.scatter(*points.T, s=1, c="0.6", alpha=0.35, depthshade=False)
-    ax.scatter(*keypoints[1:].T, s=40, c="tab:red", depthshade=False, label="farthest points")
-    ax.scatter(*keypoints[:1].T, s=120, c="tab:red", marker="*", depthshade=False, label="bbox centre")
+    ax.scatter(*keypoints[1:].T, s=40, c=COLOURS["vermillion"], depthshade=False, label="farthest points")
+    ax.scatter(*keypoints[:1].T, s=120, c=COLOURS["vermillion"], marker="*", depthshade=False, label="bbox centre")
     for k, p in enumerate(keypoints):
         ax.text(*p, f" {k}", fontsize=9, color="darkred")
     ax.set_box_aspect(tuple(np.maximum(points.max(axis=0) - points.min(axis=0), 1e-6)))
@@ -374,7 +377,7 @@ def plot_keypoints_3d(points: np.ndarray, keypoints: np.ndarray, ax=None, max_po
 
 
 def plot_keypoints_2d(image: np.ndarray, kpts_2d: np.ndarray, ax=None, mask: np.ndarray | None = None,
-                      zoom: float | None = None, color: str = "tab:red", title: str | None = None):
+                      zoom: float | None = None, color: str = COLOURS["vermillion"], title: str | None = None):
     """Show projected keypoints on an image, numbered (the first, the bbox centre, as a star).
 
     Args:

@@ -23,6 +23,7 @@ from matplotlib.axes import Axes
 
 from sspe.provenance import read_json
 from sspe.results import Table
+from sspe.viz.style import COLOURS
 
 __all__ = ["BENCH_COMMAND", "load_bench", "voting_arrays", "head_seconds", "loglog_slope", "provenance_table",
            "settings_table", "voting_table", "network_table", "plot_time_vs_correspondences", "plot_speedup"]
@@ -185,14 +186,14 @@ def plot_time_vs_correspondences(result: Mapping, ax: Axes | None = None) -> Axe
     if ax is None:
         _, ax = plt.subplots(figsize=(6.5, 4))
     m = v["m"]
-    ax.loglog(m, 1e3 * v["total_s"], "o-", color="tab:red", label="RANSAC voting + PnP")
-    ax.loglog(m, 1e3 * v["voting_s"], "s--", color="tab:orange", ms=4, label="voting alone")
+    ax.loglog(m, 1e3 * v["total_s"], "o-", color=COLOURS["vermillion"], label="RANSAC voting + PnP")
+    ax.loglog(m, 1e3 * v["voting_s"], "s--", color=COLOURS["orange"], ms=4, label="voting alone")
     ok = np.isfinite(v["pnp_s"])
-    ax.loglog(m[ok], 1e3 * v["pnp_s"][ok], "^:", color="tab:purple", ms=4, label="PnP alone (9 points)")
+    ax.loglog(m[ok], 1e3 * v["pnp_s"][ok], "^:", color=COLOURS["purple"], ms=4, label="PnP alone (9 points)")
     styles = {"dense": ("-", "pose head (sampling included)"), "sampled": (":", "pose head (sampled vectors)")}
     for key, seconds in head.items():
         ls, label = styles[key]
-        ax.axhline(1e3 * seconds, color="tab:blue", ls=ls, label=label)
+        ax.axhline(1e3 * seconds, color=COLOURS["blue"], ls=ls, label=label)
     for i in np.flatnonzero(v["all_pixels"]):
         ax.annotate("all mask pixels", (m[i], 1e3 * v["total_s"][i]), xytext=(-8, -4), textcoords="offset points",
                     ha="right", va="top", fontsize=9)
@@ -212,7 +213,7 @@ def plot_speedup(result: Mapping, ax: Axes | None = None) -> Axes:
     if ax is None:
         _, ax = plt.subplots(figsize=(6.5, 3.2))
     ratio = v["total_s"] / head
-    ax.loglog(v["m"], ratio, "o-", color="tab:green")
+    ax.loglog(v["m"], ratio, "o-", color=COLOURS["green"])
     for x, r in zip(v["m"], ratio):
         ax.annotate(f"{r:.1f}x", (x, r), xytext=(0, 6), textcoords="offset points", ha="center", fontsize=9)
     ax.axhline(1.0, color="0.4", ls="--", lw=1)

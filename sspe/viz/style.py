@@ -21,14 +21,17 @@ from cycler import cycler
 from matplotlib.figure import Figure
 from matplotlib.text import Text
 
-__all__ = ["COLUMN_PX", "MIN_DISPLAY_PT", "PALETTE", "RC", "WIDTH_IN", "use", "context", "panels", "displayed_text_pt"]
+__all__ = ["COLUMN_PX", "MIN_DISPLAY_PT", "COLOURS", "PALETTE", "RC", "WIDTH_IN", "use", "context", "panels", "displayed_text_pt"]
 
 #: Width of the book's text column at a 1280 px window, CSS pixels (measured in headless Chromium).
 COLUMN_PX = 688
 #: Smallest size of a figure's text as shown in the column, CSS points.
 MIN_DISPLAY_PT = 9.0
 #: Okabe & Ito (2008), "Color Universal Design": distinguishable with the common colour-vision deficiencies.
-PALETTE = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000")
+COLOURS = {"blue": "#0072B2", "orange": "#E69F00", "green": "#009E73", "vermillion": "#D55E00",
+           "purple": "#CC79A7", "sky": "#56B4E9", "yellow": "#F0E442", "black": "#000000"}
+#: The colour cycle ("C0", "C1", ...): :data:`COLOURS` in this order.
+PALETTE = tuple(COLOURS.values())
 #: Width of a figure that fills the column at 100 dpi, inches.
 WIDTH_IN = 6.8
 #: The book's matplotlib settings (:func:`use`).

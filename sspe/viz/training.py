@@ -30,7 +30,7 @@ from sspe.config import Config, LossConfig, TrainConfig
 from sspe.results import Table
 from sspe.runlog import TERMS
 from sspe.scale import BOOK_SCALES
-from sspe.viz.style import WIDTH_IN, panels
+from sspe.viz.style import COLOURS, WIDTH_IN, panels
 from sspe.schedule import lr_factor
 
 __all__ = [
@@ -115,8 +115,8 @@ def weighted_terms(log: Mapping[str, np.ndarray], loss: LossConfig) -> dict[str,
 _TERM_LABEL = {"total": r"$\mathcal{L}$ (total)", "seg": r"$\mathcal{L}_s$ (seg)",
                "vector": r"$\mathcal{L}_k$ (vector)", "pose": r"$\mathcal{L}_p$ (pose)",
                "triplet": r"$\mathcal{L}_t$ (triplet)"}
-_TERM_COLOUR = {"total": "black", "seg": "tab:blue", "vector": "tab:orange", "pose": "tab:green",
-                "triplet": "tab:red"}
+_TERM_COLOUR = {"total": "black", "seg": COLOURS["blue"], "vector": COLOURS["orange"], "pose": COLOURS["green"],
+                "triplet": COLOURS["vermillion"]}
 
 
 def plot_loss_curves(log: Mapping[str, np.ndarray], loss: LossConfig, resumed_at: int | None = None,
@@ -160,9 +160,9 @@ def plot_loss_curves(log: Mapping[str, np.ndarray], loss: LossConfig, resumed_at
             ax.axvline(resumed_at, color="0.4", ls="--", lw=1)
             ax.annotate("resumed", (resumed_at, 0), xycoords=("data", "axes fraction"), xytext=(3, 4),
                         textcoords="offset points", fontsize=9, color="0.3")
-        ax.set_xlabel("optimiser step")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=9, ncol=2, framealpha=0.8)
+    ax_w.set_xlabel("optimiser step")  # the panels share it
     ax_raw.set_ylabel("loss")
     fig.tight_layout()
     return fig
