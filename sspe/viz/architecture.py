@@ -155,13 +155,13 @@ def architecture_blocks(config: Config, model: SSPEModel | None = None) -> list[
                           loss=r"$\mathcal{L}_t$" if config.loss.lambda_t > 0 else None)
         blocks += [
             Block("sample", "pose", f"sample m = {m}",
-                  ("mask pixels per keypoint", r"$u_{ik} = [x, y, dx, dy]$", f"{n} x {m} x 4")),
+                  ("from the mask", r"$u_{ik} = [x, y, dx, dy]$", f"{n} x {m} x 4")),
             inputs,
             Block("phi_s", "pose", r"shared MLP $\Phi_s$", (_arrow_widths(phi_s),), counts["phi_s"]),
             feats,
             Block("aggregator", "pose", rf"$\Lambda$ = {head.aggregator} (Eq. 4)", (rf"$g_i$: {n} x {D}",)),
             Block("concat", "pose", r"concat $[g_1 \ldots g_n]$",
-                  (f"n D = {n * D}" + (" + 3 (c, log s)" if head.input_norm == "centroid" else ""),)),
+                  (f"n D = {n * D}",) + (("+ 3 (c, log s)",) if head.input_norm == "centroid" else ())),
             Block("phi_g", "pose", r"MLP $\Phi_g$ (Eq. 5)", (_arrow_widths(phi_g),), counts["phi_g"]),
             Block("pose", "pose", rf"{rotation} ({head.rot_dim}), $\hat{{p}}$ (3)",
                   (r"$\hat{R}$" + (" = R_ray(t) R(r)" if head.rotation_frame == "allocentric" else " = R(r)"),
@@ -169,7 +169,7 @@ def architecture_blocks(config: Config, model: SSPEModel | None = None) -> list[
                     "direct": "t in mm"}[head.translation]),
                   loss=r"$\mathcal{L}_p$"),
         ]
-    blocks.append(Block("voting", "two-stage", "RANSAC voting + PnP",
+    blocks.append(Block("voting", "two-stage", "RANSAC + PnP",
                         ("two-stage PVNet", "(not differentiable)")))
     return blocks
 
@@ -252,7 +252,10 @@ def draw_architecture(config: Config, model: SSPEModel | None = None, figsize: t
     blocks = {b.key: b for b in architecture_blocks(config, model)}
     head = "sample" in blocks
     rows = 5 if head else 2
-    fig, ax = plt.subplots(figsize=figsize or ((WIDTH_IN, 9.4) if head else (WIDTH_IN, 3.9)))
+    left, right = -_W / 2 - 0.3, _centre(_COLS - 1, 0)[0] + _W / 2 + 0.3
+    bottom, top = _centre(0, rows - 1)[1] - _H / 2 - 0.45, _H / 2 + 0.5
+    # the column's width, and the height at which the drawing fills it (plus the title)
+    fig, ax = plt.subplots(figsize=figsize or (WIDTH_IN, 0.3 + WIDTH_IN * (top - bottom) / (right - left)))
     _band(ax, (0, 1), _COLS, _COLOURS["correspondence"], "correspondence estimator (PVNet)")
     if head:
         _band(ax, (2, 4), _COLS, _COLOURS["pose"], "pose estimator (SSPE head): differentiable")
@@ -278,11 +281,10 @@ def draw_architecture(config: Config, model: SSPEModel | None = None, figsize: t
                 fontweight="bold", color="#b2182b")
         ax.text(x - _W / 2, y + _H / 2 - 0.5, "\n".join(lines), ha="left", va="top", fontsize=9,
                 color="#b2182b", linespacing=1.6)
-    left, right = -_W / 2 - 0.3, _centre(_COLS - 1, 0)[0] + _W / 2 + 0.3
     ax.set_xlim(left, right)
-    ax.set_ylim(_centre(0, rows - 1)[1] - _H / 2 - 0.45, _H / 2 + 0.95)
+    ax.set_ylim(bottom, top)
     ax.set_aspect("equal")
     ax.axis("off")
-    ax.set_title(f"{config.variant} at the {config.preset!r} preset", fontsize=11, loc="right")
+    ax.set_title(f"{config.variant} at the {config.preset!r} preset", fontsize=11)
     fig.tight_layout()
     return fig

@@ -42,7 +42,7 @@ def test_labels_follow_the_config():
     assert "8 $\\rightarrow$ 16 $\\rightarrow$ 8" in text_of(blocks, "phi_s")
     assert "5 x 25 x 8" in text_of(blocks, "features")
     assert "mean" in text_of(blocks, "aggregator")
-    assert "n D = 40 + 3 (c, log s)" in text_of(blocks, "concat")  # the centroid and log radius
+    assert "n D = 40 | + 3 (c, log s)" in text_of(blocks, "concat")  # the centroid and log radius
     assert "43 $\\rightarrow$ 32 $\\rightarrow$ 9" in text_of(blocks, "phi_g")  # 6D rotation + 3
     assert "R_ray(t)" in text_of(blocks, "pose") and "k / s" in text_of(blocks, "pose")
     assert {b.key: b for b in blocks}["features"].loss is not None  # lambda_t > 0: the triplet term
@@ -93,6 +93,32 @@ def test_draw_architecture_returns_a_figure_with_the_labels():
     fig.canvas.draw()  # mathtext and layout render without error
     one_row = draw_architecture(make_config("PVNet", preset="tiny", **SMALL))
     assert one_row.get_figheight() < fig.get_figheight()
+
+
+@pytest.mark.parametrize("variant, preset", [("SSPE-ours", "paper"), ("SSPE-ours", "cpu-e2e"), ("SSPE-r", "paper"),
+                                             ("SSPE-m", "paper"), ("PVNet", "paper")])
+def test_every_label_stays_inside_its_box(variant, preset):
+    """The book draws the architecture at the paper and cpu-e2e presets: no title, line or
+    parameter count may run over its box's border at the book's column width."""
+    from matplotlib.patches import FancyBboxPatch
+
+    fig = draw_architecture(make_config(variant, preset=preset))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    boxes = [p for p in ax.patches if isinstance(p, FancyBboxPatch) and p.get_zorder() == 2]
+    assert len(boxes) >= 5
+    checked = 0
+    for text in [t for t in ax.texts if t.get_text()]:  # the arrows are empty annotations
+        anchor = ax.transData.transform(text.get_position())
+        for box in boxes:
+            extent = box.get_window_extent(renderer)
+            if extent.contains(*anchor):
+                inner = text.get_window_extent(renderer)
+                assert extent.x0 <= inner.x0 and inner.x1 <= extent.x1, (text.get_text(), variant, preset)
+                assert extent.y0 <= inner.y0 and inner.y1 <= extent.y1, (text.get_text(), variant, preset)
+                checked += 1
+    assert checked >= 2 * len(boxes)  # every box has at least a title and a line
 
 
 def test_bad_inputs():
