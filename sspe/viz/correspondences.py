@@ -306,7 +306,7 @@ def voting_hypotheses(mask, vectors, n_hypotheses: int = 128, inlier_cos: float 
 
 
 def plot_voting(image, votes: Mapping[str, np.ndarray], voted=None, truth=None, ax=None,
-                title: str | None = None, zoom: float | None = 2.0):
+                title: str | None = None, zoom: float | None = 2.0, legend: bool = True):
     """Show RANSAC hypotheses (coloured by inlier count), the best one's inliers and the result.
 
     Args:
@@ -316,6 +316,8 @@ def plot_voting(image, votes: Mapping[str, np.ndarray], voted=None, truth=None, 
         ax, title: axes to draw in (default a new figure) and its title.
         zoom: the view is the box of the mask pixels and keypoints enlarged this many times (>= 1),
             so that a keypoint outside the image shows too; None shows the whole image.
+        legend: draw the legend below the axes; False leaves it to the caller (one legend for
+            several panels: ``fig.legend(*ax.get_legend_handles_labels())``).
 
     Returns:
         The matplotlib Axes (with a colour bar of the inlier counts).
@@ -350,8 +352,9 @@ def plot_voting(image, votes: Mapping[str, np.ndarray], voted=None, truth=None, 
     view = [pixels] + [np.asarray(p, dtype=np.float64).reshape(1, 2) for p in (voted, truth) if p is not None]
     set_view(ax, np.concatenate(view), zoom, (H, W))
     ax.set_aspect("equal")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=3, fontsize=9, markerscale=1.5,
-              framealpha=0.8)
+    if legend:
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=3, fontsize=9, markerscale=1.5,
+                  framealpha=0.8)
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_title(title or "", fontsize=9)

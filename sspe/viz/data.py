@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from matplotlib.colors import to_rgb
 
-from sspe.viz.style import COLOURS, PALETTE
+from sspe.viz.style import COLOURS, PALETTE, WIDTH_IN
 
 __all__ = [
     "MASK_COLORS", "SSPE_FILES", "as_image", "as_mask", "set_view", "bop_tree", "orbit_pose", "render_models",
@@ -236,8 +236,9 @@ def render_models(dataset, obj_ids: Sequence[int] | None = None, size: int = 192
 
 
 def plot_image_grid(images: Sequence[np.ndarray], titles: Sequence[str] | None = None, ncols: int = 4,
-                    size: float = 2.4):
-    """Show (H, W, 3) images in a grid (``size`` inches per cell, one optional title each); returns the Figure."""
+                    size: float | None = None):
+    """Show (H, W, 3) images in a grid (``size`` inches per cell, default the book's column width over
+    ``ncols``; one optional title each); returns the Figure."""
     images = [as_image(im, f"images[{k}]") for k, im in enumerate(images)]
     if not images:
         raise ValueError("expected at least one image, got none")
@@ -246,6 +247,10 @@ def plot_image_grid(images: Sequence[np.ndarray], titles: Sequence[str] | None =
     ncols = min(_int("ncols", ncols), len(images))
     nrows = math.ceil(len(images) / ncols)
     h, w = images[0].shape[:2]
+    if size is None:
+        size = WIDTH_IN / ncols
+    elif not size > 0:
+        raise ValueError(f"expected size > 0 inches per cell, got {size!r}")
     fig, axes = plt.subplots(nrows, ncols, figsize=(size * ncols, (size * h / w + 0.3) * nrows), squeeze=False)
     for k, ax in enumerate(axes.flat):
         ax.axis("off")

@@ -5,8 +5,9 @@ pt, the figure 6.8 inches wide at 100 dpi: the width of the book's text column) 
 colour-blind-safe colour cycle, Okabe and Ito's eight colours (:data:`PALETTE`).
 
 A figure wider than the column is scaled down to fit it, and so is its text.
-:func:`displayed_text_pt` measures the result: a text of ``s`` points in a figure ``W`` inches wide,
-rendered at ``dpi``, is ``s * dpi / 72`` image pixels; the page shows the image at the scale
+:func:`displayed_text_pt` measures the result: a text of ``s`` points in a figure whose saved image
+is ``W`` inches wide (the notebook saves the drawn extent, legends and titles outside the axes
+included, plus ``savefig.pad_inches`` on each side), rendered at ``dpi``, is ``s * dpi / 72`` image pixels; the page shows the image at the scale
 ``k = min(1, COLUMN_PX / (W * dpi))``, and a CSS point is 96/72 CSS pixels, so the text appears
 as ``s * dpi * k / 96`` points. The test of the figures (``tests/viz``) requires at least
 :data:`MIN_DISPLAY_PT` for every text of every figure that ``sspe.viz`` draws.
@@ -97,7 +98,10 @@ def displayed_text_pt(fig: Figure, column_px: float = COLUMN_PX, dpi: float | No
         saved = mpl.rcParams["savefig.dpi"]
         dpi = fig.dpi if saved == "figure" else float(saved)
     fig.canvas.draw()
-    scale = min(1.0, column_px / (fig.get_figwidth() * dpi))
+    # the notebook saves figures with bbox_inches="tight": the image is the drawn extent plus the
+    # padding, so a legend or title outside the axes widens it (and shrinks everything in the page)
+    width_in = fig.get_tightbbox().width + 2 * float(mpl.rcParams["savefig.pad_inches"])
+    scale = min(1.0, column_px / (width_in * dpi))
     sizes = [(t.get_fontsize() * dpi * scale / 96.0, t.get_text()) for t in fig.findobj(Text)
              if t.get_visible() and t.get_text().strip() and _drawn(t)]
     return sorted(sizes)

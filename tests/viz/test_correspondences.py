@@ -188,6 +188,9 @@ def test_plot_voting():
     assert {"hypotheses", "best hypothesis", "voted (refined)", "ground truth"} <= set(labels)
     x0, x1 = ax.get_xlim()
     assert x0 < 12 and x1 > 60  # the view reaches the keypoint outside the image
+    bare = vc.plot_voting(image, votes, voted=kpts[1], truth=kpts[1], legend=False)
+    assert bare.get_legend() is None  # the caller draws one legend for several panels
+    assert set(bare.get_legend_handles_labels()[1]) == set(labels)
     with pytest.raises(ValueError, match="counts"):
         vc.plot_voting(image, {"hypotheses": votes["hypotheses"]})
 

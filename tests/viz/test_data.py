@@ -123,6 +123,11 @@ def test_plot_image_grid(ds):
     assert isinstance(fig, Figure)
     shown = [ax for ax in fig.axes if ax.images]
     assert len(shown) == 3 and [ax.get_title() for ax in shown] == ["a", "b", "c"]
+    from sspe.viz.style import WIDTH_IN
+    assert fig.get_figwidth() == pytest.approx(WIDTH_IN)  # the grid fills the book's column
+    assert vd.plot_image_grid(images, ncols=3, size=1.0).get_figwidth() == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="size > 0"):
+        vd.plot_image_grid(images, size=0)
     with pytest.raises(ValueError, match="titles"):
         vd.plot_image_grid(images, titles=["a"])
     with pytest.raises(ValueError, match="images\\[1\\]"):
