@@ -280,6 +280,36 @@ def test_e2e_limits_rows(synth_root, checkpoint, tmp_path):
     assert all(t["kpt_err_px"] > 0 for t in tol[1:])
     assert e2e_limits.main(["--model", str(tmp_path / "missing.pt"), "--data", str(synth_root),
                             "--out", str(tmp_path / "x.json")]) == 2
+    assert payload["settings"] == {} and payload["input_size"] == list(torch.load(
+        checkpoint, weights_only=True)["config"]["train"]["input_size"])
+
+
+def test_e2e_limits_test_time_settings(synth_root, checkpoint, tmp_path, capsys, monkeypatch):
+    """--set changes the window size the second pass sees (recorded, and used by the prediction);
+    a setting that would change training is refused with a one-line message."""
+    from sspe import evaluate
+    from sspe.experiments import e2e_limits
+
+    seen = []
+    predict = evaluate.predict
+
+    def spy(model, cfg, *args, **kwargs):
+        seen.append(tuple(cfg.train.input_size))
+        return predict(model, cfg, *args, **kwargs)
+
+    monkeypatch.setattr(evaluate, "predict", spy)
+    out = tmp_path / "limits.json"
+    base = ["--model", str(checkpoint), "--data", str(synth_root), "--split", SPLIT, "--out", str(out),
+            "--max-images", "1"]
+    assert e2e_limits.main([*base, "--set", "train.input_size=[40,40]"]) == 0
+    payload = json.loads(out.read_text())
+    assert payload["settings"] == {"train.input_size": [40, 40]} and payload["input_size"] == [40, 40]
+    assert seen and set(seen) == {(40, 40)}
+    assert "train.input_size=[40,40]" in payload["provenance"]["command"]
+    capsys.readouterr()
+    assert e2e_limits.main([*base, "--set", "train.lr=0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "--set train.lr: only the test-time settings" in err and "Traceback" not in err
 
 
 def test_keypoint_noise_has_the_stated_median_distance():

@@ -2,7 +2,7 @@
 
     python -m sspe.experiments.e2e_limits --model book/models/holepuncher_SSPE-ours.pt \\
         --data data/synth/cpu --split test_lm --out book/results/e2e_limits/holepuncher_test_lm.json \\
-        [--max-images N] [--threads T]
+        [--max-images N] [--threads T] [--set train.input_size=[96,96] ...]
 
 Every instance of the model's object in the split (or ``--max-images`` evenly spaced ones) is
 voted on (:func:`sspe.voting.voting_pnp`, the per-image seeds of :mod:`sspe.evaluate`) four times,
@@ -29,7 +29,10 @@ distance is each of :data:`TOLERANCE_PX` (view pixels; per-coordinate std = r / 
 and given to PnP; per level, the ADD(-S) recall and the median keypoint error measured. A
 network whose voted keypoints are as far off as a level but score below its recall has errors
 that are not independent (they agree across keypoints, e.g. a shift or a scale of the whole set).
-The file records the model, the data and provenance.
+``--set`` changes a test-time setting of the model's config (:data:`SETTINGS`: the first pass's, and
+``train.input_size``, the side of the object window the second pass sees), e.g. to ask whether the
+network reads its fields better from a larger window than it was trained on; the file records the
+settings. The file records the model, the data and provenance.
 Exit status 2 on bad input (one line naming it).
 """
 
@@ -53,10 +56,12 @@ from sspe.provenance import atomic_write_json, provenance
 from sspe.simulate import angular_errors_deg
 from sspe.voting import voting_pnp
 
-__all__ = ["ROWS", "TOLERANCE_PX", "limits", "keypoint_noise", "main"]
+__all__ = ["ROWS", "TOLERANCE_PX", "SETTINGS", "limits", "keypoint_noise", "main"]
 
 #: The rows, each replacing one more piece of the prediction by the truth (module docstring).
 ROWS = ("pipeline", "oracle_window", "oracle_window_mask", "true_vectors")
+#: The settings ``--set`` may change: they act at test time only (module docstring).
+SETTINGS = ("train.first_pass_size", "train.first_pass_near", "train.first_pass_candidates", "train.input_size")
 #: Median keypoint errors (view pixels) of the tolerance levels (module docstring).
 TOLERANCE_PX = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 #: median of the distance |e| for e ~ N(0, s^2 I_2) (a Rayleigh distribution): s sqrt(2 ln 2)
@@ -190,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--max-images", type=int, default=None, help="evenly spaced instances (default all)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"change a test-time setting ({', '.join(SETTINGS)}), e.g. train.input_size=[96,96]")
     return p
 
 
@@ -200,10 +207,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args, argv: list[str]) -> int:
+    from sspe.config import apply_overrides
     from sspe.evaluate import load_model
+    from sspe.train import parse_overrides
 
     cli.set_threads(args.threads)
+    settings = parse_overrides(args.set)
+    other = sorted(set(settings) - set(SETTINGS))
+    if other:
+        raise ValueError(f"--set {other[0]}: only the test-time settings {list(SETTINGS)} may change")
     model, cfg, ckpt = load_model(args.model, torch.device("cpu"))
+    cfg = apply_overrides(cfg, settings) if settings else cfg
     if cfg.train.crop != "object":
         raise ValueError(f"{args.model}: its input policy is train.crop={cfg.train.crop!r}; the window rows "
                          "need 'object'")
@@ -211,7 +225,8 @@ def _main(args, argv: list[str]) -> int:
     payload = {"kind": "e2e-limits", "model": str(args.model), "object": str(ckpt["object"]),
                "obj_id": int(ckpt["obj_id"]), "variant": cfg.variant, "step": int(ckpt["step"]), "data": str(args.data),
                "split": args.split, "input_size": list(cfg.train.input_size),
-               "crop_margin": float(cfg.train.crop_margin), **result,
+               "crop_margin": float(cfg.train.crop_margin),
+               "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}, **result,
                "provenance": provenance(["python", "-m", "sspe.experiments.e2e_limits", *argv])}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out, payload, indent=1)
