@@ -43,7 +43,7 @@ import torch
 
 from sspe import cli
 from sspe.checkpoint import FORMAT, load_checkpoint, save_checkpoint
-from sspe.config import Config, apply_overrides
+from sspe.config import Config, apply_overrides, parse_overrides
 from sspe.learning_curve import CURVE_FILE, CurveProbe, read_curve
 from sspe.provenance import atomic_write_json, provenance, read_json, sha256_file
 
@@ -230,9 +230,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args, argv: list[str]) -> int:
     cli.set_threads(args.threads)
-    from sspe.train import parse_overrides
-
-    settings = parse_overrides(args.set)
+    settings = parse_overrides(args.set, TEST_TIME_SETTINGS)
     record = export(args.checkpoint, args.out, args.data, args.check_data, args.max_mb, args.allow_unfinished,
                     ["python", "-m", "sspe.export", *argv], settings)
     m = record["metrics"]["curve_images"]

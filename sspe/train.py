@@ -61,7 +61,7 @@ from pathlib import Path
 import torch
 
 from sspe import cli, distributed
-from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_override
+from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_overrides  # noqa: F401 (re-exported)
 from sspe.data.bop_files import resolve_object
 from sspe.distributed import resolve_device
 from sspe.rundir import lock_folder
@@ -92,18 +92,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--stop-after-steps", type=int, default=None, help=argparse.SUPPRESS)
     return p
-
-
-def parse_overrides(items: list[str]) -> dict:
-    """``["train.lr=0.01", "train.input_size=[96, 96]"]`` -> ``{"train.lr": 0.01, "train.input_size":
-    (96, 96)}``, each value parsed against its field's type (:func:`sspe.config.parse_override`)."""
-    out = {}
-    for item in items:
-        key, eq, raw = item.partition("=")
-        if not eq or not key.strip():
-            raise ValueError(f"expected --set KEY=VALUE (e.g. train.batch_size=16), got {item!r}")
-        out[key.strip()] = parse_override(key.strip(), raw)
-    return out
 
 
 def _object(name: str | int, data) -> tuple[int, str]:

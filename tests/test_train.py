@@ -193,6 +193,15 @@ def test_bad_input_messages(synth_root, tmp_path, capsys):
     assert "SSPE-ours" in capsys.readouterr().err  # argparse lists the variants
     assert train.parse_overrides(["train.input_size=[96, 96]", "model.pretrained=/w.pth"]) == {
         "train.input_size": (96, 96), "model.pretrained": "/w.pth"}  # parsed against the field types
+    from sspe.config import parse_overrides
+
+    assert parse_overrides is train.parse_overrides  # one parser, in sspe.config
+    allowed = ("train.first_pass_size",)
+    assert parse_overrides(["train.first_pass_size=[256,256]"], allowed) == {"train.first_pass_size": (256, 256)}
+    with pytest.raises(ValueError, match=r"--set train.lr: only the test-time settings \['train.first_pass_size'\]"):
+        parse_overrides(["train.lr=0.1"], allowed)
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_overrides(["=3"], allowed)
 
 
 def test_sigterm_saves_a_checkpoint_and_exits(synth_root, tmp_path):

@@ -46,7 +46,7 @@ row, and nothing else in the library looks at a variant's name.
 True
 """
 
-from sspe.config.core import Config, apply_overrides, make_config, parse_override, preset, variant
+from sspe.config.core import Config, apply_overrides, make_config, parse_override, parse_overrides, preset, variant
 from sspe.config.presets import PRESETS
 from sspe.config.sections import AugmentConfig, LossConfig, ModelConfig, TrainConfig
 from sspe.config.variants import VARIANTS, Variant, apply_variant
@@ -54,4 +54,5 @@ from sspe.config.variants import VARIANTS, Variant, apply_variant
 __all__ = [
     "ModelConfig", "LossConfig", "AugmentConfig", "TrainConfig", "Config", "Variant", "VARIANTS",
     "PRESETS", "variant", "preset", "apply_variant", "apply_overrides", "make_config", "parse_override",
+    "parse_overrides",
 ]

@@ -93,6 +93,28 @@ def _section_from_dict(cls: type, values: dict, where: str):
     return dataclasses.replace(defaults, **kwargs)
 
 
+def parse_overrides(items: list[str], allowed: tuple[str, ...] | None = None) -> dict:
+    """``["train.lr=0.01", "train.input_size=[96, 96]"]`` -> ``{"train.lr": 0.01, "train.input_size":
+    (96, 96)}``, each value parsed against its field's type (:func:`parse_override`).
+
+    ``allowed``: the only keys that may be set (the test-time settings of an exported model, say);
+    None allows every field.
+
+    Raises:
+        ValueError: an item that is not ``KEY=VALUE``, a key outside ``allowed``, or a bad value.
+    """
+    out = {}
+    for item in items:
+        key, eq, raw = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ValueError(f"expected --set KEY=VALUE (e.g. train.batch_size=16), got {item!r}")
+        if allowed is not None and key not in allowed:
+            raise ValueError(f"--set {key}: only the test-time settings {list(allowed)} may change")
+        out[key] = parse_override(key, raw)
+    return out
+
+
 def parse_override(key: str, text: str) -> Any:
     """The value of ``--set KEY=TEXT``, parsed against the type of the field ``KEY`` names.
 

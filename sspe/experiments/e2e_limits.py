@@ -50,6 +50,7 @@ from tqdm.auto import tqdm
 from sspe import cli, metrics
 from sspe.data.bop import BopDataset
 from sspe.data.targets import vector_field_targets
+from sspe.export import TEST_TIME_SETTINGS
 from sspe.geometry import PnPFailure, project_points, solve_pnp
 from sspe.learning_curve import mask_iou
 from sspe.provenance import atomic_write_json, provenance
@@ -61,7 +62,7 @@ __all__ = ["ROWS", "TOLERANCE_PX", "SETTINGS", "limits", "keypoint_noise", "main
 #: The rows, each replacing one more piece of the prediction by the truth (module docstring).
 ROWS = ("pipeline", "oracle_window", "oracle_window_mask", "true_vectors")
 #: The settings ``--set`` may change: they act at test time only (module docstring).
-SETTINGS = ("train.first_pass_size", "train.first_pass_near", "train.first_pass_candidates", "train.input_size")
+SETTINGS = (*TEST_TIME_SETTINGS, "train.input_size")
 #: Median keypoint errors (view pixels) of the tolerance levels (module docstring).
 TOLERANCE_PX = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 #: median of the distance |e| for e ~ N(0, s^2 I_2) (a Rayleigh distribution): s sqrt(2 ln 2)
@@ -207,15 +208,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args, argv: list[str]) -> int:
-    from sspe.config import apply_overrides
+    from sspe.config import apply_overrides, parse_overrides
     from sspe.evaluate import load_model
-    from sspe.train import parse_overrides
 
     cli.set_threads(args.threads)
-    settings = parse_overrides(args.set)
-    other = sorted(set(settings) - set(SETTINGS))
-    if other:
-        raise ValueError(f"--set {other[0]}: only the test-time settings {list(SETTINGS)} may change")
+    settings = parse_overrides(args.set, SETTINGS)
     model, cfg, ckpt = load_model(args.model, torch.device("cpu"))
     cfg = apply_overrides(cfg, settings) if settings else cfg
     if cfg.train.crop != "object":
