@@ -7,7 +7,8 @@
 Every instance of the checkpoint's object in ``SPLIT`` is scored twice on identical
 correspondences: by the learned pose head (the variant's own method, keyed by its name) and by the
 two-stage PVNet baseline, RANSAC voting + PnP (:func:`sspe.voting.voting_pnp`) on the same
-network's vectors and predicted mask (key ``"PVNet"``; the only method of a PVNet checkpoint).
+network's vectors and predicted mask (key ``"voting"``, :data:`sspe.results.VOTING`; the only
+method of a PVNet checkpoint).
 
 Input at test time (the training policy of :mod:`sspe.data.pipeline`, from test-time information
 only; the ground-truth mask and pose never enter a prediction):
@@ -67,7 +68,7 @@ from sspe.data.bop import BopDataset
 from sspe.data.windows import candidate_windows, letterbox, mask_window, object_window
 from sspe.nn import build_model
 from sspe.provenance import provenance
-from sspe.results import SCHEMA, write_results
+from sspe.results import SCHEMA, VOTING, write_results
 from sspe.rundir import lock_output
 from sspe.distributed import resolve_device
 from sspe.voting import voting_pnp
@@ -338,7 +339,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
     symmetric, diameter = ds.is_symmetric(obj_id), ds.diameter(obj_id, source=diameter_source)
     seed = int(cfg.train.seed if seed is None else seed)
     indices = image_indices(len(ds), max_images)
-    names = {"head": cfg.variant, "voting": "PVNet"}
+    names = {"head": cfg.variant, "voting": VOTING}
     records = {k: [] for k in (["head"] if model.head is not None else []) + ["voting"]}
     head_gen, vote_gen = torch.Generator(device=dev), torch.Generator()
     bar = tqdm(indices, disable=not progress, desc=f"{cfg.variant} {ckpt['object']} {split}", unit="img",

@@ -40,7 +40,7 @@ def test_cli_writes_a_valid_results_file(synth_root, checkpoint, tmp_path):
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert proc.returncode == 0, proc.stderr
     r = load_results(out)  # validates against sspe.results' schema
-    assert set(r["methods"]) == {"SSPE-ours", "PVNet"}
+    assert set(r["methods"]) == {"SSPE-ours", "voting"}
     assert (r["variant"], r["object"], r["obj_id"], r["split"], r["dataset"]) == (
         "SSPE-ours", OBJECT, OBJ_ID, SPLIT, "synthetic-tiny")
     n = len(BopDataset(synth_root, SPLIT, obj_id=OBJ_ID))
@@ -51,11 +51,11 @@ def test_cli_writes_a_valid_results_file(synth_root, checkpoint, tmp_path):
         assert s["n_images"] == n == len(method["per_image"]) and s["metric"] == "ADD"
         assert s["diameter_source"] == "models_info" and s["time_per_image_s"] > 0
         assert s["time_breakdown_s"]["network"] > 0
-    pairs = zip(r["methods"]["SSPE-ours"]["per_image"], r["methods"]["PVNet"]["per_image"])
+    pairs = zip(r["methods"]["SSPE-ours"]["per_image"], r["methods"]["voting"]["per_image"])
     for a, b in pairs:  # the same images, the same network pass
         assert (a["scene_id"], a["im_id"], a["gt_id"]) == (b["scene_id"], b["im_id"], b["gt_id"])
         assert a["time_network_s"] == b["time_network_s"]
-    assert "SSPE-ours" in proc.stdout and "PVNet" in proc.stdout
+    assert "SSPE-ours" in proc.stdout and "voting" in proc.stdout
 
 
 def test_recall_agrees_with_the_per_image_errors(synth_root, checkpoint):
@@ -78,7 +78,7 @@ def test_recorded_errors_match_the_metrics(synth_root, checkpoint, monkeypatch):
     pred = E.predict(model, cfg, s["image"], s["K"], ckpt["kpts_3d"].double().numpy(), torch.device("cpu"), *gens)
     r = E.evaluate(checkpoint, synth_root, SPLIT, max_images=1)
     points = ds.model_points(OBJ_ID)
-    for key, name in (("head", "SSPE-ours"), ("voting", "PVNet")):
+    for key, name in (("head", "SSPE-ours"), ("voting", "voting")):
         R, t, valid = pred["methods"][key]
         record = r["methods"][name]["per_image"][0]
         assert record["valid"] == valid
@@ -123,7 +123,7 @@ def test_symmetric_objects_use_add_s(synth_root, checkpoint, monkeypatch):
     monkeypatch.setattr(BopDataset, "is_symmetric", lambda self, obj: True)
     sym = E.evaluate(checkpoint, synth_root, SPLIT, max_images=2)
     assert sym["evaluation"]["symmetric"] and not plain["evaluation"]["symmetric"]
-    for name in ("SSPE-ours", "PVNet"):
+    for name in ("SSPE-ours", "voting"):
         assert plain["methods"][name]["summary"]["metric"] == "ADD"
         assert sym["methods"][name]["summary"]["metric"] == "ADD-S"
         for a, b in zip(plain["methods"][name]["per_image"], sym["methods"][name]["per_image"]):
@@ -137,7 +137,7 @@ def test_options_diameter_source_and_max_images(synth_root, checkpoint):
     s = r["methods"]["SSPE-ours"]["summary"]
     assert s["diameter_source"] == "pvnet" and s["diameter_mm"] == pytest.approx(10 * DIAMETERS_PVNET_CM[OBJ_ID])
     assert s["n_images"] == 2 and r["evaluation"]["max_images"] == 2
-    ims = [(x["scene_id"], x["im_id"], x["gt_id"]) for x in r["methods"]["PVNet"]["per_image"]]
+    ims = [(x["scene_id"], x["im_id"], x["gt_id"]) for x in r["methods"]["voting"]["per_image"]]
     ds = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID)
     first, last = ds.samples[0], ds.samples[-1]  # evenly spaced: the first and the last instance
     assert ims == [(first.scene_id, first.im_id, first.gt_id), (last.scene_id, last.im_id, last.gt_id)]
@@ -146,8 +146,8 @@ def test_options_diameter_source_and_max_images(synth_root, checkpoint):
 def test_pvnet_variant_is_scored_by_voting_only(synth_root, tmp_path):
     ckpt = _train(synth_root, tmp_path / "pvnet", variant="PVNet")
     r = E.evaluate(ckpt, synth_root, "test_lm")
-    assert r["variant"] == "PVNet" and set(r["methods"]) == {"PVNet"}
-    assert r["methods"]["PVNet"]["summary"]["n_images"] == len(BopDataset(synth_root, "test_lm", obj_id=OBJ_ID))
+    assert r["variant"] == "PVNet" and set(r["methods"]) == {"voting"}
+    assert r["methods"]["voting"]["summary"]["n_images"] == len(BopDataset(synth_root, "test_lm", obj_id=OBJ_ID))
 
 
 def test_bad_input_messages(synth_root, checkpoint, tmp_path, capsys):

@@ -105,12 +105,48 @@ def study(obj, seed, sil_ours, sil_r, preset="cpu"):
             "payload": {"silhouette": {"SSPE-ours": sil_ours, "SSPE-r": sil_r}}}
 
 
+def test_version_1_files_load_with_the_voting_method_renamed(tmp_path):
+    """Schema 1 keyed voting + PnP "PVNet" (the variant's and the network's name too); a version-1
+    file loads as version 2, its numbers untouched; only load_results upgrades, validation does not."""
+    import json
+
+    v2 = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0, res.VOTING: 70.0})
+    v1 = {**v2, "schema": "sspe-results/1",
+          "methods": {"SSPE-ours": v2["methods"]["SSPE-ours"], "PVNet": v2["methods"][res.VOTING]}}
+    (tmp_path / "v1.json").write_text(json.dumps(v1))
+    back = res.load_results(tmp_path / "v1.json")
+    assert back == json.loads(json.dumps(v2))  # the same file as version 2 would be
+    assert list(v1["methods"]) == ["SSPE-ours", "PVNet"]  # upgrade copies, the input is unchanged
+    pvnet = {**v1, "variant": "PVNet", "methods": {"PVNet": v1["methods"]["PVNet"]}}  # voting only
+    assert list(res.upgrade(pvnet)["methods"]) == [res.VOTING]
+    study_v1 = {**study("can", 0, 0.4, 0.2), "schema": "sspe-results/1"}
+    assert res.upgrade(study_v1) == {**study_v1, "schema": res.SCHEMA}
+    with pytest.raises(ValueError, match="load_results reads it"):
+        res.validate_results(v1)
+    both = {**v1, "methods": {**v1["methods"], res.VOTING: v2["methods"][res.VOTING]}}
+    (tmp_path / "both.json").write_text(json.dumps(both))
+    with pytest.raises(ValueError, match="both.json.*both 'PVNet' and 'voting'"):
+        res.load_results(tmp_path / "both.json")
+
+
+def test_the_committed_result_files_load_in_the_current_schema():
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "book" / "results" / "study_a"
+    files = sorted(folder.rglob("*.json"))
+    if not files:
+        pytest.skip("no committed Study A files")
+    for payload in (res.load_results(p) for p in files[:20]):
+        assert payload["schema"] == res.SCHEMA and "PVNet" not in payload["methods"]
+        assert res.VOTING in payload["methods"]
+
+
 def test_write_load_roundtrip(tmp_path):
-    payload = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0, "PVNet": 70.0})
-    payload["methods"]["PVNet"]["summary"]["add_recall"] = np.float64(70.0)  # numpy scalars are fine
+    payload = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0, "voting": 70.0})
+    payload["methods"]["voting"]["summary"]["add_recall"] = np.float64(70.0)  # numpy scalars are fine
     path = res.write_results(tmp_path / "can.json", payload)
     back = res.load_results(path)
-    assert back["methods"]["PVNet"]["summary"]["add_recall"] == 70.0
+    assert back["methods"]["voting"]["summary"]["add_recall"] == 70.0
     assert back["methods"]["SSPE-ours"]["per_image"][0]["valid"] is False
     res.write_results(tmp_path / "s.json", study("can", 0, 0.4, 0.2))
     (tmp_path / ".can.json.tmp").write_text("{half")  # an unfinished temp file is skipped
@@ -127,25 +163,25 @@ def test_write_load_roundtrip(tmp_path):
 
 @pytest.mark.parametrize("mutate, message", [
     (lambda p: p.pop("variant"), "missing key 'variant'"),
-    (lambda p: p["methods"]["PVNet"]["summary"].pop("add_recall"),
-     "missing key 'methods.PVNet.summary.add_recall'"),
+    (lambda p: p["methods"]["voting"]["summary"].pop("add_recall"),
+     "missing key 'methods.voting.summary.add_recall'"),
     (lambda p: p.update(seed="0"), "bad key 'seed': expected int, got '0'"),
     (lambda p: p.update(seed=True), "bad key 'seed': expected int"),
     (lambda p: p.update(schema="sspe-results/0"), "bad key 'schema'"),
     (lambda p: p.update(kind="eval"), "bad key 'kind'"),
     (lambda p: p["provenance"].pop("wall_time_s"), "missing key 'provenance.wall_time_s'"),
-    (lambda p: p["methods"]["PVNet"]["summary"].update(add_recall=120.0), "percentage in \\[0, 100\\]"),
-    (lambda p: p["methods"]["PVNet"]["summary"].update(metric="ADDS"), "expected 'ADD' or 'ADD-S'"),
-    (lambda p: p["methods"]["PVNet"]["summary"].update(n_images=5), "per_image has 4 records"),
-    (lambda p: p["methods"]["PVNet"]["summary"].update(n_invalid=0), "1 per_image records are not valid"),
-    (lambda p: p["methods"]["PVNet"]["per_image"][2].pop("rot_err_deg"),
-     "missing key 'methods.PVNet.per_image\\[2\\].rot_err_deg'"),
-    (lambda p: p["methods"]["PVNet"]["per_image"][2].update(add_error_mm=float("nan")),
+    (lambda p: p["methods"]["voting"]["summary"].update(add_recall=120.0), "percentage in \\[0, 100\\]"),
+    (lambda p: p["methods"]["voting"]["summary"].update(metric="ADDS"), "expected 'ADD' or 'ADD-S'"),
+    (lambda p: p["methods"]["voting"]["summary"].update(n_images=5), "per_image has 4 records"),
+    (lambda p: p["methods"]["voting"]["summary"].update(n_invalid=0), "1 per_image records are not valid"),
+    (lambda p: p["methods"]["voting"]["per_image"][2].pop("rot_err_deg"),
+     "missing key 'methods.voting.per_image\\[2\\].rot_err_deg'"),
+    (lambda p: p["methods"]["voting"]["per_image"][2].update(add_error_mm=float("nan")),
      "per_image\\[2\\].add_error_mm': expected number or None"),
     (lambda p: p.update(methods={}), "at least one method"),
 ])
 def test_validation_names_file_and_key(tmp_path, mutate, message):
-    payload = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0, "PVNet": 70.0})
+    payload = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0, "voting": 70.0})
     mutate(payload)
     with pytest.raises(ValueError, match=message):
         res.write_results(tmp_path / "bad.json", payload)
@@ -188,7 +224,7 @@ def ablation_results(offsets, part_split="test_lmo"):
                 value = base[obj] + off + noise[seed] * (1 + OBJS.index(obj)) * wobble
                 recalls = {variant: value}
                 if variant == "SSPE-ours":
-                    recalls["PVNet"] = value - 5.0 + noise[seed]
+                    recalls["voting"] = value - 5.0 + noise[seed]
                 out.append(evaluation(variant, obj, seed, recalls, split=part_split))
     return out
 
@@ -250,10 +286,10 @@ def test_table1_layout_and_pvnet_source():
     part1, part2 = res.table1(results)
     assert part1.columns == ["object", "PVNet", "DPVR", "SSPE", "SSPE-r", "SSPE-ours"]
     assert "ours: synthetic-cpu/test_lmo" in part1.title
-    assert any("PVNet (ours): PVNet on the vectors of the SSPE-ours models" in n for n in part1.notes)
+    assert any("PVNet (ours): voting on the vectors of the SSPE-ours models" in n for n in part1.notes)
     assert [r[0] for r in part1.rows][::2] == [f"{o} (paper)" for o in (
         "ape", "can", "cat", "driller", "duck", "eggbox*", "glue*", "holepuncher", "average")]
-    pv = [r["methods"]["PVNet"]["summary"]["add_recall"] for r in results
+    pv = [r["methods"]["voting"]["summary"]["add_recall"] for r in results
           if r["variant"] == "SSPE-ours" and r["object"] == "duck" and r["split"] == "test_lmo"]
     duck = part1.row("duck (ours)")
     assert duck["PVNet"].mean == pytest.approx(np.mean(pv)) and duck["DPVR"] is None and duck["SSPE"] is None
@@ -265,10 +301,10 @@ def test_table1_layout_and_pvnet_source():
     assert [len(t.columns) for t in res.table1([])] == [6, 5]
     assert res.table1([])[0].row("ape")["PVNet"] is not None
     # A dedicated PVNet model takes precedence over voting on the SSPE-ours network.
-    dedicated = [evaluation("PVNet", o, s, {"PVNet": 11.0}) for o in OBJS for s in SEEDS]
+    dedicated = [evaluation("PVNet", o, s, {"voting": 11.0}) for o in OBJS for s in SEEDS]
     first = res.table1(results + dedicated)[0]
     assert first.row("can (ours)")["PVNet"].mean == pytest.approx(11.0)
-    assert not any("PVNet (ours): PVNet on the vectors" in n for n in first.notes)
+    assert not any("PVNet (ours): voting on the vectors" in n for n in first.notes)
 
 
 def test_tables_accept_a_folder(tmp_path):

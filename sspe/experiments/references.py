@@ -8,7 +8,7 @@
   head reads (:func:`sspe.experiments.evaluation.sampled_field`): the information the head sees,
   used by a robust estimator.
 
-With the variants and dense voting (``"PVNet"``) they order the sources of error: locating
+With the variants and dense voting (``"voting"``) they order the sources of error: locating
 keypoints from few noisy unit vectors (heads vs voting on their vectors), regressing a pose from
 keypoints (keypoint head vs PnP), and using every pixel (voting on m vectors vs all of them).
 Files: ``<out>/study_a/<scale>/<object>/reference_<split>_seed<s>.json``, variant ``"reference"``.

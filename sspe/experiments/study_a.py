@@ -10,7 +10,7 @@ variant's loss shapes a CNN, which only the end-to-end study can show.
 
 Output: one :mod:`sspe.results` evaluation file per (variant, object, split, seed),
 ``<out>/study_a/<scale>/<object>/<variant>_<split>_seed<seed>.json``, with methods ``{variant: the
-head, "PVNet": voting + PnP}``, dataset ``synthetic-<preset>-simulated`` and the config of the variant
+head, "voting": voting + PnP}``, dataset ``synthetic-<preset>-simulated`` and the config of the variant
 at the scale's preset, so that :func:`sspe.results.table1`, :func:`~sspe.results.table2` and
 :func:`~sspe.results.claims` read them directly. The key ``experiment`` records the study, the scale,
 the simulator, the head-training options and the training statistics. A rerun skips every
@@ -22,7 +22,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from sspe.results import SCHEMA, write_results
+from sspe.results import SCHEMA, VOTING, write_results
 
 from sspe.experiments.common import StudyContext, result_is_valid
 from sspe.experiments.evaluation import evaluate_heads
@@ -96,7 +96,7 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, variants: tuple, pos
             path = result_path(ctx, v, obj, split, seed)
             wall = stats[v]["seconds"] + method_seconds(results[v]) + method_seconds(voting)
             payload = evaluation_payload(ctx, STUDY, v, configs[v], options, data, split, seed,
-                                         {v: results[v], "PVNet": voting}, stats[v], wall)
+                                         {v: results[v], VOTING: voting}, stats[v], wall)
             path.parent.mkdir(parents=True, exist_ok=True)
             write_results(path, payload)
             written.append(str(path))
@@ -113,7 +113,7 @@ def _write_references(ctx: StudyContext, data, obj: str, seed: int, splits: list
         voting = ctx.voting(data, split, seed)
         wall = stats["seconds"] + sum(method_seconds(m) for m in methods.values()) + method_seconds(voting)
         payload = evaluation_payload(ctx, STUDY, REFERENCE_VARIANT, keypoint_config(config), options, data,
-                                     split, seed, {**methods, "PVNet": voting}, stats, wall,
+                                     split, seed, {**methods, VOTING: voting}, stats, wall,
                                      {"reference_of": config.variant, "keypoint_noise_px": NOISE_PX})
         path = result_path(ctx, REFERENCE_VARIANT, obj, split, seed)
         path.parent.mkdir(parents=True, exist_ok=True)

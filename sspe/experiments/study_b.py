@@ -6,7 +6,7 @@ symmetric one), each variant of ``scale.b_variants`` (SSPE-r, SSPE-lc, SSPE-ours
 subprocess, at the :mod:`sspe.config` preset ``scale.preset``) on the synthetic training split and
 evaluated by :func:`sspe.evaluate.evaluate` on ``test_lm`` and ``test_lmo``: the learned head and,
 on the same network's predicted mask and vectors, the two-stage baseline (RANSAC voting + PnP,
-method ``"PVNet"``).
+method ``"voting"``).
 
 This is a scaled-down run. The ``cpu`` preset trains on 128 x 128 object windows (the paper: the
 whole 640 x 480 image), a half-width ResNet-18, batch 8 for 1500 steps (the paper: batch 32 for 300

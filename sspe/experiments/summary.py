@@ -19,8 +19,8 @@ import numpy as np
 
 from sspe.experiments.scales import ABLATION_VARIANTS
 
-from sspe.results import (CLAIMS, Estimate, Table, is_occluded, load_results_dir, preset_label, seed_differences,
-                          validate_results, verdict)
+from sspe.results import (CLAIMS, VOTING, Estimate, Table, is_occluded, load_results_dir, preset_label,
+                          seed_differences, validate_results, verdict)
 
 __all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average", "reading",
            "claim_readings", "bottom_line", "E2E_VOTING_TARGET"]
@@ -52,10 +52,10 @@ def _values(results: list[dict], part: str) -> dict:
             continue
         setting = (r["dataset"], r["split"], preset_label(r))
         for method, m in r["methods"].items():
-            if method != r["variant"] and method != "PVNet":
+            if method != r["variant"] and method != VOTING:
                 continue
-            name = method if method == r["variant"] else "PVNet"
-            if name == "PVNet" and r["variant"] != "SSPE-ours":
+            name = method
+            if name == VOTING and r["variant"] != "SSPE-ours":
                 continue  # the same voting result is in every variant's file: take it once
             out[setting][name][r["object"]][r["seed"]] = median_error_pct(m)
     return out
@@ -69,13 +69,13 @@ def _finite_estimate(values, digits=1) -> Estimate | None:
 
 
 def error_table(results, part: str = "occluded",
-                methods: tuple = ("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours", "PVNet")) -> Table:
+                methods: tuple = ("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours", VOTING)) -> Table:
     """Median ADD(-S) error (% of the diameter) per object and method, mean ± std over seeds.
 
     Args:
         results: result payloads or a folder of result files.
         part: ``"occluded"`` or ``"linemod"`` (as :func:`sspe.results.is_occluded` splits them).
-        methods: columns, in order (``"PVNet"``: voting + PnP on the same fields).
+        methods: columns, in order (``"voting"``: voting + PnP on the same fields).
     """
     if part not in ("occluded", "linemod"):
         raise ValueError(f"expected part 'occluded' or 'linemod', got {part!r}")
@@ -114,12 +114,14 @@ def error_claims(results) -> Table:
     """
     res = _load(results)
     rows = []
+    column = {"PVNet": VOTING}  # the paper's two-stage PVNet is our voting + PnP on the same fields
     for name, better, worse, part, _ in CLAIMS:
         found = False
+        b, w = column.get(better, better), column.get(worse, worse)
         for setting, cols in sorted(_values(res, part).items()):
-            if better not in cols or worse not in cols:
+            if b not in cols or w not in cols:
                 continue
-            diffs, n_objects = seed_differences(cols[better], cols[worse], lambda a, b: b - a)
+            diffs, n_objects = seed_differences(cols[b], cols[w], lambda a, b: b - a)
             if diffs:
                 found = True
                 est = Estimate.of(diffs, digits=2)
@@ -172,7 +174,7 @@ def claim_readings(recall_claims: Table, error_claims_table: Table) -> Table:
 
 #: The rows of :func:`gap_table`, in order: the variants, the two reference rows, voting on all pixels.
 GAP_ROWS = ("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours", "keypoint head",
-            "voting on the head's vectors", "PVNet")
+            "voting on the head's vectors", VOTING)
 
 
 def gap_table(results, split: str = "test_lm", rows: tuple = GAP_ROWS) -> Table:
@@ -181,7 +183,7 @@ def gap_table(results, split: str = "test_lm", rows: tuple = GAP_ROWS) -> Table:
     Columns: ADD(-S) 0.1d recall and median ADD(-S) error (% of the diameter), each the object
     average per seed, mean ± std [95 % t-interval] over seeds; the objects and seeds every row has.
     ``"keypoint head"`` is Phi_g given the true keypoints (+1 px noise), ``"voting on the head's
-    vectors"`` RANSAC voting + PnP on the m vectors a head reads, ``"PVNet"`` voting on every pixel
+    vectors"`` RANSAC voting + PnP on the m vectors a head reads, ``"voting"`` voting on every pixel
     (:mod:`sspe.experiments.references`).
 
     Args:
@@ -215,7 +217,7 @@ def gap_table(results, split: str = "test_lm", rows: tuple = GAP_ROWS) -> Table:
     notes = [f"{setting}, {split}: object average over {len(objects)} objects per seed, mean ± std over "
              f"{len(seeds)} seeds [95 % t-interval]; median error in % of the diameter (lower is better).",
              "keypoint head: Phi_g on the true 2D keypoints + 1 px noise (perfect keypoints); voting on the "
-             "head's vectors: RANSAC + PnP on the m vectors per keypoint a head reads; PVNet: voting on "
+             "head's vectors: RANSAC + PnP on the m vectors per keypoint a head reads; voting: voting on "
              "every mask pixel."]
     return Table(f"Heads against the references ({split})", ["method", "ADD(-S) recall (%)",
                                                               "median error (% d)"], table_rows, notes,
@@ -247,14 +249,14 @@ def _heads_row(label: str, results) -> list | None:
         return None
     heads = {}
     for split in ("test_lm", "test_lmo"):
-        heads[split] = object_average(results, split, lambda r: [r["variant"], "PVNet"])
-    best = {split: max((m for m in avg if m != "PVNet" and m in ABLATION_VARIANTS), key=avg.get, default=None)
+        heads[split] = object_average(results, split, lambda r: [r["variant"], VOTING])
+    best = {split: max((m for m in avg if m != VOTING and m in ABLATION_VARIANTS), key=avg.get, default=None)
             for split, avg in heads.items()}
     if None in best.values():
         return None
     cells = "; ".join(f"{split}: best head {best[split]} {heads[split][best[split]]:.1f} %, voting "
-                      f"{heads[split]['PVNet']:.1f} %" for split in heads)
-    behind = [heads[s]["PVNet"] - heads[s][best[s]] for s in heads]
+                      f"{heads[split][VOTING]:.1f} %" for split in heads)
+    behind = [heads[s][VOTING] - heads[s][best[s]] for s in heads]
     status = ("learned; behind voting by " + " / ".join(f"{b:.1f}" for b in behind) + " points"
               if max(behind) > 0 else "learned; at or above voting")
     return [label, cells, status]

@@ -1,17 +1,18 @@
 """Result files, the paper's published numbers, and the paper's tables (Section 3.3, Tables 1 and 2).
 
-Result file schema ``"sspe-results/1"`` (JSON, one file per trained model x evaluation set, or per
+Result file schema ``"sspe-results/2"`` (JSON, one file per trained model x evaluation set, or per
 study), validated by :func:`validate_results` on write and on load:
 
-* ``schema``: ``"sspe-results/1"``; ``kind``: ``"evaluation"`` or ``"study"``.
+* ``schema``: ``"sspe-results/2"`` (files of version 1 load as version 2,
+  :func:`sspe.results.schema.upgrade`); ``kind``: ``"evaluation"`` or ``"study"``.
 * ``config``: dict, the full training/evaluation config (its ``preset`` key, when present, labels the
   scale in the tables); ``provenance``: dict from :func:`sspe.provenance.provenance` plus
   ``wall_time_s`` (number >= 0).
 * evaluation files: ``variant`` (the trained model, e.g. ``"SSPE-ours"``), ``object`` (name),
   ``obj_id`` (int), ``dataset`` (``"synthetic-cpu"``, ``"lm"``, ``"lmo"``, ...), ``split`` (e.g.
   ``"test_lmo"``), ``seed`` (int) and ``methods``: ``{name: {"summary": ..., "per_image": [...]}}``.
-  The learned pose head is keyed by the variant's name; ``"PVNet"`` is RANSAC voting + PnP on the
-  same network's vectors.
+  The learned pose head is keyed by the variant's name; ``"voting"`` (:data:`VOTING`) is RANSAC
+  voting + PnP on the same network's vectors (``"PVNet"`` in version 1).
 
   - ``summary``: ``add_recall`` (%, ADD or ADD-S at 0.1 d as ``metric`` says), ``proj2d_recall``
     (% at 5 px, or None), ``metric`` (``"ADD"`` | ``"ADD-S"``), ``n_images``, ``n_invalid``,
@@ -34,10 +35,11 @@ The package: :mod:`sspe.results.schema` (this schema, reading and writing), :mod
 """
 
 from sspe.results.paper import CLAIMS, PAPER, SYMMETRIC
-from sspe.results.schema import KINDS, SCHEMA, load_results, load_results_dir, validate_results, write_results
+from sspe.results.schema import (KINDS, SCHEMA, VOTING, load_results, load_results_dir, upgrade, validate_results,
+                                 write_results)
 from sspe.results.tables import (AT_THE_FLOOR, FLOOR_RECALL, Estimate, Table, claims, evaluation_window, is_occluded,
                                  preset_label, seed_differences, table1, table2, verdict)
 
-__all__ = ["SCHEMA", "KINDS", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results", "load_results",
-           "load_results_dir", "Estimate", "Table", "is_occluded", "evaluation_window", "preset_label",
+__all__ = ["SCHEMA", "KINDS", "VOTING", "upgrade", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results",
+           "load_results", "load_results_dir", "Estimate", "Table", "is_occluded", "evaluation_window", "preset_label",
            "seed_differences", "table1", "table2", "verdict", "claims", "FLOOR_RECALL", "AT_THE_FLOOR"]

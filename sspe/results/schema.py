@@ -1,7 +1,11 @@
-"""The result-file schema ``"sspe-results/1"``: validation, atomic writing and loading.
+"""The result-file schema ``"sspe-results/2"``: validation, atomic writing and loading.
 
 The fields are described in :mod:`sspe.results`; :func:`validate_results` checks them on write
 (:func:`write_results`) and on load (:func:`load_results`, :func:`load_results_dir`).
+
+Version 2 keys RANSAC voting + PnP as :data:`VOTING` (``"voting"``); version 1 keyed it
+``"PVNet"``, the name of the variant and of the network too. :func:`upgrade` reads a version-1
+payload as version 2 (nothing else changed), so files written before the change load as they are.
 """
 
 from __future__ import annotations
@@ -15,10 +19,29 @@ from typing import Any
 
 from sspe.provenance import atomic_write_json, read_json
 
-__all__ = ["SCHEMA", "KINDS", "validate_results", "write_results", "load_results", "load_results_dir"]
+__all__ = ["SCHEMA", "KINDS", "VOTING", "upgrade", "validate_results", "write_results", "load_results",
+           "load_results_dir"]
 
-SCHEMA = "sspe-results/1"
+SCHEMA = "sspe-results/2"
 KINDS = ("evaluation", "study")
+#: The method key of RANSAC voting + PnP on the same network's (or simulator's) vectors.
+VOTING = "voting"
+#: The schema before :data:`VOTING` (its voting method was keyed ``"PVNet"``).
+SCHEMA_1 = "sspe-results/1"
+
+
+def upgrade(payload: Any) -> Any:
+    """A version-1 payload as version 2: the method ``"PVNet"`` renamed :data:`VOTING` (a new
+    dict; the values are shared). Anything else is returned as it is, for validation to judge."""
+    if not isinstance(payload, dict) or payload.get("schema") != SCHEMA_1:
+        return payload
+    out = dict(payload, schema=SCHEMA)
+    methods = payload.get("methods")
+    if isinstance(methods, dict) and "PVNet" in methods:
+        if VOTING in methods:
+            raise ValueError(f"a {SCHEMA_1} payload with both 'PVNet' and {VOTING!r} methods")
+        out["methods"] = {VOTING if name == "PVNet" else name: m for name, m in methods.items()}
+    return out
 
 
 # --------------------------------------------------------------------------- schema and files
@@ -67,7 +90,8 @@ def validate_results(payload: Any, source: str = "results") -> dict:
     if not isinstance(payload, dict):
         raise ValueError(f"{source}: expected a JSON object, got {type(payload).__name__}")
     if payload.get("schema") != SCHEMA:
-        raise ValueError(f"{source}: bad key 'schema': expected {SCHEMA!r}, got {payload.get('schema')!r}")
+        hint = " (load_results reads it as the current version)" if payload.get("schema") == SCHEMA_1 else ""
+        raise ValueError(f"{source}: bad key 'schema': expected {SCHEMA!r}, got {payload.get('schema')!r}{hint}")
     if payload.get("kind") not in KINDS:
         raise ValueError(f"{source}: bad key 'kind': expected one of {KINDS}, got {payload.get('kind')!r}")
     _check_keys(payload, {"config": _DICT, "provenance": _DICT}, "", source)
@@ -125,8 +149,13 @@ def _plain(obj):
 
 
 def load_results(path: str | os.PathLike) -> dict:
-    """Read and validate one results file; ValueError names the file and the bad key."""
+    """Read and validate one results file (a version-1 file read as version 2, :func:`upgrade`);
+    ValueError names the file and the bad key."""
     payload = read_json(path, f"results file {path} does not exist")
+    try:
+        payload = upgrade(payload)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
     return validate_results(payload, str(path))
 
 

@@ -18,7 +18,7 @@ from typing import Any
 from scipy import stats
 
 from sspe.results.paper import CLAIMS, OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
-from sspe.results.schema import load_results_dir, validate_results
+from sspe.results.schema import VOTING, load_results_dir, validate_results
 
 __all__ = ["Estimate", "Table", "is_occluded", "evaluation_window", "preset_label", "table1", "table2", "verdict",
            "claims", "seed_differences", "FLOOR_RECALL", "AT_THE_FLOOR"]
@@ -178,12 +178,13 @@ def _values(results: list[dict], part: str | None) -> dict:
 
 
 def _source(cols: Mapping, name: str) -> tuple[str, str] | None:
-    """Which (variant, method) supplies our column ``name``: PVNet prefers a dedicated PVNet model."""
+    """Which (variant, method) supplies our column ``name``: the paper's "PVNet" is voting + PnP
+    (:data:`VOTING`), of a dedicated PVNet model where there is one, else on SSPE-ours' fields."""
     if name == "PVNet":
-        for key in (("PVNet", "PVNet"), ("SSPE-ours", "PVNet")):
+        for key in (("PVNet", VOTING), ("SSPE-ours", VOTING)):
             if key in cols:
                 return key
-        return next((k for k in sorted(cols) if k[1] == "PVNet"), None)
+        return next((k for k in sorted(cols) if k[1] == VOTING), None)
     return (name, name) if (name, name) in cols else None
 
 
@@ -216,7 +217,8 @@ def _comparison_tables(title: str, paper: Mapping, paper_objects: tuple[str, ...
     for setting in sorted(ours) or [None]:
         found = {} if setting is None else {n: _source(ours[setting], n) for n in names}
         src = {n: ours[setting][k] for n, k in found.items() if k is not None}
-        extra = [f"{n} (ours): {n} on the vectors of the {found[n][0]} models." for n in src if found[n][0] != n]
+        extra = [f"{n} (ours): {found[n][1]} on the vectors of the {found[n][0]} models." for n in src
+                 if found[n][0] != n]
         objects = list(paper_objects) + sorted({o for per_obj in src.values() for o in per_obj} - set(paper_objects))
         paper_label = " (paper)" if src else ""
         rows = []

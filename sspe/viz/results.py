@@ -17,7 +17,8 @@ The tables in the paper's layout are :func:`sspe.results.table1`, :func:`~sspe.r
   :func:`plot_training_curves`: their stored loss curves.
 
 Every function takes result payloads (:func:`sspe.results.load_results_dir`) of evaluation files;
-the learned head of a file is its method named like its variant, voting + PnP is ``"PVNet"``.
+the learned head of a file is its method named like its variant, voting + PnP is ``"voting"``
+(:data:`sspe.results.VOTING`).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from sspe.results import Table, evaluation_window, load_results_dir, preset_label
+from sspe.results import VOTING, Table, evaluation_window, load_results_dir, preset_label
 from sspe.viz.style import WIDTH_IN, panels
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
@@ -43,7 +44,6 @@ __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls"
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
                   "study_d": "make results-d", "study_a/cpu-long": "make results-a-long",
                   "head_design": "make results-design"}
-VOTING = "PVNet"
 
 
 def load_study(root: str | os.PathLike, study: str, scale: str = "cpu") -> list[dict]:
@@ -101,12 +101,12 @@ def provenance_table(studies: Mapping[str, Sequence[Mapping]]) -> Table:
 
 
 def _methods(r: Mapping, voting: bool) -> list[str]:
-    """The file's head (keyed by its variant) and, with ``voting``, ``"PVNet"``, where present."""
+    """The file's head (keyed by its variant) and, with ``voting``, ``"voting"``, where present."""
     return [k for k in (r["variant"], VOTING if voting else None) if k is not None and k in r["methods"]]
 
 
 def variant_recalls(results, split: str, variants: Sequence[str], objects: Sequence[str] | None = None) -> dict:
-    """Object-averaged ADD(-S) recall per seed: {variant: {seed: recall %}} plus ``"PVNet"`` (voting
+    """Object-averaged ADD(-S) recall per seed: {variant: {seed: recall %}} plus ``"voting"`` (voting
     on the first variant's fields), over ``objects`` (default: every object of the files)."""
     res = [r for r in _check_results(results) if r["split"] == split]
     if not res:
@@ -154,7 +154,7 @@ def plot_variant_recalls(recalls: Mapping[str, Mapping[int, float]], paper: Mapp
 def error_curves(results, split: str, variants: Sequence[str], voting: bool = True) -> dict[str, np.ndarray]:
     """Pooled ADD(-S) errors in units of the diameter (inf for failures), sorted: {method: (N,)}.
 
-    ``voting`` adds ``"PVNet"`` from the files of the first variant.
+    ``voting`` adds ``"voting"`` from the files of the first variant.
     """
     res = [r for r in _check_results(results) if r["split"] == split]
     out: dict = defaultdict(list)

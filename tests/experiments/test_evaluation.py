@@ -114,7 +114,7 @@ def test_method_result_fits_the_schema(ape):
     obj, inst = ape
     method = evaluate_voting(obj, inst, 0, SimulatorConfig(), indices=[0, 4])
     payload = {"schema": SCHEMA, "kind": "evaluation", "variant": "SSPE-r", "object": "ape", "obj_id": 1,
-               "dataset": "x", "split": "test", "seed": 0, "config": {}, "methods": {"PVNet": method},
+               "dataset": "x", "split": "test", "seed": 0, "config": {}, "methods": {"voting": method},
                "provenance": {"command": "c", "date": "d", "wall_time_s": 0.0}}
     validate_results(payload)
     empty = method_result(obj, [], 0.0)["summary"]

@@ -75,7 +75,7 @@ def test_study_a_regenerates_the_committed_result(tmp_path):
     got = run_configuration(tmp_path)
     assert set(got) == set(expected["results"])
     for variant, methods in expected["results"].items():
-        assert set(got[variant]) == set(methods) == {variant, "PVNet"}
+        assert set(got[variant]) == set(methods) == {variant, "voting"}
         for method, want in methods.items():
             have = got[variant][method]
             where = f"{variant}/{method}"

@@ -41,20 +41,20 @@ def test_quick_run_writes_valid_results(quick):
     assert [p.name for p in a] == names
     refs = [load_results(p) for p in a if p.name.startswith("reference_")]
     for r in refs:
-        assert set(r["methods"]) == {"keypoint head", "voting on the head's vectors", "PVNet"}
+        assert set(r["methods"]) == {"keypoint head", "voting on the head's vectors", "voting"}
         assert r["config"]["model"]["m_vectors"] == 1 and r["experiment"]["reference_of"] == "SSPE-r"
     a = [p for p in a if not p.name.startswith("reference_")]
     for path in a:
         r = load_results(path)
         assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny-simulated"
-        assert set(r["methods"]) == {r["variant"], "PVNet"} and r["config"]["preset"] == "tiny"
+        assert set(r["methods"]) == {r["variant"], "voting"} and r["config"]["preset"] == "tiny"
         assert r["config"]["variant"] == r["variant"] and r["config"]["model"]["m_vectors"] == 16
         assert r["experiment"]["study"] == "study_a" and r["experiment"]["scale"] == "tiny"
         assert "--quick" in r["provenance"]["command"] and r["provenance"]["command"].startswith("python -m")
-        assert r["methods"]["PVNet"]["summary"]["n_images"] == r["experiment"]["test_instances"] <= 4
+        assert r["methods"]["voting"]["summary"]["n_images"] == r["experiment"]["test_instances"] <= 4
     # every variant of a split was scored on the same instances, with the same voting baseline
     lmo = [load_results(p) for p in a if "test_lmo" in p.name]
-    assert len({json.dumps(r["methods"]["PVNet"]["per_image"]) for r in lmo}) == 1
+    assert len({json.dumps(r["methods"]["voting"]["per_image"]) for r in lmo}) == 1
     d = load_results_dir(out / "study_d")
     assert sorted(r["variant"] for r in d) == sorted(f"SSPE-ours [{o}]" for o in OPTIONS for _ in range(2))
     c, e2e = load_results_dir(out / "study_c")  # sorted: end_to_end/ first
@@ -73,12 +73,12 @@ def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(q
         r = load_results(path)
         assert r["evaluation"]["window"] == ("gt" if "_window-gt" in path.name else "pred")
         assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny" and r["config"]["preset"] == "tiny"
-        assert set(r["methods"]) == {r["variant"], "PVNet"}
+        assert set(r["methods"]) == {r["variant"], "voting"}
         assert r["experiment"]["study"] == "study_b" and r["experiment"]["training"]["status"] == "finished"
         assert r["experiment"]["training"]["final_step"] == r["config"]["train"]["max_steps"] == 4
         assert r["evaluation"]["finished"] and r["evaluation"]["max_images"] == 2
         assert "--quick" in r["provenance"]["command"]
-        head, vote = (r["methods"][k]["per_image"] for k in (r["variant"], "PVNet"))
+        head, vote = (r["methods"][k]["per_image"] for k in (r["variant"], "voting"))
         assert [(x["scene_id"], x["im_id"]) for x in head] == [(x["scene_id"], x["im_id"]) for x in vote]
         assert len(head) == 2
     curve = load_results(out / "study_b" / "tiny" / "holepuncher" / "training_SSPE-r_seed0.json")
@@ -164,7 +164,7 @@ def test_tables_and_claims_build_from_quick_results(quick):
     with pytest.raises(ValueError, match="metric"):
         study_d_table(out / "study_d", metric="recall")
     errors = error_table(out / "study_a", "occluded")
-    assert [c.split(" ")[0] for c in errors.columns[1:]] == [*VARIANTS, "PVNet"]
+    assert [c.split(" ")[0] for c in errors.columns[1:]] == [*VARIANTS, "voting"]
     assert {r[0] for r in error_claims(out / "study_a").rows} >= {"pairs beat single vectors"}
 
 
@@ -378,7 +378,7 @@ def test_gap_table_recounts_the_files(quick):
     files = {p.name: load_results(p) for p in (out / "study_a" / "tiny" / "holepuncher").glob("*_test_lmo_seed0.json")}
     ref = files["reference_test_lmo_seed0.json"]["methods"]
     want = {"SSPE-lc": files["SSPE-lc_test_lmo_seed0.json"]["methods"]["SSPE-lc"],
-            "keypoint head": ref["keypoint head"], "PVNet": ref["PVNet"]}
+            "keypoint head": ref["keypoint head"], "voting": ref["voting"]}
     rows = {r[0]: r for r in table.rows}
     for name, method in want.items():
         assert rows[name][1].mean == pytest.approx(method["summary"]["add_recall"])

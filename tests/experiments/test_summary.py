@@ -26,7 +26,7 @@ def method(errors):
 def payload(variant, obj, seed, errors, voting=None, split="test_lmo"):
     methods = {variant: method(errors)}
     if voting is not None:
-        methods["PVNet"] = method(voting)
+        methods["voting"] = method(voting)
     return validate_results({
         "schema": SCHEMA, "kind": "evaluation", "variant": variant, "object": obj, "obj_id": 1,
         "dataset": "synthetic-cpu-simulated", "split": split, "seed": seed, "config": {"preset": "cpu"},
@@ -57,13 +57,13 @@ def results():
 
 def test_error_table_cells(results):
     t = error_table(results, "occluded")
-    assert t.columns[0] == "object" and len(t.columns) == 5  # rp, lc, ours, PVNet
+    assert t.columns[0] == "object" and len(t.columns) == 5  # rp, lc, ours, voting
     assert t.title.endswith("(occluded; synthetic-cpu-simulated/test_lmo/cpu)")  # one setting: in the caption
     row = t.row("can")
     rp = row["SSPE-rp"]
     assert rp.mean == pytest.approx(np.mean([50.0, 51.0, 52.0])) and rp.n == 3
     assert row["SSPE-ours"] is None  # infinite medians
-    assert row["PVNet"].mean == pytest.approx(2.0)
+    assert row["voting"].mean == pytest.approx(2.0)
     avg = t.row("average")["SSPE-lc"]
     assert avg.mean == pytest.approx(np.mean([(45 + s + 65 + s) / 2 for s in range(3)]))
     assert error_table(results, "linemod").rows == [["average"]]
@@ -84,6 +84,16 @@ def test_error_claims(results):
     assert pairs[3].std == pytest.approx(0.0) and pairs[5] == "reproduced"  # the interval is [5, 5]
     assert rows["the triplet term helps"][5] == "no data"  # SSPE-ours' medians are infinite
     assert rows["stronger masking helps"][5] == "no data"
+
+
+def test_error_claims_reads_the_papers_pvnet_as_voting():
+    """The headline claim names the paper's two-stage PVNet; our files key it "voting"."""
+    files = [payload("SSPE-ours", obj, seed, [10.0, 20.0, 30.0], voting=[1.0, 2.0, 3.0])
+             for seed in range(2) for obj in ("can", "glue")]
+    row = {r[0]: r for r in error_claims(files).rows}["ours beats two-stage PVNet on the occluded set"]
+    assert row[1] == "PVNet − SSPE-ours" and row[4] == "2 x 2"
+    want = median_error_pct(method([1.0, 2.0, 3.0])) - median_error_pct(method([10.0, 20.0, 30.0]))
+    assert row[3].mean == pytest.approx(want) and want < 0 and row[5] == "not reproduced"
 
 
 def test_training_curve_bins_leave_out_the_steps_without_a_term():
@@ -130,7 +140,7 @@ def test_bottom_line_rows_from_the_files():
             for split, drop in (("test_lm", 0.0), ("test_lmo", 20.0)):
                 for variant, off in (("SSPE-m", 0.0), ("SSPE-ours", 5.0)):
                     files.append(_evaluation(variant, obj, seed, split,
-                                             {variant: base - drop + off + seed, "PVNet": base - drop + 30.0}))
+                                             {variant: base - drop + off + seed, "voting": base - drop + 30.0}))
     avg = object_average(files, "test_lm", lambda r: [r["variant"]])
     # the loop: per object the mean over seeds, then the mean over objects
     assert avg["SSPE-ours"] == pytest.approx(np.mean([np.mean([60 + 5 + s for s in (0, 1)]),

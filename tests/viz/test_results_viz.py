@@ -39,7 +39,7 @@ def _payload(variant, obj, split, seed, head_errors, vote_errors, visib):
     prov = {**provenance("python -m sspe.experiments a --test"), "wall_time_s": 1.0}
     return {"schema": SCHEMA, "kind": "evaluation", "variant": variant, "object": obj, "obj_id": 1,
             "dataset": "synthetic-test-simulated", "split": split, "seed": seed, "config": {"preset": "tiny"},
-            "methods": {variant: _method(head_errors, visib), "PVNet": _method(vote_errors, visib)},
+            "methods": {variant: _method(head_errors, visib), "voting": _method(vote_errors, visib)},
             "experiment": {"training": {"wall_time_s": 120.0}}, "provenance": prov}
 
 
@@ -75,12 +75,12 @@ def test_load_study_reads_a_folder_and_names_the_command_when_absent(tmp_path, r
 
 def test_variant_recalls_match_a_recount(results):
     rec = V.variant_recalls(results, "test_lmo", ["SSPE-r", "SSPE-ours"])
-    assert list(rec) == ["SSPE-r", "SSPE-ours", "PVNet"]
+    assert list(rec) == ["SSPE-r", "SSPE-ours", "voting"]
     # SSPE-r errors (mm, hit below 10): ape seed 0 (5, 50, -, 8) 2/4, can (25, 50, -, 8) 1/4: mean
     # 37.5 %; seed 1: ape (5, 50, -, 13) 1/4, can 1/4: 25 %
     assert rec["SSPE-r"] == {0: pytest.approx(37.5), 1: pytest.approx(25.0)}
     assert rec["SSPE-ours"] == {0: pytest.approx(75.0), 1: pytest.approx(75.0)}
-    assert rec["PVNet"] == {0: pytest.approx(75.0), 1: pytest.approx(75.0)}
+    assert rec["voting"] == {0: pytest.approx(75.0), 1: pytest.approx(75.0)}
     only_can = V.variant_recalls(results, "test_lmo", ["SSPE-r"], objects=["can"])
     assert only_can["SSPE-r"] == {0: 25.0, 1: 25.0}
     with pytest.raises(ValueError, match="split"):
@@ -91,12 +91,12 @@ def test_variant_recalls_match_a_recount(results):
 
 def test_error_curves_pool_and_sort_with_failures_infinite(results):
     curves = V.error_curves(results, "test_lmo", ["SSPE-r", "SSPE-ours"])
-    assert set(curves) == {"SSPE-r", "SSPE-ours", "PVNet"}
+    assert set(curves) == {"SSPE-r", "SSPE-ours", "voting"}
     loop = sorted(np.inf if e is None else e / DIAMETER
                   for r in results if r["variant"] == "SSPE-r"
                   for e in (x["add_error_mm"] for x in r["methods"]["SSPE-r"]["per_image"]))
     np.testing.assert_array_equal(curves["SSPE-r"], loop)
-    assert len(curves["PVNet"]) == 16  # voting from the first variant's files only
+    assert len(curves["voting"]) == 16  # voting from the first variant's files only
     ax = V.plot_error_cdf(curves)
     assert ax.get_xscale() == "log" and len(ax.get_lines()) == 4  # three curves and the threshold
     with pytest.raises(ValueError, match="non-empty"):
@@ -126,7 +126,7 @@ def test_recall_vs_visibility_matches_a_loop(results):
 def test_plot_variant_recalls_and_tables(results):
     rec = V.variant_recalls(results, "test_lmo", ["SSPE-r", "SSPE-ours"])
     ax = V.plot_variant_recalls(rec, paper={"SSPE-r": 57.6, "SSPE-ours": 59.6}, title="t")
-    assert [t.get_text() for t in ax.get_xticklabels()] == ["SSPE-r", "SSPE-ours", "PVNet"]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["SSPE-r", "SSPE-ours", "voting"]
     with pytest.raises(ValueError, match="at least one"):
         V.plot_variant_recalls({})
     table = V.provenance_table({"A": results})
@@ -198,7 +198,7 @@ def test_window_table_averages_seeds_per_window_like_a_loop(results):
     row = next(x for x in t.rows if x[:2] == [obj, variant])
     mine = [r for r in results if (r["object"], r["variant"], r["split"]) == (obj, variant, "test_lmo")]
     head = [r["methods"][variant]["summary"]["add_recall"] for r in mine]
-    vote = [r["methods"]["PVNet"]["summary"]["add_recall"] for r in mine]
+    vote = [r["methods"]["voting"]["summary"]["add_recall"] for r in mine]
     fmt = lambda v: f"{np.mean(v):.1f}" + (f" [{min(v):.0f}–{max(v):.0f}]" if len(v) > 1 else "")  # noqa: E731
     assert row[2:] == [len(mine), fmt(head), fmt(vote), fmt([h + 10 for h in head]), fmt([v + 10 for v in vote])]
     with pytest.raises(ValueError, match="split 'nope'"):
