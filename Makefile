@@ -57,7 +57,7 @@ results: $(STAMP) data
 results-a results-b results-c results-d results-design results-triplet: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 
-# Study A's long subset: m = 64 and 4x the steps on 2 objects x 3 seeds (sspe.experiments.scales "cpu-long").
+# Study A's long subset: m = 64 and 4x the steps on 2 objects x 3 seeds (sspe.scale.studies "cpu-long").
 results-a-long: $(STAMP) data
 	$(PY) -m sspe.experiments a --scale cpu-long --data $(SYNTH_DIR) --out book/results --workers 2
 

@@ -26,7 +26,7 @@ import sys
 from sspe import cli
 from sspe.data.synthetic.custom import SYMMETRIES, UNITS, custom_spec
 from sspe.data.synthetic.generate import generate
-from sspe.data.synthetic.presets import PRESETS
+from sspe.scale.data import PRESETS
 
 
 def main(argv=None) -> int:

@@ -76,7 +76,7 @@ def test_incomplete_folder_is_refused(monkeypatch, tmp_path):
 
 def test_book_scales_hold_every_live_demonstration_size():
     from sspe.config import PRESETS
-    from sspe.experiments.scales import SCALES
+    from sspe.scale.studies import SCALES
 
     assert set(scale.BOOK_SCALES) == {"tiny", "cpu"} <= set(PRESETS)  # one vocabulary with the presets
     tiny, cpu = scale.book_scale("tiny"), scale.book_scale("cpu")

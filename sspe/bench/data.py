@@ -14,7 +14,7 @@ import shutil
 import tempfile
 
 from sspe.data.synthetic.generate import generate
-from sspe.data.synthetic.presets import PRESETS, synth_preset
+from sspe.scale.data import PRESETS, synth_preset
 from sspe import cli
 from sspe.provenance import atomic_write_json, provenance
 from sspe.rundir import check_output_file

@@ -47,7 +47,7 @@ True
 """
 
 from sspe.config.core import Config, apply_overrides, make_config, parse_override, parse_overrides, preset, variant
-from sspe.config.presets import PRESETS
+from sspe.scale.training import PRESETS
 from sspe.config.sections import AugmentConfig, LossConfig, ModelConfig, TrainConfig
 from sspe.config.variants import VARIANTS, Variant, apply_variant
 

@@ -11,7 +11,7 @@ import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
-from sspe.config.presets import PRESETS
+from sspe.scale.training import PRESETS
 from sspe.config.sections import AugmentConfig, LossConfig, ModelConfig, TrainConfig
 from sspe.config.variants import VARIANTS, apply_variant
 

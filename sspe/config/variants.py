@@ -14,7 +14,7 @@ from sspe.config.sections import LossConfig
 if TYPE_CHECKING:
     from sspe.config.core import Config
 
-__all__ = ["Variant", "VARIANTS", "apply_variant"]
+__all__ = ["Variant", "VARIANTS", "ABLATION_VARIANTS", "apply_variant"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,9 @@ VARIANTS: dict[str, Variant] = {
     "PVNet": Variant(False, False, "mean", False, (0.3, 0.9),
                      "two-stage baseline: seg + vector losses, RANSAC voting + PnP"),
 }
+
+#: The variants of the paper's ablation (Table 2, the end-to-end family), in its order.
+ABLATION_VARIANTS = tuple(name for name, row in VARIANTS.items() if row.pose_head)
 
 
 def apply_variant(config: Config, name: str) -> Config:

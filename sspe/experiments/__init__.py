@@ -12,7 +12,7 @@
 * Head design (:mod:`~sspe.experiments.head_design`): each change of the pose head, one at a time;
   and the triplet study (same module): the triplet term's balance and the collapse of the features.
 
-Shared pieces: :mod:`~sspe.experiments.scales` (sizes), :mod:`~sspe.experiments.instances` (data),
+Shared pieces: :mod:`~sspe.scale.studies` (sizes), :mod:`~sspe.experiments.instances` (data),
 :mod:`~sspe.experiments.head_training`, :mod:`~sspe.experiments.evaluation`,
 :mod:`~sspe.experiments.common` (paths and caches), :mod:`~sspe.experiments.runner` (workers).
 The command line is ``python -m sspe.experiments {a,b,c,d,design,triplet,all} --data ROOT --out book/results``.

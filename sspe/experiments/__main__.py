@@ -25,7 +25,7 @@ from sspe.config import VARIANTS
 from sspe.data.linemod import object_name
 from sspe.experiments import STUDIES, STUDY_NAMES, study_key
 from sspe.experiments.common import StudyContext
-from sspe.experiments.scales import SCALES, study_scale
+from sspe.scale.studies import SCALES, study_scale
 from sspe.provenance import provenance
 from sspe.rundir import clean_temporaries, lock_folder
 

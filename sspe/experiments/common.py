@@ -28,7 +28,7 @@ from sspe.results import load_results
 from sspe.experiments.head_training import HeadOptions, build_head, train_heads
 from sspe.experiments.instances import (Instances, ObjectModel, load_instances, load_object,
                                         single_object_scenes)
-from sspe.experiments.scales import StudyScale
+from sspe.scale.studies import StudyScale
 
 __all__ = ["StudyContext", "ObjectData", "digest", "result_is_valid", "dataset_label"]
 

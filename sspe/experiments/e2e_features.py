@@ -25,7 +25,7 @@ import torch
 from sspe import cli
 from sspe.experiments import study_b, study_c
 from sspe.experiments.common import StudyContext
-from sspe.experiments.scales import SCALES, study_scale
+from sspe.scale.studies import SCALES, study_scale
 from sspe.provenance import provenance
 
 __all__ = ["run", "main"]

@@ -104,7 +104,7 @@ class OptionStudy:
     Attributes:
         name: the results folder (``<out>/<name>/<scale>``) and ``experiment.study`` of its files.
         title: for the tables. options: the rows. objects_field, seeds_field: the
-            :class:`~sspe.experiments.scales.StudyScale` fields with its grid.
+            :class:`~sspe.scale.studies.StudyScale` fields with its grid.
         feature_split: where set, each file of this split also records, under
             ``experiment.feature_clustering``, how the head's local features cluster by keypoint on
             its test fields (:func:`sspe.experiments.study_c.clustering_metrics` of a balanced sample

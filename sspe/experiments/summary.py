@@ -17,7 +17,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from sspe.experiments.scales import ABLATION_VARIANTS
+from sspe.config.variants import ABLATION_VARIANTS
 
 from sspe.results import (CLAIMS, VOTING, Estimate, Table, is_occluded, load_results_dir, preset_label,
                           seed_differences, validate_results, verdict)

@@ -18,7 +18,7 @@ from sspe.data import linemod
 from sspe.data.bop import BopDataset
 from sspe.data.synthetic import backgrounds, render, writer
 from sspe.data.synthetic.generate import generate, image_rng
-from sspe.data.synthetic.presets import PRESETS, SynthPreset, synth_preset
+from sspe.scale.data import PRESETS, SynthPreset, synth_preset
 from sspe.data.synthetic.scenes import bbox_of
 from sspe.geometry import project_points
 

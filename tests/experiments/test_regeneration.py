@@ -25,7 +25,7 @@ import pytest
 
 from sspe.experiments import study_a
 from sspe.experiments.common import StudyContext
-from sspe.experiments.scales import StudyScale
+from sspe.scale.studies import StudyScale
 
 EXPECTED = Path(__file__).with_name("expected_study_a_quick.json")
 COMMAND = "python -m tests.experiments.test_regeneration"

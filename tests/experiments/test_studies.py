@@ -320,7 +320,7 @@ def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, c
 @pytest.mark.parametrize("name", ["tiny", "cpu", "cpu-e2e", "gpu"])
 def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
     from sspe.experiments.common import StudyContext
-    from sspe.experiments.scales import study_scale
+    from sspe.scale.studies import study_scale
     from sspe.experiments.study_b import _config, run_dir
 
     scale = study_scale(name)
@@ -404,7 +404,7 @@ def test_every_study_has_one_run_signature():
 def test_study_c_leaves_itself_out_of_a_selection_without_its_object_or_variants(tmp_path):
     from sspe.experiments import study_c
     from sspe.experiments.common import StudyContext
-    from sspe.experiments.scales import study_scale
+    from sspe.scale.studies import study_scale
 
     ctx = StudyContext(data=tmp_path, out=tmp_path / "out", work=tmp_path / "work", scale=study_scale("tiny"),
                        command="python -m sspe.experiments c", progress=False)

@@ -16,7 +16,7 @@ from sklearn.metrics import silhouette_score  # noqa: E402
 
 from sspe.config import make_config  # noqa: E402
 from sspe.experiments import study_c  # noqa: E402
-from sspe.experiments.scales import SCALES  # noqa: E402
+from sspe.scale.studies import SCALES  # noqa: E402
 from sspe.results import Estimate, Table, claims  # noqa: E402
 from sspe.scale import TsneSettings  # noqa: E402
 from sspe.viz import features as vf  # noqa: E402

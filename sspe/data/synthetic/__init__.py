@@ -8,7 +8,7 @@ sized by the presets of :mod:`.presets`. Command line: ``python data_scripts/mak
 
 from sspe.data.synthetic.generate import generate
 from sspe.data.synthetic.objects import build_object
-from sspe.data.synthetic.presets import PRESETS, SynthPreset, synth_preset
+from sspe.scale.data import PRESETS, SynthPreset, synth_preset
 from sspe.data.synthetic.render import Light, Renderer, RenderMesh
 
 __all__ = ["generate", "build_object", "PRESETS", "SynthPreset", "synth_preset", "Light", "Renderer", "RenderMesh"]

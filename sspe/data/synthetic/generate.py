@@ -50,7 +50,7 @@ from sspe.data.linemod import IMAGE_HEIGHT, IMAGE_WIDTH, LINEMOD_K, LMO_TEST_SCE
 from sspe.data.synthetic import writer
 from sspe.data.synthetic.custom import DISTRACTORS, REFERENCE_DIAMETER_MM, BenchmarkObjects, benchmark_objects
 from sspe.data.synthetic.objects import OBJECT_IDS, mesh_diameter
-from sspe.data.synthetic.presets import SynthPreset, synth_preset
+from sspe.scale.data import SynthPreset, synth_preset
 from sspe.provenance import read_json, sha256_file
 from sspe.rundir import clean_temporaries, lock_folder
 

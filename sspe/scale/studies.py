@@ -1,29 +1,35 @@
-"""Sizes of the simulated-correspondence studies: ``tiny`` (seconds, CI; on the tiny benchmark), ``cpu`` (the book),
-``cpu-long`` (Study A's long subset), ``cpu-e2e`` (Study B with the end-to-end recipe) and ``gpu`` (Study B on
-one GPU).
+"""Sizes of the studies (:mod:`sspe.experiments`): ``tiny`` (CI, on the tiny benchmark), ``cpu``
+(the book), ``cpu-long`` (the heads study's long subset), ``cpu-e2e`` (the end-to-end study with the
+recipe that learns on 2 cores) and ``gpu`` (the end-to-end study on one GPU).
 
-``cpu``: Study A's full grid (5 variants x 8 objects x 3 seeds, plus the reference rows) with heads
-trained for 2000 steps of batch 32 (64k samples each) at m = 16 vectors per keypoint, sized for
-about 90 minutes on 2 cores (``--workers 2``, one torch thread each); each result file records its
-training time (``experiment.training.seconds``). SSPE's own pose network trains on about 4M
-simulated samples and the paper uses m = 200: m = 16 keeps the cost per sample low (Phi_s runs on
-n x m vectors, the batch-hard triplet term on (n m / 2)^2 pairs). ``cpu-long`` trains 4x longer at
-m = 64 on two objects. ``steps`` scales the budget linearly.
+``cpu``: the heads study's full grid (5 variants x 8 objects x 3 seeds, plus the reference rows),
+heads trained for 2000 steps of batch 32 (64k samples each) at m = 16 vectors per keypoint (the
+paper uses m = 200; Phi_s runs on n x m vectors and the batch-hard triplet term on (n m / 2)^2
+pairs, so m sets the cost per sample). ``cpu-long`` trains 4x longer at m = 64 on two objects.
+Each result file records its training time (``experiment.training.seconds``; the end-to-end
+study's ``train_wall_s``), so the cost of a scale is read from its results, not from here.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-from sspe.simulate import SimulatorConfig
+from sspe.config.variants import ABLATION_VARIANTS
+from sspe.results.paper import OBJECTS_TABLE1 as OBJECTS
+
+if TYPE_CHECKING:
+    from sspe.simulate import SimulatorConfig
 
 __all__ = ["StudyScale", "SCALES", "study_scale", "ABLATION_VARIANTS", "OBJECTS"]
 
-#: The variants of the paper's ablation (Table 2), in its order.
-ABLATION_VARIANTS = ("SSPE-m", "SSPE-r", "SSPE-rp", "SSPE-lc", "SSPE-ours")
-#: The paper's 8 objects (Table 1).
-OBJECTS = ("ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher")
+
+def _default_simulator() -> SimulatorConfig:
+    # Imported here: the scales are foundations, the simulator belongs to the model layer.
+    from sspe.simulate import SimulatorConfig
+
+    return SimulatorConfig()
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,7 @@ class StudyScale:
     m_vectors: int = 16
     max_test_images: int | None = None
     eval_batch: int = 32
-    simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
+    simulator: SimulatorConfig = field(default_factory=_default_simulator)
     feature_object: str = "holepuncher"
     feature_split: str = "test_lm"
     feature_images: int = 25
@@ -103,15 +109,12 @@ SCALES: dict[str, StudyScale] = {
     # x 3 seeds: how far do the heads go with more information and more training?
     "cpu-long": StudyScale("cpu-long", "cpu", objects=("holepuncher", "glue"), seeds=(0, 1, 2), steps=8000,
                            m_vectors=64, label="m = 64, 8000 steps"),
-    # Study B with the end-to-end recipe that learns on 2 cores (the cpu-e2e preset, the shipped model's
-    # recipe: 64 x 64 windows, the augmentation curriculum, whole-image tiles for the first pass, 16000
-    # steps), scored through the test pipeline and, to compare the heads without the first pass, in the
-    # window cut around the true mask. The full schedule: the heads' recall stays near zero until the
-    # rate drops at step 8000 (the curves of the shipped model and of book/results/end_to_end/); a model
-    # trains in 50-80 minutes on 2 cores, the grid in 10-16 hours (run explicitly, not by make results-b).
+    # The end-to-end study with the recipe that learns on 2 cores (the cpu-e2e preset, the shipped
+    # model's recipe), scored through the test pipeline and, to compare the heads without the first
+    # pass, in the window cut around the true mask. Run explicitly, not by make results-b.
     "cpu-e2e": StudyScale("cpu-e2e", "cpu-e2e", b_seeds=(0, 1), b_threads=2, b_windows=("pred", "gt")),
-    # Study B on one GPU: the cpu-e2e grid (the recipe that learns, 16000 steps, both windows), three
-    # workers sharing the GPU. Its time is not yet measured on a GPU; ``scripts/gpu_study_b.sh`` runs it.
+    # The end-to-end study on one GPU: the cpu-e2e grid, three workers sharing the GPU
+    # (scripts/gpu_study_b.sh runs it).
     "gpu": StudyScale("gpu", "cpu-e2e", b_seeds=(0, 1), b_threads=4, b_windows=("pred", "gt"),
                       b_overrides={"train.num_workers": 4}),
 }

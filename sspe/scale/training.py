@@ -19,8 +19,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"input_size": (64, 64), "batch_size": 2, "epochs": 1, "max_steps": 4, "crop": "object",
                   "num_workers": 0, "log_every": 1, "ckpt_every": 2},
     },
-    # The book's embedded default on a 2-core CPU: one model (one object, one variant) in about
-    # 15 minutes; python -m sspe.bench train measures its cost.
+    # The book's embedded default on a 2-core CPU (book/results/bench/train.json: its cost).
     "cpu": {
         "model": {"base_channels": 32},
         "train": {"input_size": (128, 128), "batch_size": 8, "epochs": 12, "max_steps": 1500, "crop": "object",
