@@ -68,7 +68,7 @@ from sspe.data.bop import BopDataset
 from sspe.data.windows import candidate_windows, letterbox, mask_window, object_window
 from sspe.nn import build_model
 from sspe.provenance import provenance
-from sspe.results import SCHEMA, VOTING, write_results
+from sspe.results import SCHEMA, VOTING, Evaluation, from_json, write_results
 from sspe.rundir import lock_output
 from sspe.distributed import resolve_device
 from sspe.voting import voting_pnp
@@ -318,8 +318,9 @@ def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool,
 def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_source: str = "models_info",
              max_images: int | None = None, device: str = "auto", dataset_name: str | None = None,
              seed: int | None = None, command: list[str] | None = None, progress: bool = False,
-             position: int = 0, allow_other_model: bool = False, window: str = "pred") -> dict:
-    """Evaluate a checkpoint on a split; returns the results payload (see the module docstring).
+             position: int = 0, allow_other_model: bool = False, window: str = "pred") -> Evaluation:
+    """Evaluate a checkpoint on a split; returns the typed result (:class:`sspe.results.Evaluation`;
+    its file layout is in the module docstring).
 
     ``progress`` shows a tqdm bar over the images (on terminal line ``position``);
     ``allow_other_model`` evaluates although :func:`model_check` finds another object model;
@@ -364,7 +365,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         methods[names[key]] = {"summary": summary, "per_image": recs}
     prov = provenance(command)
     prov["wall_time_s"] = round(time.time() - start, 3)
-    return {
+    return from_json({
         "schema": SCHEMA, "kind": "evaluation", "variant": cfg.variant, "object": str(ckpt["object"]),
         "obj_id": obj_id, "dataset": dataset_of(Path(data), dataset_name), "split": split, "seed": cfg.train.seed,
         "config": cfg.to_dict(), "methods": methods, "provenance": prov,
@@ -374,7 +375,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
                        "symmetric": symmetric, "device": str(dev),
                        "max_images": max_images, "n_instances_in_split": len(ds), "seed": seed,
                        "model_check": checked},
-    }
+    }, f"evaluation of {checkpoint}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -390,21 +391,21 @@ def main(argv: list[str] | None = None) -> int:
 def _main(args, argv: list[str]) -> int:
     cli.set_threads(args.threads)
     with lock_output(args.out):  # an unwritable --out fails now, not after the evaluation
-        payload = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
-                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
-                           allow_other_model=args.allow_other_model, window=args.window)
-        write_results(Path(args.out), payload)
-    ev = payload["evaluation"]
+        result = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
+                          args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
+                          allow_other_model=args.allow_other_model, window=args.window)
+        write_results(Path(args.out), result)
+    ev = result.evaluation
     if not ev["model_check"]["matches"]:
         print("sspe.evaluate: note: evaluated with another object model than the checkpoint's "
               "(--allow-other-model)", file=sys.stderr)
     if not ev["finished"]:
         print(f"sspe.evaluate: note: the checkpoint is from step {ev['step']} of an unfinished run", file=sys.stderr)
-    for name, method in payload["methods"].items():
-        s = method["summary"]
-        proj = "-" if s["proj2d_recall"] is None else f"{s['proj2d_recall']:.1f}"
-        print(f"{payload['object']} {payload['split']} {name:10s} {s['metric']}@0.1d {s['add_recall']:5.1f} %  "
-              f"2D@5px {proj} %  invalid {s['n_invalid']}/{s['n_images']}  {1e3 * s['time_per_image_s']:.1f} ms/image")
+    for name, method in result.methods.items():
+        s = method.summary
+        proj = "-" if s.proj2d_recall is None else f"{s.proj2d_recall:.1f}"
+        print(f"{result.object} {result.split} {name:10s} {s.metric}@0.1d {s.add_recall:5.1f} %  "
+              f"2D@5px {proj} %  invalid {s.n_invalid}/{s.n_images}  {1e3 * s.time_per_image_s:.1f} ms/image")
     print(f"wrote {args.out}")
     return 0
 

@@ -27,7 +27,23 @@ __all__ = [
     "project_points",
     "farthest_point_sampling",
     "select_keypoints",
+    "as_hw",
 ]
+
+
+def as_hw(value: Any, name: str, minimum: int = 1) -> tuple[int, int]:
+    """An image size (H, W) in pixels from a pair of whole numbers, each at least ``minimum``;
+    ValueError names the argument ``name`` otherwise."""
+    try:
+        H, W = value
+        pair = (int(H), int(W))
+    except (TypeError, ValueError):
+        raise ValueError(f"expected {name} as (H, W), got {value!r}") from None
+    if pair != (H, W):
+        raise ValueError(f"expected {name} as whole pixels, got {value!r}")
+    if min(pair) < minimum:
+        raise ValueError(f"expected {name} of at least ({minimum}, {minimum}), got {pair}")
+    return pair
 
 
 # --------------------------------------------------------------------------- quaternions

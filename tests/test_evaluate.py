@@ -40,32 +40,32 @@ def test_cli_writes_a_valid_results_file(synth_root, checkpoint, tmp_path):
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert proc.returncode == 0, proc.stderr
     r = load_results(out)  # validates against sspe.results' schema
-    assert set(r["methods"]) == {"SSPE-ours", "voting"}
-    assert (r["variant"], r["object"], r["obj_id"], r["split"], r["dataset"]) == (
+    assert set(r.methods) == {"SSPE-ours", "voting"}
+    assert (r.variant, r.object, r.obj_id, r.split, r.dataset) == (
         "SSPE-ours", OBJECT, OBJ_ID, SPLIT, "synthetic-tiny")
     n = len(BopDataset(synth_root, SPLIT, obj_id=OBJ_ID))
-    assert r["provenance"]["command"].startswith("python -m sspe.evaluate --checkpoint")
-    assert r["provenance"]["wall_time_s"] > 0 and r["config"]["preset"] == "tiny"
-    for name, method in r["methods"].items():
-        s = method["summary"]
-        assert s["n_images"] == n == len(method["per_image"]) and s["metric"] == "ADD"
-        assert s["diameter_source"] == "models_info" and s["time_per_image_s"] > 0
-        assert s["time_breakdown_s"]["network"] > 0
-    pairs = zip(r["methods"]["SSPE-ours"]["per_image"], r["methods"]["voting"]["per_image"])
+    assert r.provenance.command.startswith("python -m sspe.evaluate --checkpoint")
+    assert r.provenance.wall_time_s > 0 and r.config["preset"] == "tiny"
+    for name, method in r.methods.items():
+        s = method.summary
+        assert s.n_images == n == len(method.per_image) and s.metric == "ADD"
+        assert s.diameter_source == "models_info" and s.time_per_image_s > 0
+        assert s.extra["time_breakdown_s"]["network"] > 0
+    pairs = zip(r.methods["SSPE-ours"].per_image, r.methods["voting"].per_image)
     for a, b in pairs:  # the same images, the same network pass
-        assert (a["scene_id"], a["im_id"], a["gt_id"]) == (b["scene_id"], b["im_id"], b["gt_id"])
-        assert a["time_network_s"] == b["time_network_s"]
+        assert (a.scene_id, a.im_id, a.gt_id) == (b.scene_id, b.im_id, b.gt_id)
+        assert a.extra["time_network_s"] == b.extra["time_network_s"]
     assert "SSPE-ours" in proc.stdout and "voting" in proc.stdout
 
 
 def test_recall_agrees_with_the_per_image_errors(synth_root, checkpoint):
     r = E.evaluate(checkpoint, synth_root, SPLIT)
     d = BopDataset(synth_root, SPLIT).diameter(OBJ_ID)
-    for method in r["methods"].values():
-        errors = [np.inf if x["add_error_mm"] is None else x["add_error_mm"] for x in method["per_image"]]
+    for method in r.methods.values():
+        errors = [np.inf if x.add_error_mm is None else x.add_error_mm for x in method.per_image]
         correct = [e < 0.1 * d for e in errors]  # independent of sspe.metrics.recall_summary
-        assert method["summary"]["add_recall"] == pytest.approx(100.0 * np.mean(correct))
-        assert method["summary"]["n_invalid"] == sum(not x["valid"] for x in method["per_image"])
+        assert method.summary.add_recall == pytest.approx(100.0 * np.mean(correct))
+        assert method.summary.n_invalid == sum(not x.valid for x in method.per_image)
 
 
 def test_recorded_errors_match_the_metrics(synth_root, checkpoint, monkeypatch):
@@ -80,11 +80,11 @@ def test_recorded_errors_match_the_metrics(synth_root, checkpoint, monkeypatch):
     points = ds.model_points(OBJ_ID)
     for key, name in (("head", "SSPE-ours"), ("voting", "voting")):
         R, t, valid = pred["methods"][key]
-        record = r["methods"][name]["per_image"][0]
-        assert record["valid"] == valid
+        record = r.methods[name].per_image[0]
+        assert record.valid == valid
         if valid:
-            assert record["add_error_mm"] == pytest.approx(metrics.add(points, R, t, s["R"], s["t"]))
-            assert record["rot_err_deg"] == pytest.approx(metrics.rotation_error_deg(R, s["R"]))
+            assert record.add_error_mm == pytest.approx(metrics.add(points, R, t, s["R"], s["t"]))
+            assert record.rot_err_deg == pytest.approx(metrics.rotation_error_deg(R, s["R"]))
     if "features" in pred:  # the head's local features of this prediction (Study B's Figure 2 input)
         n, h = cfg.model.n_keypoints, cfg.model.m_vectors // 2  # SSPE-ours: pairs
         assert pred["features"].shape[:2] == (n, h) and pred["features"].dtype == np.float32
@@ -109,35 +109,35 @@ def test_empty_predicted_mask_is_a_counted_failure(synth_root, checkpoint, monke
 
     monkeypatch.setattr(E, "load_model", background_only)
     r = E.evaluate(checkpoint, synth_root, SPLIT, command=["python", "-m", "sspe.evaluate"])
-    validate_results(json.loads(json.dumps(r)))
+    validate_results(json.loads(json.dumps(r.to_json())))
     n = len(BopDataset(synth_root, SPLIT, obj_id=OBJ_ID))
-    for method in r["methods"].values():
-        s = method["summary"]
-        assert s["n_images"] == n and s["n_invalid"] == n and s["add_recall"] == 0.0
-        assert s["mean_rot_err_deg"] is None
-        assert all(not x["valid"] and x["add_error_mm"] is None for x in method["per_image"])
+    for method in r.methods.values():
+        s = method.summary
+        assert s.n_images == n and s.n_invalid == n and s.add_recall == 0.0
+        assert s.mean_rot_err_deg is None
+        assert all(not x.valid and x.add_error_mm is None for x in method.per_image)
 
 
 def test_symmetric_objects_use_add_s(synth_root, checkpoint, monkeypatch):
     plain = E.evaluate(checkpoint, synth_root, SPLIT, max_images=2)
     monkeypatch.setattr(BopDataset, "is_symmetric", lambda self, obj: True)
     sym = E.evaluate(checkpoint, synth_root, SPLIT, max_images=2)
-    assert sym["evaluation"]["symmetric"] and not plain["evaluation"]["symmetric"]
+    assert sym.evaluation["symmetric"] and not plain.evaluation["symmetric"]
     for name in ("SSPE-ours", "voting"):
-        assert plain["methods"][name]["summary"]["metric"] == "ADD"
-        assert sym["methods"][name]["summary"]["metric"] == "ADD-S"
-        for a, b in zip(plain["methods"][name]["per_image"], sym["methods"][name]["per_image"]):
-            assert a["rot_err_deg"] == b["rot_err_deg"]  # the same poses (seeded draws) ...
-            if a["valid"]:  # ... scored by the nearest point: ADD-S <= ADD
-                assert b["add_error_mm"] <= a["add_error_mm"] + 1e-9
+        assert plain.methods[name].summary.metric == "ADD"
+        assert sym.methods[name].summary.metric == "ADD-S"
+        for a, b in zip(plain.methods[name].per_image, sym.methods[name].per_image):
+            assert a.rot_err_deg == b.rot_err_deg  # the same poses (seeded draws) ...
+            if a.valid:  # ... scored by the nearest point: ADD-S <= ADD
+                assert b.add_error_mm <= a.add_error_mm + 1e-9
 
 
 def test_options_diameter_source_and_max_images(synth_root, checkpoint):
     r = E.evaluate(checkpoint, synth_root, SPLIT, diameter_source="pvnet", max_images=2)
-    s = r["methods"]["SSPE-ours"]["summary"]
-    assert s["diameter_source"] == "pvnet" and s["diameter_mm"] == pytest.approx(10 * DIAMETERS_PVNET_CM[OBJ_ID])
-    assert s["n_images"] == 2 and r["evaluation"]["max_images"] == 2
-    ims = [(x["scene_id"], x["im_id"], x["gt_id"]) for x in r["methods"]["voting"]["per_image"]]
+    s = r.methods["SSPE-ours"].summary
+    assert s.diameter_source == "pvnet" and s.diameter_mm == pytest.approx(10 * DIAMETERS_PVNET_CM[OBJ_ID])
+    assert s.n_images == 2 and r.evaluation["max_images"] == 2
+    ims = [(x.scene_id, x.im_id, x.gt_id) for x in r.methods["voting"].per_image]
     ds = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID)
     first, last = ds.samples[0], ds.samples[-1]  # evenly spaced: the first and the last instance
     assert ims == [(first.scene_id, first.im_id, first.gt_id), (last.scene_id, last.im_id, last.gt_id)]
@@ -146,8 +146,8 @@ def test_options_diameter_source_and_max_images(synth_root, checkpoint):
 def test_pvnet_variant_is_scored_by_voting_only(synth_root, tmp_path):
     ckpt = _train(synth_root, tmp_path / "pvnet", variant="PVNet")
     r = E.evaluate(ckpt, synth_root, "test_lm")
-    assert r["variant"] == "PVNet" and set(r["methods"]) == {"voting"}
-    assert r["methods"]["voting"]["summary"]["n_images"] == len(BopDataset(synth_root, "test_lm", obj_id=OBJ_ID))
+    assert r.variant == "PVNet" and set(r.methods) == {"voting"}
+    assert r.methods["voting"].summary.n_images == len(BopDataset(synth_root, "test_lm", obj_id=OBJ_ID))
 
 
 def test_bad_input_messages(synth_root, checkpoint, tmp_path, capsys):
@@ -256,7 +256,7 @@ def test_the_oracle_window_is_cut_around_the_true_mask(synth_root, checkpoint, m
     out = tmp_path / "oracle.json"
     assert E.main(["--checkpoint", str(checkpoint), "--data", str(synth_root), "--split", SPLIT, "--out", str(out),
                    "--max-images", "2", "--window", "gt"]) == 0
-    assert load_results(out)["evaluation"]["window"] == "gt"
+    assert load_results(out).evaluation["window"] == "gt"
 
 
 def test_e2e_limits_rows(synth_root, checkpoint, tmp_path):
@@ -359,11 +359,11 @@ def test_a_dataset_with_another_model_of_the_object_is_refused(synth_root, check
     assert "trained on another model of object 12" in line and "keypoints differ" in line and "sha256" in line
     assert not out.exists()
     assert E.main([*base, "--allow-other-model"]) == 0
-    check = load_results(out)["evaluation"]["model_check"]
+    check = load_results(out).evaluation["model_check"]
     assert not check["matches"] and check["allowed"] and check["model_sha256_matches"] is False
     assert check["keypoints_max_diff_mm"] > 10
     assert "another object model" in capsys.readouterr().err
-    same = E.evaluate(checkpoint, synth_root, SPLIT, max_images=1)["evaluation"]["model_check"]
+    same = E.evaluate(checkpoint, synth_root, SPLIT, max_images=1).evaluation["model_check"]
     assert same["matches"] and same["model_sha256_matches"] is True and same["keypoints_max_diff_mm"] == 0
 
 

@@ -341,3 +341,23 @@ class TestSelectKeypoints:
             select_keypoints(np.zeros((4, 2)))
         with pytest.raises(ValueError, match=r"n an int in \[1, 5\]"):
             select_keypoints(np.zeros((4, 3)), n=6)
+
+
+def test_as_hw_takes_a_pair_of_whole_pixels():
+    import numpy as np
+    import pytest
+
+    from sspe.geometry import as_hw
+
+    assert as_hw((480, 640), "size") == (480, 640) and as_hw(np.array([64, 32]), "size") == (64, 32)
+    assert isinstance(as_hw((np.int64(8), 8.0), "size", minimum=8)[0], int)
+    with pytest.raises(ValueError, match=r"expected size as \(H, W\), got 64"):
+        as_hw(64, "size")
+    with pytest.raises(ValueError, match=r"expected size as \(H, W\)"):
+        as_hw((1, 2, 3), "size")
+    with pytest.raises(ValueError, match="whole pixels"):
+        as_hw((64.5, 64), "size")
+    with pytest.raises(ValueError, match=r"out_hw of at least \(8, 8\), got \(4, 64\)"):
+        as_hw((4, 64), "out_hw", minimum=8)
+    with pytest.raises(ValueError, match=r"at least \(1, 1\)"):
+        as_hw((0, 64), "size")

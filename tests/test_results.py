@@ -115,7 +115,7 @@ def test_version_1_files_load_with_the_voting_method_renamed(tmp_path):
           "methods": {"SSPE-ours": v2["methods"]["SSPE-ours"], "PVNet": v2["methods"][res.VOTING]}}
     (tmp_path / "v1.json").write_text(json.dumps(v1))
     back = res.load_results(tmp_path / "v1.json")
-    assert back == json.loads(json.dumps(v2))  # the same file as version 2 would be
+    assert back.to_json() == json.loads(json.dumps(v2))  # the same file as version 2 would be
     assert list(v1["methods"]) == ["SSPE-ours", "PVNet"]  # upgrade copies, the input is unchanged
     pvnet = {**v1, "variant": "PVNet", "methods": {"PVNet": v1["methods"]["PVNet"]}}  # voting only
     assert list(res.upgrade(pvnet)["methods"]) == [res.VOTING]
@@ -136,9 +136,9 @@ def test_the_committed_result_files_load_in_the_current_schema():
     files = sorted(folder.rglob("*.json"))
     if not files:
         pytest.skip("no committed Study A files")
-    for payload in (res.load_results(p) for p in files[:20]):
-        assert payload["schema"] == res.SCHEMA and "PVNet" not in payload["methods"]
-        assert res.VOTING in payload["methods"]
+    for r in (res.load_results(p) for p in files[:20]):
+        assert r.to_json()["schema"] == res.SCHEMA and "PVNet" not in r.methods
+        assert res.VOTING in r.methods
 
 
 def test_write_load_roundtrip(tmp_path):
@@ -146,15 +146,16 @@ def test_write_load_roundtrip(tmp_path):
     payload["methods"]["voting"]["summary"]["add_recall"] = np.float64(70.0)  # numpy scalars are fine
     path = res.write_results(tmp_path / "can.json", payload)
     back = res.load_results(path)
-    assert back["methods"]["voting"]["summary"]["add_recall"] == 70.0
-    assert back["methods"]["SSPE-ours"]["per_image"][0]["valid"] is False
+    assert back.methods["voting"].summary.add_recall == 70.0
+    assert back.methods["SSPE-ours"].per_image[0].valid is False
+    assert back.to_json() == json.loads(json.dumps(payload, default=float))
     res.write_results(tmp_path / "s.json", study("can", 0, 0.4, 0.2))
     (tmp_path / ".can.json.tmp").write_text("{half")  # an unfinished temp file is skipped
     (tmp_path / "deep").mkdir()
     res.write_results(tmp_path / "deep" / "a.json", evaluation("SSPE-r", "duck", 1, {"SSPE-r": 30.0}))
     loaded = res.load_results_dir(tmp_path)
-    assert [r.get("object") for r in loaded] == ["can", "duck", "can"]  # sorted paths: can, deep/a, s
-    assert [r["kind"] for r in res.load_results_dir(tmp_path, kind="study")] == ["study"]
+    assert [r.object for r in loaded] == ["can", "duck", "can"]  # sorted paths: can, deep/a, s
+    assert [r.kind for r in res.load_results_dir(tmp_path, kind="study")] == ["study"]
     with pytest.raises(ValueError, match="expected kind"):
         res.load_results_dir(tmp_path, kind="other")
     with pytest.raises(FileNotFoundError):
@@ -394,8 +395,8 @@ def test_a_labelled_study_size_is_its_own_setting():
     longer = copy.deepcopy(base)
     for r in longer:
         r["experiment"] = {"label": "8000 steps"}
-    assert res.preset_label(base[0]) == base[0]["config"]["preset"]
-    assert res.preset_label(longer[0]) == f"{base[0]['config']['preset']} [8000 steps]"
+    assert res.preset_label(res.from_json(base[0])) == base[0]["config"]["preset"]
+    assert res.preset_label(res.from_json(longer[0])) == f"{base[0]['config']['preset']} [8000 steps]"
     tables = res.table2(base + longer)  # same objects and seeds: two settings, two tables, no clash
     assert len(tables) == 2 and sum("preset cpu [8000 steps]" in t.title for t in tables) == 1
 
@@ -407,8 +408,8 @@ def test_an_oracle_window_evaluation_is_its_own_setting():
         r["evaluation"] = {"window": "gt"}
         r["experiment"] = {"label": "6000 steps"}
     preset = base[0]["config"]["preset"]
-    assert res.preset_label({**base[0], "evaluation": {"window": "pred"}}) == preset
-    assert res.preset_label(oracle[0]) == f"{preset} [6000 steps; oracle window]"
+    assert res.preset_label(res.from_json({**base[0], "evaluation": {"window": "pred"}})) == preset
+    assert res.preset_label(res.from_json(oracle[0])) == f"{preset} [6000 steps; oracle window]"
     tables = res.table2(base + oracle)  # same models: two settings, two tables, no clash
     assert len(tables) == 2 and sum("[6000 steps; oracle window]" in t.title for t in tables) == 1
 
@@ -447,3 +448,58 @@ def test_seed_differences_average_over_objects_first_then_the_seeds_are_the_repl
     # pairs whose difference is not finite are left out (the median-error claims)
     inf = {"o0": {0: math.inf, 1: 1.0}}
     assert res.seed_differences(inf, {"o0": {0: 1.0, 1: 0.5}}) == ([0.5], 1)
+
+
+# ---------------------------------------------------------------------------------------------
+# typed results
+# ---------------------------------------------------------------------------------------------
+def test_typed_results_round_trip_with_extra_and_optional_keys():
+    payload = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0, res.VOTING: 70.0})
+    payload["evaluation"] = {"window": "gt"}
+    payload["methods"][res.VOTING]["summary"]["time_breakdown_s"] = {"network": 0.5}
+    payload["methods"][res.VOTING]["per_image"][0]["time_network_s"] = 0.25
+    payload["provenance"]["git"] = {"commit": "abc", "dirty": False}
+    payload["methods"][res.VOTING]["summary"]["diameter_mm"] = 120.0
+    r = res.from_json(payload)
+    assert isinstance(r, res.Evaluation) and r.kind == "evaluation"
+    assert r.methods[res.VOTING].summary.extra == {"time_breakdown_s": {"network": 0.5}}
+    assert r.methods[res.VOTING].per_image[0].extra == {"time_network_s": 0.25}
+    assert r.methods["SSPE-ours"].summary.diameter_mm is None and r.evaluation == {"window": "gt"}
+    assert r.methods[res.VOTING].summary.diameter_mm == 120.0
+    assert r.provenance.git["commit"] == "abc" and r.provenance.hardware is None
+    assert r.to_json() == payload  # nothing added, nothing lost
+    assert res.evaluation_window(r) == "gt"
+    s = res.from_json(study("can", 0, 0.4, 0.2))
+    assert isinstance(s, res.StudyResult) and s.payload["silhouette"]["SSPE-ours"] == 0.4
+    assert s.variant is None and s.to_json() == study("can", 0, 0.4, 0.2)
+
+
+def test_typed_results_are_read_by_a_plain_dict_walk_too():
+    """Attribute access and the JSON's keys agree on every committed file (a plain loop)."""
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "book" / "results"
+    files = sorted(p for p in folder.rglob("*.json") if json.loads(p.read_text()).get("schema", "")
+                   .startswith("sspe-results"))[::10]
+    assert files
+    for path in files:
+        raw, r = res.upgrade(json.loads(path.read_text())), res.load_results(path)
+        assert r.to_json() == raw, path
+        for name, m in (raw.get("methods") or {}).items():
+            assert r.methods[name].summary.add_recall == m["summary"]["add_recall"]
+            assert [x.add_error_mm for x in r.methods[name].per_image] == [x["add_error_mm"] for x in m["per_image"]]
+
+
+def test_as_results_checks_what_it_is_given(tmp_path):
+    payload = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0})
+    typed = res.as_results([payload, res.from_json(study("can", 0, 0.4, 0.2))])
+    assert [r.kind for r in typed] == ["evaluation", "study"]
+    assert [r.kind for r in res.as_results(typed, "study")] == ["study"]
+    with pytest.raises(TypeError, match=r"results\[1\]: expected a typed result"):
+        res.as_results([payload, 3])
+    with pytest.raises(TypeError, match="one result payload"):
+        res.as_results(payload)
+    with pytest.raises(ValueError, match=r"results\[0\]: missing key 'seed'"):
+        res.as_results([{k: v for k, v in payload.items() if k != "seed"}])
+    with pytest.raises(ValueError, match="expected kind"):
+        res.as_results([], "other")

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from sspe.data.augment import check_sample
-from sspe.geometry import project_points
+from sspe.geometry import as_hw, project_points
 
 __all__ = ["COMPONENT_FRACTION", "crop_and_resize", "letterbox", "mask_window", "candidate_windows",
            "object_window", "first_pass_tile"]
@@ -202,12 +202,7 @@ def crop_and_resize(
         and ``kpts_2d`` when ``kpts_3d`` is given.
     """
     s = check_sample(sample, ("image", "mask", "K", "R", "t"))
-    try:
-        out_h, out_w = (int(v) for v in out_hw)
-    except (TypeError, ValueError):
-        raise ValueError(f"expected out_hw as (height, width), got {out_hw!r}") from None
-    if out_h < 1 or out_w < 1:
-        raise ValueError(f"expected positive out_hw, got {out_hw}")
+    out_h, out_w = as_hw(out_hw, "out_hw")
     if center is None or scale is None:
         if "kpts_3d" in s:
             pts = project_points(s["kpts_3d"], s["K"], s["R"], s["t"])

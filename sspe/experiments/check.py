@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sspe.results import load_results
+from sspe.results import Evaluation, Result, load_results
 
 __all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "main"]
 
@@ -45,10 +45,10 @@ def pick_cell(files: list[Path]) -> Path:
     return candidates[0]
 
 
-def rerun_command(payload: dict, study: str, out: Path, work: Path) -> list[str]:
+def rerun_command(result: Result, study: str, out: Path, work: Path) -> list[str]:
     """The recorded command for ``study`` (a CLI study name, in place of e.g. ``all``) restricted to
-    the payload's cell, writing under ``out`` / ``work``."""
-    argv = shlex.split(payload["provenance"]["command"])
+    the result's cell, writing under ``out`` / ``work``."""
+    argv = shlex.split(result.provenance.command)
     if argv[:3] != ["python", "-m", "sspe.experiments"]:
         raise ValueError(f"expected a 'python -m sspe.experiments' command, got {argv[:3]}")
     kept, skip = [], False
@@ -65,10 +65,10 @@ def rerun_command(payload: dict, study: str, out: Path, work: Path) -> list[str]
     if not kept or kept[0].startswith("-"):
         raise ValueError(f"expected a study name after 'python -m sspe.experiments', got {argv}")
     kept[0] = study
-    cell = ["--seeds", str(payload["seed"])]
-    if payload["kind"] == "evaluation":
-        cell += ["--objects", payload["object"]]
-        row = payload.get("experiment", {}).get("option") or payload["variant"]
+    cell = ["--seeds", str(result.seed)]
+    if result.kind == "evaluation":
+        cell += ["--objects", result.object]
+        row = result.experiment.get("option") or result.variant
         if row != "reference":  # the reference rows come with any variant of the cell
             cell += ["--variants", row]
         else:
@@ -77,15 +77,16 @@ def rerun_command(payload: dict, study: str, out: Path, work: Path) -> list[str]
             "--workers", "1", "--no-progress"]
 
 
-def _methods(payload: dict) -> dict:
-    return {m: {"summary": {k: v for k, v in r["summary"].items() if k != "time_per_image_s"},
-                "per_image": r["per_image"]} for m, r in payload["methods"].items()}
+def _methods(result: Evaluation) -> dict:
+    """Each method's summary without its timing, and its per-image records."""
+    return {m: {"summary": {k: v for k, v in r.summary.to_json().items() if k != "time_per_image_s"},
+                "per_image": r.per_image} for m, r in result.methods.items()}
 
 
 def compare(committed: Path, rerun: Path) -> list[str]:
     """The differences between a committed file and its rerun (empty: identical)."""
     a, b = load_results(committed), load_results(rerun)
-    if a["kind"] == "evaluation":
+    if a.kind == "evaluation":
         ma, mb = _methods(a), _methods(b)
         diffs = [f"method {m}: only in one file" for m in sorted(set(ma) ^ set(mb))]
         for m in sorted(set(ma) & set(mb)):
@@ -97,9 +98,9 @@ def compare(committed: Path, rerun: Path) -> list[str]:
         return diffs
     diffs = []
     for key in ("silhouette", "knn_purity", "cosine_separation", "cosine_separation_per_image"):
-        if a["payload"].get(key) != b["payload"].get(key):
-            diffs.append(f"{key}: {a['payload'].get(key)} vs {b['payload'].get(key)}")
-    for name in a["payload"].get("features_files", {}).values():
+        if a.payload.get(key) != b.payload.get(key):
+            diffs.append(f"{key}: {a.payload.get(key)} vs {b.payload.get(key)}")
+    for name in a.payload.get("features_files", {}).values():
         with np.load(committed.parent / name) as fa, np.load(rerun.parent / name) as fb:
             if not np.array_equal(fa["features"], fb["features"]):
                 diffs.append(f"{name}: features differ")
@@ -114,7 +115,7 @@ def check_study(results: Path, study: str, log=print) -> bool:
         raise ValueError(f"no result files under {results / study}")
     states, commit_of = Counter(), {}
     for p in files:
-        git = load_results(p)["provenance"].get("git") or {}
+        git = load_results(p).provenance.git or {}
         states[(str(git.get("commit"))[:10], git.get("dirty"))] += 1
         commit_of[p] = str(git.get("commit"))
     log(f"{study}: {len(files)} files; commit (dirty): " +
@@ -128,10 +129,10 @@ def check_study(results: Path, study: str, log=print) -> bool:
 
 
 def _check_cell(results: Path, study: str, cell: Path, log) -> bool:
-    payload = load_results(cell)
+    result = load_results(cell)
     with tempfile.TemporaryDirectory() as tmp:
         out, work = Path(tmp) / "results", Path(tmp) / "work"
-        cmd = rerun_command(payload, STUDIES[study], out, work)
+        cmd = rerun_command(result, STUDIES[study], out, work)
         log(f"  rerun {cell.relative_to(results)}: {shlex.join(cmd[1:])}")
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:

@@ -58,12 +58,12 @@ def dataset_label(root: str | os.PathLike) -> str:
 def result_is_valid(path: Path, expect: dict) -> bool:
     """Whether ``path`` is a valid results file whose keys match ``expect`` (the resume check).
 
-    Keys may be dotted to reach into dicts: ``{"experiment.scale": "cpu"}``.
+    Keys may be dotted to reach into the file's JSON: ``{"experiment.scale": "cpu"}``.
     """
     if not path.is_file():
         return False
     try:
-        payload = load_results(path)
+        payload = load_results(path).to_json()
     except (ValueError, OSError):
         return False
     for key, want in expect.items():

@@ -130,18 +130,18 @@ def triplet_table(results) -> Table:
     """
     cells = defaultdict(lambda: defaultdict(list))  # option -> column -> values over seeds
     for r in results:
-        option = r.get("experiment", {}).get("option")
-        if r.get("experiment", {}).get("study") != TRIPLET_STUDY or option not in TRIPLET_OPTIONS:
+        option = r.experiment.get("option")
+        if r.experiment.get("study") != TRIPLET_STUDY or option not in TRIPLET_OPTIONS:
             continue
-        cells[option][r["split"]].append(r["methods"][r["variant"]]["summary"]["add_recall"])
-        clustering = r["experiment"].get("feature_clustering")
+        cells[option][r.split].append(r.methods[r.variant].summary.add_recall)
+        clustering = r.experiment.get("feature_clustering")
         if clustering:
             for key in _TRIPLET_METRICS:
                 if key in clustering:
                     cells[option][key].append(clustering[key])
-            final = r["experiment"]["training"]["final_loss"].get("triplet")
+            final = r.experiment["training"]["final_loss"].get("triplet")
             if final is not None:
-                cells[option]["triplet"].append(final / r["config"]["loss"]["margin"])
+                cells[option]["triplet"].append(final / r.config["loss"]["margin"])
     if not cells:
         raise ValueError("expected files of the triplet study (python -m sspe.experiments triplet)")
 

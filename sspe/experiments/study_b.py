@@ -26,6 +26,7 @@ finished one is not retrained.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -42,7 +43,7 @@ from sspe.evaluate import dataset_of, evaluate, load_model, predict
 from sspe.experiments.common import StudyContext, digest, result_is_valid
 from sspe.experiments.runner import run_jobs
 from sspe.experiments import study_c
-from sspe.results import SCHEMA, write_results
+from sspe.results import SCHEMA, Provenance, write_results
 from sspe.runlog import LOG_FILE, read_log
 
 __all__ = ["STUDY", "run_dir", "result_path", "train_model", "run_model", "feature_source", "features",
@@ -160,15 +161,17 @@ def run_model(ctx: StudyContext, obj: str, variant: str, seed: int, position: in
     written = []
     for split, window in todo:
         start = time.perf_counter()
-        payload = evaluate(folder / "last.pt", ctx.data, split, max_images=ctx.scale.b_max_test_images,
-                           device="auto", seed=seed, command=ctx.command, progress=ctx.progress,
-                           position=position, window=window)
-        payload["experiment"] = {"study": STUDY, "scale": ctx.scale.name, "preset": ctx.scale.preset,
-                                 "training": _train_summary(folder)}
-        payload["provenance"] = {**ctx.run_provenance(), "wall_time_s": round(time.perf_counter() - start, 3)}
+        result = evaluate(folder / "last.pt", ctx.data, split, max_images=ctx.scale.b_max_test_images,
+                          device="auto", seed=seed, command=ctx.command, progress=ctx.progress,
+                          position=position, window=window)
+        result = dataclasses.replace(
+            result, experiment={"study": STUDY, "scale": ctx.scale.name, "preset": ctx.scale.preset,
+                                "training": _train_summary(folder)},
+            provenance=Provenance.from_json({**ctx.run_provenance(),
+                                             "wall_time_s": round(time.perf_counter() - start, 3)}))
         path = result_path(ctx, variant, obj, split, seed, window)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_results(path, payload)
+        write_results(path, result)
         written.append(str(path))
     return written
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -37,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sspe.results import Estimate, Table, load_results_dir, seed_differences, validate_results, write_results
+from sspe.results import Estimate, Table, as_results, seed_differences, write_results
 
 from sspe.experiments.common import StudyContext, result_is_valid
 from sspe.experiments.evaluation import evaluate_heads
@@ -240,7 +239,7 @@ def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall",
     (:func:`sspe.results.seed_differences`), with a 95 % t-interval over the seeds.
 
     Args:
-        results: result payloads or a folder of result files (others than the study's are ignored).
+        results: typed results or a folder of result files (others than the study's are ignored).
         split: the test split summarised.
         metric: ``"add_recall"`` (ADD(-S) 0.1d recall, %, higher is better) or ``"median_error_pct"``
             (median ADD(-S) error in % of the diameter, :func:`sspe.experiments.summary.median_error_pct`,
@@ -251,21 +250,18 @@ def study_d_table(results, split: str = "test_lmo", metric: str = "add_recall",
 
     if metric not in METRICS:
         raise ValueError(f"expected metric in {METRICS}, got {metric!r}")
-    if isinstance(results, (str, os.PathLike)):
-        results = load_results_dir(results, kind="evaluation")
+    results = as_results(results, "evaluation")
     table = study.options
     values: dict = defaultdict(lambda: defaultdict(dict))  # option -> object -> seed -> value
     for r in results:
-        validate_results(r)
-        experiment = r.get("experiment") if isinstance(r.get("experiment"), dict) else {}
-        option = experiment.get("option")
-        if r["kind"] != "evaluation" or experiment.get("study") != study.name or r["split"] != split:
+        option = r.experiment.get("option")
+        if r.experiment.get("study") != study.name or r.split != split:
             continue
         if option not in table:
             continue
-        m = r["methods"][method_name(option, table)]
-        values[option][r["object"]][r["seed"]] = (m["summary"]["add_recall"] if metric == "add_recall"
-                                                  else median_error_pct(m))
+        m = r.methods[method_name(option, table)]
+        values[option][r.object][r.seed] = (m.summary.add_recall if metric == "add_recall"
+                                            else median_error_pct(m))
     objects = sorted({o for per in values.values() for o in per})
     rows = []
     for option, spec in table.items():

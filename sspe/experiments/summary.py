@@ -12,52 +12,45 @@ median and is shown as such): lower is better, and the claims are tested as pair
 from __future__ import annotations
 
 import math
-import os
 from collections import defaultdict
 
 import numpy as np
 
 from sspe.config.variants import ABLATION_VARIANTS
 
-from sspe.results import (CLAIMS, VOTING, Estimate, Table, is_occluded, load_results_dir, preset_label,
-                          seed_differences, validate_results, verdict)
+from sspe.results import (CLAIMS, VOTING, Estimate, Evaluation, Method, Table, as_results, is_occluded,
+                          preset_label, seed_differences, verdict)
 
 __all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average", "reading",
            "claim_readings", "bottom_line", "E2E_VOTING_TARGET"]
 
 
-def median_error_pct(method: dict) -> float:
+def median_error_pct(method: Method) -> float:
     """Median ADD(-S) error of one method's result in % of the diameter (inf for > 50 % invalid)."""
-    diameter = method["summary"].get("diameter_mm")
+    diameter = method.summary.diameter_mm
     if not diameter:
         raise ValueError("expected summary.diameter_mm in the method's result")
-    errors = [r["add_error_mm"] if r["valid"] else math.inf for r in method["per_image"]]
+    errors = [r.add_error_mm if r.valid else math.inf for r in method.per_image]
     if not errors:
         raise ValueError("expected at least one per-image record")
     return float(np.median(errors)) / diameter * 100.0
 
 
-def _load(results) -> list[dict]:
-    if isinstance(results, (str, os.PathLike)):
-        return load_results_dir(results, kind="evaluation")
-    return [validate_results(r) for r in results if r["kind"] == "evaluation"]
-
-
-def _values(results: list[dict], part: str) -> dict:
+def _values(results: list[Evaluation], part: str) -> dict:
     """{setting: {method: {object: {seed: median error %}}}}; a method is (variant, method) -> name.
     The option studies' rows (``experiment.option``) are left out, as by :mod:`sspe.results`."""
     out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
     for r in results:
-        if is_occluded(r["dataset"], r["split"]) != (part == "occluded") or "option" in r.get("experiment", {}):
+        if is_occluded(r.dataset, r.split) != (part == "occluded") or "option" in r.experiment:
             continue
-        setting = (r["dataset"], r["split"], preset_label(r))
-        for method, m in r["methods"].items():
-            if method != r["variant"] and method != VOTING:
+        setting = (r.dataset, r.split, preset_label(r))
+        for method, m in r.methods.items():
+            if method != r.variant and method != VOTING:
                 continue
             name = method
-            if name == VOTING and r["variant"] != "SSPE-ours":
+            if name == VOTING and r.variant != "SSPE-ours":
                 continue  # the same voting result is in every variant's file: take it once
-            out[setting][name][r["object"]][r["seed"]] = median_error_pct(m)
+            out[setting][name][r.object][r.seed] = median_error_pct(m)
     return out
 
 
@@ -73,13 +66,13 @@ def error_table(results, part: str = "occluded",
     """Median ADD(-S) error (% of the diameter) per object and method, mean ± std over seeds.
 
     Args:
-        results: result payloads or a folder of result files.
+        results: typed results (:func:`sspe.results.load_results_dir`) or a folder of result files.
         part: ``"occluded"`` or ``"linemod"`` (as :func:`sspe.results.is_occluded` splits them).
         methods: columns, in order (``"voting"``: voting + PnP on the same fields).
     """
     if part not in ("occluded", "linemod"):
         raise ValueError(f"expected part 'occluded' or 'linemod', got {part!r}")
-    values = _values(_load(results), part)
+    values = _values(as_results(results, "evaluation"), part)
     settings = sorted(values)
     shared = len({s[:2] for s in settings}) == 1  # one dataset/split: the presets tell the settings apart
     columns, sources = ["object"], []
@@ -112,7 +105,7 @@ def error_claims(results) -> Table:
     at the level of seeds (:func:`sspe.results.seed_differences`), with a 95 % t-interval over the
     seeds; positive is the paper's direction. Pairs with an infinite median are left out.
     """
-    res = _load(results)
+    res = as_results(results, "evaluation")
     rows = []
     column = {"PVNet": VOTING}  # the paper's two-stage PVNet is our voting + PnP on the same fields
     for name, better, worse, part, _ in CLAIMS:
@@ -187,21 +180,21 @@ def gap_table(results, split: str = "test_lm", rows: tuple = GAP_ROWS) -> Table:
     (:mod:`sspe.experiments.references`).
 
     Args:
-        results: result payloads or a folder of result files (one setting: one dataset and scale).
+        results: typed results or a folder of result files (one setting: one dataset and scale).
         split: the test split.
         rows: which rows, in order.
     """
     per: dict = defaultdict(lambda: defaultdict(dict))  # row -> (object, seed) -> (recall, median)
     settings = set()
-    for r in _load(results):
-        if r["split"] != split:
+    for r in as_results(results, "evaluation"):
+        if r.split != split:
             continue
-        for method, m in r["methods"].items():
-            name = method if (method == r["variant"] or r["variant"] == "reference") else None
+        for method, m in r.methods.items():
+            name = method if (method == r.variant or r.variant == "reference") else None
             if name is None or name not in rows:
                 continue
-            settings.add((r["dataset"], preset_label(r)))
-            per[name][(r["object"], r["seed"])] = (m["summary"]["add_recall"], median_error_pct(m))
+            settings.add((r.dataset, preset_label(r)))
+            per[name][(r.object, r.seed)] = (m.summary.add_recall, median_error_pct(m))
     if len(settings) > 1:
         raise ValueError(f"expected the results of one setting, got {sorted(settings)}")
     present = [name for name in rows if name in per]
@@ -235,12 +228,12 @@ def object_average(results, split: str, method_of) -> dict[str, float]:
     """{method: object-averaged ADD(-S) recall (%), mean over the seeds} of the evaluation files on
     ``split``; ``method_of(r)`` lists the methods of a file to count (e.g. its variant and voting)."""
     per: dict = defaultdict(lambda: defaultdict(list))  # method -> object -> recalls over seeds
-    for r in _load(results):
-        if r["split"] != split or "option" in r.get("experiment", {}):
+    for r in as_results(results, "evaluation"):
+        if r.split != split or "option" in r.experiment:
             continue
         for m in method_of(r):
-            if m in r["methods"]:
-                per[m][r["object"]].append(r["methods"][m]["summary"]["add_recall"])
+            if m in r.methods:
+                per[m][r.object].append(r.methods[m].summary.add_recall)
     return {m: float(np.mean([np.mean(v) for v in objs.values()])) for m, objs in per.items()}
 
 
@@ -249,7 +242,7 @@ def _heads_row(label: str, results) -> list | None:
         return None
     heads = {}
     for split in ("test_lm", "test_lmo"):
-        heads[split] = object_average(results, split, lambda r: [r["variant"], VOTING])
+        heads[split] = object_average(results, split, lambda r: [r.variant, VOTING])
     best = {split: max((m for m in avg if m != VOTING and m in ABLATION_VARIANTS), key=avg.get, default=None)
             for split, avg in heads.items()}
     if None in best.values():

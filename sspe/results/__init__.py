@@ -29,17 +29,21 @@ study), validated by :func:`validate_results` on write and on load:
   (``study == "feature_clustering"``) has ``payload["silhouette"] = {variant: silhouette score}``
   (SSPE-r local features vs SSPE-ours pairwise features, grouped by keypoint).
 
-The package: :mod:`sspe.results.schema` (this schema, reading and writing), :mod:`sspe.results.paper`
+Readers get typed results (:class:`Evaluation`, :class:`StudyResult`; ``r.methods[name].summary.add_recall``)
+with ``to_json`` / ``from_json`` round trips. The package: :mod:`sspe.results.schema` (this schema,
+the typed results, reading and writing), :mod:`sspe.results.paper`
 (the paper's numbers and claims, :data:`PAPER`) and :mod:`sspe.results.tables` (:class:`Estimate`,
 :class:`Table`, Tables 1 and 2 and the claims table). Everything is importable from here.
 """
 
 from sspe.results.paper import CLAIMS, PAPER, SYMMETRIC
-from sspe.results.schema import (KINDS, SCHEMA, VOTING, load_results, load_results_dir, upgrade, validate_results,
-                                 write_results)
+from sspe.results.schema import (KINDS, SCHEMA, VOTING, Evaluation, ImageRecord, Method, Provenance, Result,
+                                 StudyResult, Summary, as_results, from_json, load_results, load_results_dir, upgrade,
+                                 validate_results, write_results)
 from sspe.results.tables import (AT_THE_FLOOR, FLOOR_RECALL, Estimate, Table, claims, evaluation_window, is_occluded,
                                  preset_label, seed_differences, table1, table2, verdict)
 
-__all__ = ["SCHEMA", "KINDS", "VOTING", "upgrade", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results",
+__all__ = ["SCHEMA", "KINDS", "VOTING", "upgrade", "Evaluation", "StudyResult", "Result", "Method", "Summary",
+           "ImageRecord", "Provenance", "from_json", "as_results", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results",
            "load_results", "load_results_dir", "Estimate", "Table", "is_occluded", "evaluation_window", "preset_label",
            "seed_differences", "table1", "table2", "verdict", "claims", "FLOOR_RECALL", "AT_THE_FLOOR"]

@@ -1,7 +1,11 @@
-"""The result-file schema ``"sspe-results/2"``: validation, atomic writing and loading.
+"""The result-file schema ``"sspe-results/2"``: typed results, validation, atomic writing and loading.
 
 The fields are described in :mod:`sspe.results`; :func:`validate_results` checks them on write
-(:func:`write_results`) and on load (:func:`load_results`, :func:`load_results_dir`).
+(:func:`write_results`) and on load (:func:`load_results`, :func:`load_results_dir`), which return
+typed results: :class:`Evaluation` (methods of :class:`Method`, each a :class:`Summary` and
+:class:`ImageRecord` rows) or :class:`StudyResult`, both with :class:`Provenance`. Each has
+``from_json`` and ``to_json``, and ``to_json(from_json(d)) == d`` for every valid payload: keys the
+schema does not name (a study's timing breakdown, say) are kept in ``extra``.
 
 Version 2 keys RANSAC voting + PnP as :data:`VOTING` (``"voting"``); version 1 keyed it
 ``"PVNet"``, the name of the variant and of the network too. :func:`upgrade` reads a version-1
@@ -10,17 +14,20 @@ payload as version 2 (nothing else changed), so files written before the change 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from sspe.provenance import atomic_write_json, read_json
 
 __all__ = ["SCHEMA", "KINDS", "VOTING", "upgrade", "validate_results", "write_results", "load_results",
-           "load_results_dir"]
+           "load_results_dir", "Summary", "ImageRecord", "Method", "Provenance", "Evaluation", "StudyResult",
+           "Result", "from_json", "as_results"]
 
 SCHEMA = "sspe-results/2"
 KINDS = ("evaluation", "study")
@@ -135,8 +142,175 @@ def validate_results(payload: Any, source: str = "results") -> dict:
     return payload
 
 
-def write_results(path: str | os.PathLike, payload: Mapping) -> Path:
-    """Validate ``payload`` and write it atomically to ``path`` (JSON). Returns the path."""
+# --------------------------------------------------------------------------- typed results
+class _Record:
+    """``from_json`` / ``to_json`` for a frozen dataclass of a JSON object. Fields with a default of
+    None are optional keys (absent when None); ``extra`` keeps the keys no field names; fields named
+    in ``_nested`` are built with their own class."""
+
+    _nested: ClassVar[dict] = {}
+
+    @classmethod
+    def _names(cls) -> tuple:
+        return tuple(f.name for f in dataclasses.fields(cls) if f.name != "extra")
+
+    @classmethod
+    def from_json(cls, data: Mapping):
+        names = cls._names()
+        values = {k: cls._build(k, data[k]) for k in names if k in data}
+        return cls(**values, extra={k: v for k, v in data.items() if k not in names})
+
+    @classmethod
+    def _build(cls, name: str, value):
+        kind = cls._nested.get(name)
+        if kind is None:
+            return value
+        if name == "methods":
+            return {key: kind.from_json(v) for key, v in value.items()}
+        if name == "per_image":
+            return tuple(kind.from_json(v) for v in value)
+        return kind.from_json(value)
+
+    def to_json(self) -> dict:
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "extra" or (value is None and f.default is None) or (f.name == "experiment" and not value):
+                continue
+            if isinstance(value, _Record):
+                value = value.to_json()
+            elif isinstance(value, tuple) and value and isinstance(value[0], _Record):
+                value = [v.to_json() for v in value]
+            elif f.name == "methods":
+                value = {k: v.to_json() for k, v in value.items()}
+            out[f.name] = value
+        return {**out, **self.extra}
+
+
+@dataclass(frozen=True)
+class Summary(_Record):
+    """One method's summary: recalls in % (invalid images count as failures), errors over the valid
+    images (None when none is valid), seconds per image (None when not measured)."""
+
+    add_recall: float
+    proj2d_recall: float | None
+    metric: str
+    n_images: int
+    n_invalid: int
+    mean_rot_err_deg: float | None
+    mean_trans_err_mm: float | None
+    time_per_image_s: float | None
+    diameter_mm: float | None = None
+    diameter_source: str | None = None
+    add_threshold: float | None = None
+    proj2d_threshold_px: float | None = None
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ImageRecord(_Record):
+    """One test instance: its ids, the ADD(-S) error used (mm), the 2D projection error (px), the
+    rotation (deg) and translation (mm) errors; None where the pose is not valid."""
+
+    scene_id: int
+    im_id: int
+    gt_id: int
+    visib_fract: float | None
+    add_error_mm: float | None
+    proj2d_px: float | None
+    rot_err_deg: float | None
+    trans_err_mm: float | None
+    valid: bool
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Method(_Record):
+    """One method's result: the summary and one record per test instance."""
+
+    summary: Summary
+    per_image: tuple
+    extra: dict = field(default_factory=dict)
+    _nested: ClassVar[dict] = {"summary": Summary, "per_image": ImageRecord}
+
+
+@dataclass(frozen=True)
+class Provenance(_Record):
+    """Where a file came from (:func:`sspe.provenance.provenance`) and how long it took."""
+
+    command: str
+    date: str
+    wall_time_s: float
+    git: dict | None = None
+    versions: dict | None = None
+    hardware: dict | None = None
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Evaluation(_Record):
+    """A trained model (``variant``) on one object's test ``split``: ``methods`` keyed by the
+    learned head's name (the variant's) and :data:`VOTING`; ``experiment`` holds what the study that
+    wrote it records (empty when none did); ``evaluation`` the test-time settings when recorded
+    (``window``: :data:`sspe.evaluate.WINDOWS`)."""
+
+    variant: str
+    object: str
+    obj_id: int
+    dataset: str
+    split: str
+    seed: int
+    config: dict
+    methods: dict
+    provenance: Provenance
+    experiment: dict = field(default_factory=dict)
+    evaluation: dict | None = None
+    extra: dict = field(default_factory=dict)
+    kind: ClassVar[str] = "evaluation"
+    _nested: ClassVar[dict] = {"methods": Method, "provenance": Provenance}
+
+    def to_json(self) -> dict:
+        return {"schema": SCHEMA, "kind": self.kind, **super().to_json()}
+
+
+@dataclass(frozen=True)
+class StudyResult(_Record):
+    """A study's own result (``payload``, the study's keys), optionally for one model and object."""
+
+    study: str
+    payload: dict
+    config: dict
+    provenance: Provenance
+    variant: str | None = None
+    object: str | None = None
+    obj_id: int | None = None
+    dataset: str | None = None
+    split: str | None = None
+    seed: int | None = None
+    experiment: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+    kind: ClassVar[str] = "study"
+    _nested: ClassVar[dict] = {"provenance": Provenance}
+
+    def to_json(self) -> dict:
+        return {"schema": SCHEMA, "kind": self.kind, **super().to_json()}
+
+
+Result = Evaluation | StudyResult
+
+
+def from_json(payload: Any, source: str = "results") -> Result:
+    """The typed result of a payload (validated first; ValueError names ``source`` and the key)."""
+    payload = validate_results(payload, source)
+    kind = Evaluation if payload["kind"] == "evaluation" else StudyResult
+    return kind.from_json({k: v for k, v in payload.items() if k not in ("schema", "kind")})
+
+
+def write_results(path: str | os.PathLike, payload: Mapping | Result) -> Path:
+    """Validate ``payload`` (a JSON object or a typed result) and write it atomically to ``path``
+    (JSON). Returns the path."""
+    if isinstance(payload, _Record):
+        payload = payload.to_json()
     data = json.loads(json.dumps(payload, default=_plain))  # numpy scalars -> plain JSON types
     validate_results(data, str(path))
     return atomic_write_json(path, data)
@@ -148,18 +322,18 @@ def _plain(obj):
     raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
 
 
-def load_results(path: str | os.PathLike) -> dict:
-    """Read and validate one results file (a version-1 file read as version 2, :func:`upgrade`);
-    ValueError names the file and the bad key."""
+def load_results(path: str | os.PathLike) -> Result:
+    """Read, validate and type one results file (a version-1 file read as version 2,
+    :func:`upgrade`); ValueError names the file and the bad key."""
     payload = read_json(path, f"results file {path} does not exist")
     try:
         payload = upgrade(payload)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
-    return validate_results(payload, str(path))
+    return from_json(payload, str(path))
 
 
-def load_results_dir(directory: str | os.PathLike, kind: str | None = None) -> list[dict]:
+def load_results_dir(directory: str | os.PathLike, kind: str | None = None) -> list[Result]:
     """Load every ``*.json`` under ``directory`` (recursively, sorted; hidden files skipped).
 
     Args:
@@ -174,6 +348,26 @@ def load_results_dir(directory: str | os.PathLike, kind: str | None = None) -> l
     files = sorted(p for p in directory.rglob("*.json")
                    if not any(part.startswith(".") for part in p.relative_to(directory).parts))
     loaded = [load_results(p) for p in files]
-    return [r for r in loaded if kind is None or r["kind"] == kind]
+    return [r for r in loaded if kind is None or r.kind == kind]
+
+
+def as_results(results, kind: str | None = None) -> list[Result]:
+    """Typed results from a folder of result files (:func:`load_results_dir`) or an iterable of
+    typed results or result payloads (validated and typed, :func:`from_json`), keeping ``kind``
+    (``"evaluation"``, ``"study"``; None: all)."""
+    if isinstance(results, (str, os.PathLike)):
+        return load_results_dir(results, kind)
+    if kind is not None and kind not in KINDS:
+        raise ValueError(f"expected kind in {KINDS} or None, got {kind!r}")
+    if isinstance(results, Mapping):
+        raise TypeError("expected a folder or a list of results, got one result payload")
+    out = []
+    for i, r in enumerate(results):
+        if isinstance(r, Mapping):
+            r = from_json(r, f"results[{i}]")
+        elif not isinstance(r, (Evaluation, StudyResult)):
+            raise TypeError(f"results[{i}]: expected a typed result or a result payload, got {type(r).__name__}")
+        out.append(r)
+    return [r for r in out if kind is None or r.kind == kind]
 
 

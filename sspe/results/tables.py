@@ -8,7 +8,6 @@ paper's published numbers (:data:`sspe.results.paper.PAPER`).
 from __future__ import annotations
 
 import math
-import os
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -18,7 +17,7 @@ from typing import Any
 from scipy import stats
 
 from sspe.results.paper import CLAIMS, OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
-from sspe.results.schema import VOTING, load_results_dir, validate_results
+from sspe.results.schema import VOTING, Result, as_results
 
 __all__ = ["Estimate", "Table", "is_occluded", "evaluation_window", "preset_label", "table1", "table2", "verdict",
            "claims", "seed_differences", "FLOOR_RECALL", "AT_THE_FLOOR"]
@@ -122,58 +121,50 @@ def _breakable(text: str) -> str:
     return escape(text).replace("/", "/<wbr>").replace(",", ",<wbr>")
 
 
-def _as_results(results) -> list[dict]:
-    if isinstance(results, (str, os.PathLike)):
-        return load_results_dir(results)
-    return [validate_results(r, "results") for r in results]
-
-
 def is_occluded(dataset: str, split: str) -> bool:
     """Whether (dataset, split) is an Occlusion-LINEMOD-like set: dataset ``lmo`` or a split naming it."""
     return dataset.lower() == "lmo" or "lmo" in split.lower() or "occlu" in split.lower()
 
 
-def evaluation_window(r: Mapping) -> str:
+def evaluation_window(r: Result) -> str:
     """An evaluation's second-pass window (:data:`sspe.evaluate.WINDOWS`): ``"pred"``, the test
     pipeline (also for files written before the field existed), or ``"gt"``, the oracle window."""
-    evaluation = r.get("evaluation")
+    evaluation = getattr(r, "evaluation", None)
     return evaluation.get("window", "pred") if isinstance(evaluation, Mapping) else "pred"
 
 
-def preset_label(r: Mapping) -> str:
+def preset_label(r: Result) -> str:
     """The scale part of a result's setting: its config's ``preset``, followed in brackets by the study
     scale's ``experiment.label`` when the file has one (a study run at a non-default size, e.g.
     ``"cpu [8000 steps]"``) and by ``oracle window`` for an evaluation whose second-pass window was
     cut around the true mask (``evaluation.window == "gt"``), so that each forms its own setting."""
-    experiment = r.get("experiment")
-    label = experiment.get("label") if isinstance(experiment, Mapping) else None
+    label = r.experiment.get("label")
     parts = [p for p in (label, "oracle window" if evaluation_window(r) == "gt" else None) if p]
-    preset = str(r["config"].get("preset", "?"))
+    preset = str(r.config.get("preset", "?"))
     return f"{preset} [{'; '.join(parts)}]" if parts else preset
 
 
-def _setting(r: Mapping) -> tuple[str, str, str]:
-    return r["dataset"], r["split"], preset_label(r)
+def _setting(r: Result) -> tuple[str, str, str]:
+    return r.dataset, r.split, preset_label(r)
 
 
-def _values(results: list[dict], part: str | None) -> dict:
+def _values(results: list[Result], part: str | None) -> dict:
     """{setting: {(variant, method): {object: {seed: add_recall}}}} of the evaluation files, but for
     the rows of the option studies (files with ``experiment.option``: Study D, the head-design and
     the triplet studies), which their own tables summarise and whose row names two studies may share."""
     out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
     for r in results:
-        experiment = r.get("experiment")
-        if r["kind"] != "evaluation" or (isinstance(experiment, Mapping) and "option" in experiment):
+        if r.kind != "evaluation" or "option" in r.experiment:
             continue
-        occ = is_occluded(r["dataset"], r["split"])
+        occ = is_occluded(r.dataset, r.split)
         if part is not None and occ != (part == "occluded"):
             continue
-        for method, m in r["methods"].items():
-            cell = out[_setting(r)][(r["variant"], method)][r["object"]]
-            if r["seed"] in cell:
-                raise ValueError(f"two results for {'/'.join(_setting(r))} {r['variant']}/{method} "
-                                 f"{r['object']} seed {r['seed']}; keep one file per model and set")
-            cell[r["seed"]] = m["summary"]["add_recall"]
+        for method, m in r.methods.items():
+            cell = out[_setting(r)][(r.variant, method)][r.object]
+            if r.seed in cell:
+                raise ValueError(f"two results for {'/'.join(_setting(r))} {r.variant}/{method} "
+                                 f"{r.object} seed {r.seed}; keep one file per model and set")
+            cell[r.seed] = m.summary.add_recall
     return out
 
 
@@ -255,9 +246,9 @@ def table1(results) -> list[Table]:
     SSPE-ours) are mean ± std over seeds of ADD(-S) recall per setting (dataset/split, preset).
 
     Args:
-        results: result payloads or a folder of result files.
+        results: typed results (:func:`sspe.results.load_results_dir`) or a folder of result files.
     """
-    res = _as_results(results)
+    res = as_results(results)
     out = []
     for part, title in (("occluded", "Table 1, Part I: Occlusion LINEMOD (ADD(-S) 0.1d, %)"),
                         ("linemod", "Table 1, Part II: LINEMOD (ADD(-S) 0.1d, %)")):
@@ -271,13 +262,13 @@ def table2(results, part: str | None = "occluded") -> list[Table]:
     table per setting of ours.
 
     Args:
-        results: result payloads or a folder of result files.
+        results: typed results (:func:`sspe.results.load_results_dir`) or a folder of result files.
         part: ``"occluded"`` (the paper's ablation set), ``"linemod"`` or None (all settings).
     """
     if part not in ("occluded", "linemod", None):
         raise ValueError(f"expected part 'occluded', 'linemod' or None, got {part!r}")
     return _comparison_tables("Table 2: ablation (ADD(-S) 0.1d, %)", PAPER["table2"], OBJECTS_TABLE2,
-                              _values(_as_results(results), part), tuple(PAPER["table2"]["values"]),
+                              _values(as_results(results), part), tuple(PAPER["table2"]["values"]),
                               [_STAR, "Ours: mean ± sample std over seeds [95 % t-interval of the mean]."],
                               show_ci=True)
 
@@ -333,10 +324,10 @@ def _silhouettes(results: list[dict]) -> dict:
     """{setting: [silhouette(SSPE-ours) - silhouette(SSPE-r)]} from feature-clustering studies."""
     out: dict = defaultdict(list)
     for r in results:
-        if r["kind"] == "study" and r["study"] == "feature_clustering":
-            sil = r["payload"].get("silhouette", {})
+        if r.kind == "study" and r.study == "feature_clustering":
+            sil = r.payload.get("silhouette", {})
             if isinstance(sil, dict) and {"SSPE-ours", "SSPE-r"} <= set(sil):
-                setting = (r.get("dataset", "?"), r.get("split", "?"), preset_label(r))
+                setting = (r.dataset or "?", r.split or "?", preset_label(r))
                 out[setting].append(float(sil["SSPE-ours"]) - float(sil["SSPE-r"]))
     return out
 
@@ -353,9 +344,9 @@ def claims(results) -> Table:
     feature-clustering studies. One row per claim and setting.
 
     Args:
-        results: result payloads or a folder of result files.
+        results: typed results (:func:`sspe.results.load_results_dir`) or a folder of result files.
     """
-    res = _as_results(results)
+    res = as_results(results)
     rows = []
     for name, better, worse, part, paper_effect in CLAIMS:
         found = False

@@ -26,7 +26,7 @@ import torch
 from matplotlib.colors import hsv_to_rgb
 from torch import nn
 
-from sspe.geometry import project_points
+from sspe.geometry import as_hw, project_points
 from sspe.viz.data import _int, as_image, as_mask, overlay_masks, set_view
 from sspe.viz.style import COLOURS, WIDTH_IN
 from sspe.voting import count_inliers, inlier_mask, line_intersections
@@ -70,12 +70,7 @@ def architecture_summary(model: nn.Module, input_hw: Sequence[int]) -> list[dict
     pvnet = getattr(model, "pvnet", model)
     if not hasattr(pvnet, "backbone") or not hasattr(pvnet, "convraw"):
         raise ValueError(f"expected a PVNet or a model with a .pvnet, got {type(model).__name__}")
-    try:
-        H, W = (int(v) for v in input_hw)
-    except (TypeError, ValueError):
-        raise ValueError(f"expected input_hw as (H, W), got {input_hw!r}") from None
-    if H < 8 or W < 8:
-        raise ValueError(f"expected input_hw of at least (8, 8), got {(H, W)}")
+    H, W = as_hw(input_hw, "input_hw", minimum=8)
     rows, hooks = [], []
     for name, module in _stages(pvnet):
         def record(mod, _inputs, output, name=name):

@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from threadpoolctl import threadpool_limits
 
-from sspe.experiments.scales import SCALES
+from sspe.scale.studies import SCALES
 from sspe.experiments.study_c import END_TO_END, VARIANTS, balanced_subsample, clustering_metrics, load_features
 from sspe.features import chance_purity, check_labels, cosine_separation, keypoint_similarity, tsne_embedding
 from sspe.results import Estimate, Table, load_results, preset_label
@@ -68,13 +68,13 @@ class FeatureStudy:
 
     @property
     def dataset(self) -> str:
-        return self.results[self.seeds[0]]["dataset"]
+        return self.results[self.seeds[0]].dataset
 
     @property
     def setting(self) -> str:
         """``dataset/split/preset``, as the claims table names the setting of its clustering rows."""
         r = self.results[self.seeds[0]]
-        return "/".join((r["dataset"], r.get("split", "?"), preset_label(r)))
+        return "/".join((r.dataset, r.split or "?", preset_label(r)))
 
     @property
     def n_keypoints(self) -> int:
@@ -82,7 +82,7 @@ class FeatureStudy:
 
     def metric(self, seed: int, variant: str, metric: str) -> float:
         """The value of ``metric`` (a key of :data:`METRICS`) stored in the results file."""
-        return float(self.results[seed]["payload"][metric][variant])
+        return float(self.results[seed].payload[metric][variant])
 
 
 def load_study(folder: str | os.PathLike, obj: str = SCALES["cpu"].feature_object, end_to_end: bool = False,
@@ -110,13 +110,13 @@ def load_study(folder: str | os.PathLike, obj: str = SCALES["cpu"].feature_objec
     results, features = {}, {}
     for path in paths:
         r = load_results(path)
-        if r["kind"] != "study" or r["study"] != "feature_clustering" or r.get("object") != obj:
+        if r.kind != "study" or r.study != "feature_clustering" or r.object != obj:
             raise ValueError(f"{path}: expected a feature_clustering study of {obj!r}, got "
-                             f"{r['kind']} {r.get('study')!r} of {r.get('object')!r}")
-        files = r["payload"].get("features_files", {})
-        if not set(VARIANTS) <= set(files) or not set(VARIANTS) <= set(r["payload"].get("silhouette", {})):
+                             f"{r.kind} {getattr(r, 'study', None)!r} of {r.object!r}")
+        files = r.payload.get("features_files", {})
+        if not set(VARIANTS) <= set(files) or not set(VARIANTS) <= set(r.payload.get("silhouette", {})):
             raise ValueError(f"{path}: expected results and features files of {VARIANTS}, got {sorted(files)}")
-        seed, per = int(r["seed"]), {}
+        seed, per = int(r.seed), {}
         for v in VARIANTS:
             p = where / files[v]
             if not p.is_file():
@@ -128,7 +128,7 @@ def load_study(folder: str | os.PathLike, obj: str = SCALES["cpu"].feature_objec
                                  f"{f['variant']} {f['object']} {f['features'].shape} {f['labels'].shape}")
             per[v] = f
         results[seed], features[seed] = r, per
-    datasets = sorted({r["dataset"] for r in results.values()})
+    datasets = sorted({r.dataset for r in results.values()})
     if len(datasets) != 1:
         raise ValueError(f"{where}: expected files of one dataset, got {datasets}")
     return FeatureStudy(where, obj, results, features)
@@ -139,7 +139,7 @@ def load_study(folder: str | os.PathLike, obj: str = SCALES["cpu"].feature_objec
 
 def recompute_metrics(study: FeatureStudy) -> dict:
     """{seed: {variant: {"silhouette", "knn_purity"}}} recomputed from the npz features (k of the file)."""
-    return {s: {v: clustering_metrics(f["features"], f["labels"].astype(np.int64), study.results[s]["payload"]["k"])
+    return {s: {v: clustering_metrics(f["features"], f["labels"].astype(np.int64), study.results[s].payload["k"])
                 for v, f in study.features[s].items()} for s in study.seeds}
 
 
@@ -185,7 +185,7 @@ def collapse_table(studies: Mapping[str, FeatureStudy]) -> Table:
         for s in st.seeds:
             for v in VARIANTS:
                 f = st.features[s][v]
-                payload = st.results[s]["payload"]
+                payload = st.results[s].payload
                 feats, labels = np.asarray(f["features"], np.float32), f["labels"].astype(np.int64)
                 row = [label, f"{v}, seed {s}"]
                 for key, groups in (("cosine_separation", None),
@@ -205,15 +205,15 @@ def sources_table(studies: Mapping[str, FeatureStudy]) -> Table:
     fields = {}
     for label, st in studies.items():
         r = st.results[st.seeds[0]]
-        model = r["config"]["models"]["SSPE-ours"]
-        git = r["provenance"].get("git", {})
+        model = r.config["models"]["SSPE-ours"]
+        git = r.provenance.git or {}
         fields[label] = {
-            "dataset": st.dataset, "object, split": f"{st.object}, {r['split']}",
-            "scale (preset)": f"{r['experiment'].get('scale', '?')} ({r['config'].get('preset', '?')})",
+            "dataset": st.dataset, "object, split": f"{st.object}, {r.split}",
+            "scale (preset)": f"{r.experiment.get('scale', '?')} ({r.config.get('preset', '?')})",
             "seeds": ", ".join(map(str, st.seeds)), "training steps": model["train"]["max_steps"],
             "m (vectors per keypoint)": model["model"]["m_vectors"], "triplet mining": model["loss"]["mining"],
-            "features per model": ", ".join(f"{v} {n}" for v, n in r["payload"]["n_features"].items()),
-            "k (k-NN purity)": r["payload"]["k"],
+            "features per model": ", ".join(f"{v} {n}" for v, n in r.payload["n_features"].items()),
+            "k (k-NN purity)": r.payload["k"],
             "commit": f"{str(git.get('commit', '?'))[:10]}{' (dirty)' if git.get('dirty') else ''}",
         }
     keys = list(next(iter(fields.values())))

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib.figure import Figure
 
-from sspe.results import Estimate, Table
+from sspe.results import Estimate, Table, as_results
 from sspe.viz.style import panels
 
 __all__ = ["Balance", "gradient_balance", "plot_gradient_balance", "balance_table"]
@@ -72,16 +72,11 @@ class Balance:
         return self.lambda_t * self.final_triplet
 
 
-def _experiment(r: Mapping) -> Mapping:
-    e = r.get("experiment")
-    return e if isinstance(e, Mapping) else {}
-
-
 def gradient_balance(results: Sequence[Mapping], options: Sequence[str], study: str = "head_design") -> dict:
     """The recorded gradient norms and final losses of ``options``' runs.
 
     Args:
-        results: evaluation payloads (:func:`sspe.results.load_results_dir`); files of other studies
+        results: typed evaluation results (:func:`sspe.results.load_results_dir`); files of other studies
             or rows are ignored, and so are runs whose training recorded no gradient norms (a head
             with one of the two terms, or a file written before they were recorded).
         options: the rows wanted (``experiment.option``).
@@ -92,18 +87,16 @@ def gradient_balance(results: Sequence[Mapping], options: Sequence[str], study: 
         order of ``options``.
 
     Raises:
-        ValueError: ``results`` is not a list of payloads, or the runs of a row recorded the norms at
+        ValueError: ``results`` is not a list of typed results, or the runs of a row recorded the norms at
             different steps or trained with different loss configs.
     """
     if isinstance(results, (str, bytes, Mapping)) or not isinstance(results, Sequence):
-        raise ValueError(f"expected results a list of result payloads, got {type(results).__name__}")
+        raise ValueError(f"expected results a list of typed results, got {type(results).__name__}")
     if isinstance(options, str) or not options:
         raise ValueError(f"expected options a non-empty list of option rows, got {options!r}")
     runs: dict = {o: {} for o in options}
-    for r in results:
-        if not isinstance(r, Mapping) or r.get("kind") != "evaluation":
-            continue
-        e = _experiment(r)
+    for r in as_results(results, "evaluation"):
+        e = r.experiment
         option = e.get("option")
         if e.get("study") != study or option not in runs:
             continue
@@ -112,7 +105,7 @@ def gradient_balance(results: Sequence[Mapping], options: Sequence[str], study: 
         final = training.get("final_loss") or {}
         if not norms or not all(t in final for t in TERMS):
             continue
-        runs[option].setdefault((r["object"], int(r["seed"])), (norms, final, r["config"]["loss"]))
+        runs[option].setdefault((r.object, int(r.seed)), (norms, final, r.config["loss"]))
     out = {}
     for option in options:
         found = runs[option]

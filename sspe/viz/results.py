@@ -16,7 +16,7 @@ The tables in the paper's layout are :func:`sspe.results.table1`, :func:`~sspe.r
   side by side; :func:`variants_table`: end-to-end models from their export records;
   :func:`plot_training_curves`: their stored loss curves.
 
-Every function takes result payloads (:func:`sspe.results.load_results_dir`) of evaluation files;
+Every function takes typed results (:func:`sspe.results.load_results_dir`) of evaluation files;
 the learned head of a file is its method named like its variant, voting + PnP is ``"voting"``
 (:data:`sspe.results.VOTING`).
 """
@@ -32,7 +32,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from sspe.results import VOTING, Table, evaluation_window, load_results_dir, preset_label
+from sspe.results import VOTING, Evaluation, Table, as_results, evaluation_window, load_results_dir, preset_label
 from sspe.viz.style import WIDTH_IN, panels
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
@@ -63,20 +63,21 @@ def load_study(root: str | os.PathLike, study: str, scale: str = "cpu") -> list[
     return results
 
 
-def _check_results(results, name: str = "results") -> list[dict]:
+def _check_results(results, name: str = "results") -> list[Evaluation]:
     if isinstance(results, (str, os.PathLike, Mapping)) or not isinstance(results, Sequence):
-        raise ValueError(f"expected {name} a list of result payloads, got {type(results).__name__}")
-    out = [r for r in results if isinstance(r, Mapping) and r.get("kind") == "evaluation"]
+        raise ValueError(f"expected {name} a list of typed results (sspe.results.load_results_dir), "
+                         f"got {type(results).__name__}")
+    out = as_results(results, "evaluation")
     if not out:
         raise ValueError(f"expected {name} to hold evaluation results, got none of {len(results)}")
     return out
 
 
-def provenance_table(studies: Mapping[str, Sequence[Mapping]]) -> Table:
+def provenance_table(studies: Mapping[str, Sequence]) -> Table:
     """One row per study: files, dataset, preset, seeds, commits, dates, command and machine.
 
     Args:
-        studies: {study label: result payloads (any kind)}.
+        studies: {study label: typed results (any kind)}.
     """
     if not isinstance(studies, Mapping) or not studies:
         raise ValueError("expected studies a non-empty {label: results} mapping")
@@ -84,15 +85,16 @@ def provenance_table(studies: Mapping[str, Sequence[Mapping]]) -> Table:
     for label, results in studies.items():
         if not results:
             raise ValueError(f"study {label!r}: no results")
-        prov = [r["provenance"] for r in results]
-        commits = sorted({p.get("git", {}).get("commit", "?")[:8] + ("+dirty" if p.get("git", {}).get("dirty")
-                                                                    else "") for p in prov})
-        dates = sorted(p.get("date", "?")[:16].replace("T", " ") for p in prov)
-        commands = sorted({p.get("command", "?") for p in prov})
-        cpus = sorted({str(p.get("hardware", {}).get("cpu_count", "?")) for p in prov})
-        rows.append([label, len(results), ", ".join(sorted({r.get("dataset", "?") for r in results})),
+        results = as_results(results)
+        prov = [r.provenance for r in results]
+        commits = sorted({(p.git or {}).get("commit", "?")[:8] + ("+dirty" if (p.git or {}).get("dirty") else "")
+                          for p in prov})
+        dates = sorted(p.date[:16].replace("T", " ") for p in prov)
+        commands = sorted({p.command for p in prov})
+        cpus = sorted({str((p.hardware or {}).get("cpu_count", "?")) for p in prov})
+        rows.append([label, len(results), ", ".join(sorted({r.dataset or "?" for r in results})),
                      ", ".join(sorted({preset_label(r) for r in results})),
-                     ", ".join(str(s) for s in sorted({r["seed"] for r in results if "seed" in r})),
+                     ", ".join(str(s) for s in sorted({r.seed for r in results if r.seed is not None})),
                      ", ".join(commits), f"{dates[0]} – {dates[-1]}" if dates else "?",
                      " | ".join(commands), f"{'/'.join(cpus)} CPUs"])
     return Table("Where the numbers come from", ["study", "files", "dataset", "preset", "seeds", "commit(s)",
@@ -102,23 +104,23 @@ def provenance_table(studies: Mapping[str, Sequence[Mapping]]) -> Table:
 
 def _methods(r: Mapping, voting: bool) -> list[str]:
     """The file's head (keyed by its variant) and, with ``voting``, ``"voting"``, where present."""
-    return [k for k in (r["variant"], VOTING if voting else None) if k is not None and k in r["methods"]]
+    return [k for k in (r.variant, VOTING if voting else None) if k is not None and k in r.methods]
 
 
 def variant_recalls(results, split: str, variants: Sequence[str], objects: Sequence[str] | None = None) -> dict:
     """Object-averaged ADD(-S) recall per seed: {variant: {seed: recall %}} plus ``"voting"`` (voting
     on the first variant's fields), over ``objects`` (default: every object of the files)."""
-    res = [r for r in _check_results(results) if r["split"] == split]
+    res = [r for r in _check_results(results) if r.split == split]
     if not res:
         raise ValueError(f"no results on split {split!r}")
     per: dict = defaultdict(lambda: defaultdict(dict))  # name -> seed -> object -> recall
     for r in res:
-        if objects is not None and r["object"] not in objects:
+        if objects is not None and r.object not in objects:
             continue
-        if r["variant"] in variants:
-            per[r["variant"]][r["seed"]][r["object"]] = r["methods"][r["variant"]]["summary"]["add_recall"]
-        if r["variant"] == variants[0] and VOTING in r["methods"]:
-            per[VOTING][r["seed"]][r["object"]] = r["methods"][VOTING]["summary"]["add_recall"]
+        if r.variant in variants:
+            per[r.variant][r.seed][r.object] = r.methods[r.variant].summary.add_recall
+        if r.variant == variants[0] and VOTING in r.methods:
+            per[VOTING][r.seed][r.object] = r.methods[VOTING].summary.add_recall
     wanted = set(objects) if objects is not None else {o for s in per.values() for d in s.values() for o in d}
     return {name: {seed: float(np.mean([d[o] for o in sorted(wanted)])) for seed, d in sorted(per[name].items())
                    if set(d) >= wanted}
@@ -156,18 +158,18 @@ def error_curves(results, split: str, variants: Sequence[str], voting: bool = Tr
 
     ``voting`` adds ``"voting"`` from the files of the first variant.
     """
-    res = [r for r in _check_results(results) if r["split"] == split]
+    res = [r for r in _check_results(results) if r.split == split]
     out: dict = defaultdict(list)
     for r in res:
-        if r["variant"] not in variants:
+        if r.variant not in variants:
             continue
-        for key in _methods(r, voting and r["variant"] == variants[0]):
-            m = r["methods"][key]
-            d = m["summary"].get("diameter_mm")
+        for key in _methods(r, voting and r.variant == variants[0]):
+            m = r.methods[key]
+            d = m.summary.diameter_mm
             if not d:
-                raise ValueError(f"{r['object']} {r['variant']}: the summary has no diameter_mm")
-            out[key] += [np.inf if x["add_error_mm"] is None or not x["valid"]
-                                                       else x["add_error_mm"] / d for x in m["per_image"]]
+                raise ValueError(f"{r.object} {r.variant}: the summary has no diameter_mm")
+            out[key] += [np.inf if x.add_error_mm is None or not x.valid
+                                                       else x.add_error_mm / d for x in m.per_image]
     if not out:
         raise ValueError(f"no results of {list(variants)} on split {split!r}")
     order = [v for v in variants if v in out] + [k for k in out if k not in variants]
@@ -211,19 +213,19 @@ def recall_vs_visibility(results, split: str, variants: Sequence[str], bins: Seq
         raise ValueError(f"expected bins increasing edges (at least 2), got {list(bins)}")
     hits: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
     counts: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
-    for r in [r for r in _check_results(results) if r["split"] == split and r["variant"] in variants]:
-        for key in _methods(r, voting and r["variant"] == variants[0]):
-            m = r["methods"][key]
-            thr = m["summary"].get("add_threshold", 0.1) * m["summary"]["diameter_mm"]
-            for x in m["per_image"]:
-                v = x["visib_fract"]
+    for r in [r for r in _check_results(results) if r.split == split and r.variant in variants]:
+        for key in _methods(r, voting and r.variant == variants[0]):
+            m = r.methods[key]
+            thr = (m.summary.add_threshold or 0.1) * m.summary.diameter_mm
+            for x in m.per_image:
+                v = x.visib_fract
                 if v is None:
                     continue
                 b = min(int(np.searchsorted(edges, v, side="right")) - 1, len(edges) - 2)
                 if b < 0:
                     continue
                 counts[key][b] += 1
-                hits[key][b] += bool(x["valid"] and x["add_error_mm"] is not None and x["add_error_mm"] < thr)
+                hits[key][b] += bool(x.valid and x.add_error_mm is not None and x.add_error_mm < thr)
     if not counts:
         raise ValueError(f"no results of {list(variants)} on split {split!r} with visib_fract")
     first = next(iter(counts))
@@ -262,7 +264,7 @@ def plot_recall_vs_visibility(binned: Mapping, ax: Axes | None = None, title: st
     return ax
 
 
-def plot_training_curves(curves: Sequence[Mapping], terms: Sequence[str] = ("seg", "vector", "pose"),
+def plot_training_curves(curves: Sequence, terms: Sequence[str] = ("seg", "vector", "pose"),
                          figsize: tuple | None = None):
     """Study B's stored loss curves (``study == "training_curve"`` files), one panel per term, one
     line per model (log scale).
@@ -270,7 +272,7 @@ def plot_training_curves(curves: Sequence[Mapping], terms: Sequence[str] = ("seg
     Returns:
         The matplotlib Figure.
     """
-    curves = [c for c in curves if isinstance(c, Mapping) and c.get("study") == "training_curve"]
+    curves = [c for c in as_results(curves, "study") if c.study == "training_curve"]
     if not curves:
         raise ValueError("expected at least one training-curve result (study 'training_curve')")
     if not terms:
@@ -281,16 +283,16 @@ def plot_training_curves(curves: Sequence[Mapping], terms: Sequence[str] = ("seg
         fig, grid = plt.subplots(1, len(terms), figsize=figsize, squeeze=False)
         axes = list(grid[0])
     for ax, term in zip(axes, terms):
-        for i, c in enumerate(sorted(curves, key=lambda c: (c["object"], c["variant"]))):
-            if term in c["payload"]:
-                ax.plot(c["payload"]["step"], c["payload"][term], color=f"C{i}", lw=1.2,
-                        label=f"{c['variant']} {c['object']}")
+        for i, c in enumerate(sorted(curves, key=lambda c: (c.object, c.variant))):
+            if term in c.payload:
+                ax.plot(c.payload["step"], c.payload[term], color=f"C{i}", lw=1.2,
+                        label=f"{c.variant} {c.object}")
         ax.set_yscale("log")
         ax.set_title({"seg": "segmentation (CE)", "vector": "vectors (L1)", "pose": "pose (m)",
                       "triplet": "triplet", "total": "total"}.get(term, term), fontsize=10)
         ax.set_xlabel("optimiser step")
         ax.grid(alpha=0.3, which="both")
-    axes[0].set_ylabel(f"loss (mean of {curves[0]['payload'].get('every', 1)} steps)")
+    axes[0].set_ylabel(f"loss (mean of {curves[0].payload.get('every', 1)} steps)")
     axes[-1].legend(fontsize=9)
     fig.tight_layout()
     return fig
@@ -302,13 +304,13 @@ def end_to_end_table(results) -> Table:
         return " / ".join("–" if v is None else fmt.format(v) for v in (a, b))
 
     rows = []
-    for r in sorted(_check_results(results), key=lambda r: (r["object"], r["variant"], r["split"], r["seed"])):
-        head, vote = r["methods"][r["variant"]]["summary"], r["methods"][VOTING]["summary"]
-        train = r.get("experiment", {}).get("training", {})
+    for r in sorted(_check_results(results), key=lambda r: (r.object, r.variant, r.split, r.seed)):
+        head, vote = r.methods[r.variant].summary, r.methods[VOTING].summary
+        train = r.experiment.get("training", {})
         wall = train.get("wall_time_s")
-        rows.append([r["object"], r["variant"], r["split"], r["seed"], head["add_recall"], vote["add_recall"],
-                     pair(head["mean_rot_err_deg"], vote["mean_rot_err_deg"]),
-                     pair(head["n_invalid"], head["n_images"], "{:d}"), None if wall is None else wall / 60])
+        rows.append([r.object, r.variant, r.split, r.seed, head.add_recall, vote.add_recall,
+                     pair(head.mean_rot_err_deg, vote.mean_rot_err_deg),
+                     pair(head.n_invalid, head.n_images, "{:d}"), None if wall is None else wall / 60])
     return Table("End to end (Study B): the learned head against voting + PnP on the same network's vectors",
                  ["object", "variant", "split", "seed", "head ADD(-S) %", "voting ADD(-S) %",
                   "rot. err. head / voting (deg)", "empty masks / instances", "training (min)"], rows,
@@ -326,11 +328,11 @@ def window_table(results, split: str) -> Table:
     """
     cells: dict = defaultdict(lambda: defaultdict(dict))  # (object, variant) -> (window, method) -> {seed: recall}
     for r in _check_results(results):
-        if r["split"] != split:
+        if r.split != split:
             continue
-        for method in (r["variant"], VOTING):
-            key = (evaluation_window(r), "head" if method == r["variant"] else "voting")
-            cells[(r["object"], r["variant"])][key][r["seed"]] = r["methods"][method]["summary"]["add_recall"]
+        for method in (r.variant, VOTING):
+            key = (evaluation_window(r), "head" if method == r.variant else "voting")
+            cells[(r.object, r.variant)][key][r.seed] = r.methods[method].summary.add_recall
     if not cells:
         raise ValueError(f"expected evaluations of split {split!r}, got none")
 

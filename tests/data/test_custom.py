@@ -181,8 +181,8 @@ def test_train_and_evaluate_on_a_custom_benchmark(benchmarks, tmp_path, key, giv
     assert evaluate.main(["--checkpoint", str(run / "last.pt"), "--data", str(root), "--split", "test_lmo",
                           "--out", str(out), "--threads", "1"]) == 0
     results = load_results(out)
-    assert results["object"] == name and results["obj_id"] == oid
-    assert results["methods"]["voting"]["summary"]["metric"] == ("ADD-S" if key == "stl" else "ADD")
+    assert results.object == name and results.obj_id == oid
+    assert results.methods["voting"].summary.metric == ("ADD-S" if key == "stl" else "ADD")
     assert train.main(["--preset", "tiny", "--variant", "SSPE-ours", "--object", "ape", "--data", str(root),
                        "--out", str(tmp_path / "other")]) == 2  # no LINEMOD names in a named dataset
 

@@ -1,6 +1,7 @@
 """End-to-end tests of the studies' command line at the tiny scale on a generated tiny benchmark:
 valid result files, resume, the table builders, the feature files, the worker pool."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -41,27 +42,27 @@ def test_quick_run_writes_valid_results(quick):
     assert [p.name for p in a] == names
     refs = [load_results(p) for p in a if p.name.startswith("reference_")]
     for r in refs:
-        assert set(r["methods"]) == {"keypoint head", "voting on the head's vectors", "voting"}
-        assert r["config"]["model"]["m_vectors"] == 1 and r["experiment"]["reference_of"] == "SSPE-r"
+        assert set(r.methods) == {"keypoint head", "voting on the head's vectors", "voting"}
+        assert r.config["model"]["m_vectors"] == 1 and r.experiment["reference_of"] == "SSPE-r"
     a = [p for p in a if not p.name.startswith("reference_")]
     for path in a:
         r = load_results(path)
-        assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny-simulated"
-        assert set(r["methods"]) == {r["variant"], "voting"} and r["config"]["preset"] == "tiny"
-        assert r["config"]["variant"] == r["variant"] and r["config"]["model"]["m_vectors"] == 16
-        assert r["experiment"]["study"] == "study_a" and r["experiment"]["scale"] == "tiny"
-        assert "--quick" in r["provenance"]["command"] and r["provenance"]["command"].startswith("python -m")
-        assert r["methods"]["voting"]["summary"]["n_images"] == r["experiment"]["test_instances"] <= 4
+        assert r.kind == "evaluation" and r.dataset == "synthetic-tiny-simulated"
+        assert set(r.methods) == {r.variant, "voting"} and r.config["preset"] == "tiny"
+        assert r.config["variant"] == r.variant and r.config["model"]["m_vectors"] == 16
+        assert r.experiment["study"] == "study_a" and r.experiment["scale"] == "tiny"
+        assert "--quick" in r.provenance.command and r.provenance.command.startswith("python -m")
+        assert r.methods["voting"].summary.n_images == r.experiment["test_instances"] <= 4
     # every variant of a split was scored on the same instances, with the same voting baseline
     lmo = [load_results(p) for p in a if "test_lmo" in p.name]
-    assert len({json.dumps(r["methods"]["voting"]["per_image"]) for r in lmo}) == 1
+    assert all(r.methods["voting"].per_image == lmo[0].methods["voting"].per_image for r in lmo)
     d = load_results_dir(out / "study_d")
-    assert sorted(r["variant"] for r in d) == sorted(f"SSPE-ours [{o}]" for o in OPTIONS for _ in range(2))
+    assert sorted(r.variant for r in d) == sorted(f"SSPE-ours [{o}]" for o in OPTIONS for _ in range(2))
     c, e2e = load_results_dir(out / "study_c")  # sorted: end_to_end/ first
-    c, e2e = (c, e2e) if c["dataset"].endswith("-simulated") else (e2e, c)
-    assert c["study"] == "feature_clustering" and set(c["payload"]["silhouette"]) == {"SSPE-r", "SSPE-ours"}
-    assert e2e["dataset"] == "synthetic-tiny" and "end-to-end" in e2e["payload"]["source"]
-    assert set(e2e["payload"]["silhouette"]) == {"SSPE-r", "SSPE-ours"}
+    c, e2e = (c, e2e) if c.dataset.endswith("-simulated") else (e2e, c)
+    assert c.study == "feature_clustering" and set(c.payload["silhouette"]) == {"SSPE-r", "SSPE-ours"}
+    assert e2e.dataset == "synthetic-tiny" and "end-to-end" in e2e.payload["source"]
+    assert set(e2e.payload["silhouette"]) == {"SSPE-r", "SSPE-ours"}
 
 
 def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(quick):
@@ -72,21 +73,21 @@ def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(q
     for path in b:
         r = load_results(path)
         assert r["evaluation"]["window"] == ("gt" if "_window-gt" in path.name else "pred")
-        assert r["kind"] == "evaluation" and r["dataset"] == "synthetic-tiny" and r["config"]["preset"] == "tiny"
-        assert set(r["methods"]) == {r["variant"], "voting"}
-        assert r["experiment"]["study"] == "study_b" and r["experiment"]["training"]["status"] == "finished"
-        assert r["experiment"]["training"]["final_step"] == r["config"]["train"]["max_steps"] == 4
+        assert r.kind == "evaluation" and r.dataset == "synthetic-tiny" and r.config["preset"] == "tiny"
+        assert set(r.methods) == {r.variant, "voting"}
+        assert r.experiment["study"] == "study_b" and r.experiment["training"]["status"] == "finished"
+        assert r.experiment["training"]["final_step"] == r.config["train"]["max_steps"] == 4
         assert r["evaluation"]["finished"] and r["evaluation"]["max_images"] == 2
-        assert "--quick" in r["provenance"]["command"]
-        head, vote = (r["methods"][k]["per_image"] for k in (r["variant"], "voting"))
-        assert [(x["scene_id"], x["im_id"]) for x in head] == [(x["scene_id"], x["im_id"]) for x in vote]
+        assert "--quick" in r.provenance.command
+        head, vote = (r.methods[k].per_image for k in (r.variant, "voting"))
+        assert [(x.scene_id, x.im_id) for x in head] == [(x.scene_id, x.im_id) for x in vote]
         assert len(head) == 2
     curve = load_results(out / "study_b" / "tiny" / "holepuncher" / "training_SSPE-r_seed0.json")
-    assert curve["study"] == "training_curve" and curve["payload"]["every"] == 10
+    assert curve.study == "training_curve" and curve.payload["every"] == 10
     (run,) = [d for d in (work / "study_b" / "tiny" / "holepuncher").iterdir() if d.name.startswith("SSPE-r_")]
     logged = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
-    assert curve["payload"]["step"] == [logged[-1]["step"]]  # 4 steps: one (short) bin
-    assert curve["payload"]["vector"] == [pytest.approx(np.mean([r["vector"] for r in logged]), abs=1e-6)]
+    assert curve.payload["step"] == [logged[-1]["step"]]  # 4 steps: one (short) bin
+    assert curve.payload["vector"] == [pytest.approx(np.mean([r["vector"] for r in logged]), abs=1e-6)]
     field = np.load(out / "study_b" / "tiny" / "holepuncher" / "field_SSPE-ours_seed0.npz")
     h, w = field["image"].shape[:2]
     assert field["predicted"].shape == field["simulated"].shape == (9, 2, h, w) and field["mask_gt"].any()
@@ -111,14 +112,14 @@ def test_every_file_of_a_run_records_the_provenance_taken_at_its_start(quick, tm
     argv = ["a", "--data", str(data), "--out", str(out), "--work", str(work), "--quick", "--no-progress"]
     assert main(argv) == 0 and len(calls) == 1
     files = sorted(out.rglob("*.json"))
-    assert files and all(load_results(p)["provenance"]["marker"] == 7 for p in files)
+    assert files and all(load_results(p).provenance.extra["marker"] == 7 for p in files)
 
 
 def test_study_d_paper_row_is_study_a_ours(quick):
     _, out, _, _ = quick
     a = load_results(out / "study_a" / "tiny" / "holepuncher" / "SSPE-ours_test_lmo_seed0.json")
     d = load_results(out / "study_d" / "tiny" / "holepuncher" / "paper_test_lmo_seed0.json")
-    assert a["methods"]["SSPE-ours"]["per_image"] == d["methods"]["SSPE-ours [paper]"]["per_image"]
+    assert a.methods["SSPE-ours"].per_image == d.methods["SSPE-ours [paper]"].per_image
 
 
 def test_rerun_resumes(quick):
@@ -177,15 +178,15 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
     assert sorted(p.name for p in folder.glob("*.json")) == names
     for path in folder.glob("*.json"):
         r = load_results(path)
-        assert ("feature_clustering" in r["experiment"]) == (r["split"] == "test_lm"), path.name
+        assert ("feature_clustering" in r.experiment) == (r.split == "test_lm"), path.name
     # the default row is Study C's SSPE-ours head on the same fields: the same metrics, computed apart
-    default = load_results(folder / "SSPE-ours_default_test_lm_seed0.json")["experiment"]["feature_clustering"]
-    (c,) = [r for r in load_results_dir(out / "study_c" / "tiny") if r["dataset"].endswith("-simulated")]
+    default = load_results(folder / "SSPE-ours_default_test_lm_seed0.json").experiment["feature_clustering"]
+    (c,) = [r for r in load_results_dir(out / "study_c" / "tiny") if r.dataset.endswith("-simulated")]
     for metric in ("silhouette", "knn_purity", "cosine_separation", "cosine_separation_per_image"):
-        assert default[metric] == pytest.approx(c["payload"][metric]["SSPE-ours"], abs=1e-12), metric
-    assert default["n_features"] == c["payload"]["n_features"]["SSPE-ours"]
+        assert default[metric] == pytest.approx(c.payload[metric]["SSPE-ours"], abs=1e-12), metric
+    assert default["n_features"] == c.payload["n_features"]["SSPE-ours"]
     lam0 = load_results(folder / "SSPE-ours_lambda_t=0_test_lm_seed0.json")
-    assert lam0["config"]["loss"]["lambda_t"] == 0.0 and lam0["variant"] == "SSPE-ours [lambda_t=0]"
+    assert lam0.config["loss"]["lambda_t"] == 0.0 and lam0.variant == "SSPE-ours [lambda_t=0]"
     # the table recounts the files
     from sspe.experiments.head_design import triplet_table
 
@@ -194,11 +195,11 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
     row = table.row("lambda_t=0")
     lm = load_results(folder / "SSPE-ours_lambda_t=0_test_lm_seed0.json")
     lmo = load_results(folder / "SSPE-ours_lambda_t=0_test_lmo_seed0.json")
-    assert row["ADD(-S) test_lm %"].mean == lm["methods"]["SSPE-ours [lambda_t=0]"]["summary"]["add_recall"]
-    assert row["ADD(-S) test_lmo %"].mean == lmo["methods"]["SSPE-ours [lambda_t=0]"]["summary"]["add_recall"]
-    assert row["separation, per image"].mean == lm["experiment"]["feature_clustering"]["cosine_separation_per_image"]
+    assert row["ADD(-S) test_lm %"].mean == lm.methods["SSPE-ours [lambda_t=0]"].summary.add_recall
+    assert row["ADD(-S) test_lmo %"].mean == lmo.methods["SSPE-ours [lambda_t=0]"].summary.add_recall
+    assert row["separation, per image"].mean == lm.experiment["feature_clustering"]["cosine_separation_per_image"]
     assert row["final L_t / alpha"] is None  # no triplet term
-    final = load_results(folder / "SSPE-ours_default_test_lm_seed0.json")["experiment"]["training"]["final_loss"]
+    final = load_results(folder / "SSPE-ours_default_test_lm_seed0.json").experiment["training"]["final_loss"]
     assert table.row("default")["final L_t / alpha"].mean == pytest.approx(final["triplet"] / 0.1)
     with pytest.raises(ValueError, match="triplet study"):
         triplet_table([])
@@ -208,8 +209,8 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
 def test_feature_files_reproduce_the_metrics(quick, sub):
     _, out, _, _ = quick
     folder = out / "study_c" / "tiny" / sub
-    (result,) = [r for r in load_results_dir(folder) if r["dataset"].endswith("-simulated") == (sub == "")]
-    payload = result["payload"]
+    (result,) = [r for r in load_results_dir(folder) if r.dataset.endswith("-simulated") == (sub == "")]
+    payload = result.payload
     for variant, name in payload["features_files"].items():
         f = load_features(folder / name)
         assert f["features"].dtype == np.float16 and f["variant"] == variant and f["object"] == "holepuncher"
@@ -311,7 +312,7 @@ def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, c
             except Exception:  # noqa: BLE001 - the other studies' heads are still refused
                 pass
         assert loadable == [True]  # Study A's SSPE-lc head was trained again and cached
-        assert load_results(result)["variant"] == "SSPE-lc"
+        assert load_results(result).variant == "SSPE-lc"
     finally:
         for head, blob in heads.items():
             head.write_bytes(blob)
@@ -376,15 +377,15 @@ def test_gap_table_recounts_the_files(quick):
     table = gap_table(out / "study_a", "test_lmo")
     assert [r[0] for r in table.rows] == list(GAP_ROWS)
     files = {p.name: load_results(p) for p in (out / "study_a" / "tiny" / "holepuncher").glob("*_test_lmo_seed0.json")}
-    ref = files["reference_test_lmo_seed0.json"]["methods"]
-    want = {"SSPE-lc": files["SSPE-lc_test_lmo_seed0.json"]["methods"]["SSPE-lc"],
+    ref = files["reference_test_lmo_seed0.json"].methods
+    want = {"SSPE-lc": files["SSPE-lc_test_lmo_seed0.json"].methods["SSPE-lc"],
             "keypoint head": ref["keypoint head"], "voting": ref["voting"]}
     rows = {r[0]: r for r in table.rows}
     for name, method in want.items():
-        assert rows[name][1].mean == pytest.approx(method["summary"]["add_recall"])
+        assert rows[name][1].mean == pytest.approx(method.summary.add_recall)
         median = median_error_pct(method)
         assert (rows[name][2] is None) if not np.isfinite(median) else rows[name][2].mean == pytest.approx(median)
-    other = dict(files["SSPE-lc_test_lmo_seed0.json"], dataset="other-simulated")
+    other = dataclasses.replace(files["SSPE-lc_test_lmo_seed0.json"], dataset="other-simulated")
     with pytest.raises(ValueError, match="one setting"):
         gap_table([*load_results_dir(out / "study_a"), other], "test_lmo")
 
@@ -434,10 +435,10 @@ def test_e2e_features_clusters_given_end_to_end_models(quick, tmp_path, capsys):
     assert e2e_features.main(argv) == 0
     (result,) = (out / "study_c" / "tiny" / study_c.END_TO_END).glob("*.json")
     r = load_results(result)
-    assert r["study"] == "feature_clustering" and r["dataset"] == "synthetic-tiny"
-    assert set(r["payload"]["silhouette"]) == {"SSPE-r", "SSPE-ours"}
-    assert r["provenance"]["command"].startswith("python -m sspe.experiments.e2e_features")
-    assert {m["variant"] for m in r["config"]["models"].values()} == {"SSPE-r", "SSPE-ours"}
+    assert r.study == "feature_clustering" and r.dataset == "synthetic-tiny"
+    assert set(r.payload["silhouette"]) == {"SSPE-r", "SSPE-ours"}
+    assert r.provenance.command.startswith("python -m sspe.experiments.e2e_features")
+    assert {m["variant"] for m in r.config["models"].values()} == {"SSPE-r", "SSPE-ours"}
     # bad input: one line naming the argument, exit status 2
     capsys.readouterr()
     assert e2e_features.main([*base, "--model", f"SSPE-r={runs['SSPE-r']}"]) == 2

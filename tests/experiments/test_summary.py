@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sspe.experiments.summary import error_claims, error_table, median_error_pct
-from sspe.results import SCHEMA, validate_results
+from sspe.results import SCHEMA, Method, validate_results
 
 DIAMETER = 100.0
 
@@ -33,14 +33,19 @@ def payload(variant, obj, seed, errors, voting=None, split="test_lmo"):
         "methods": methods, "provenance": {"command": "c", "date": "d", "wall_time_s": 0.0}})
 
 
+def median(errors):
+    """median_error_pct of a method result with these per-image errors."""
+    return median_error_pct(Method.from_json(method(errors)))
+
+
 def test_median_error_pct_counts_failures_as_infinite():
-    assert median_error_pct(method([10.0, 30.0, 20.0])) == pytest.approx(20.0)
-    assert median_error_pct(method([10.0, None, 20.0])) == pytest.approx(20.0)
-    assert math.isinf(median_error_pct(method([10.0, None, None])))
+    assert median([10.0, 30.0, 20.0]) == pytest.approx(20.0)
+    assert median([10.0, None, 20.0]) == pytest.approx(20.0)
+    assert math.isinf(median([10.0, None, None]))
     with pytest.raises(ValueError, match="diameter"):
         bad = method([1.0])
         del bad["summary"]["diameter_mm"]
-        median_error_pct(bad)
+        median_error_pct(Method.from_json(bad))
 
 
 @pytest.fixture
@@ -92,7 +97,7 @@ def test_error_claims_reads_the_papers_pvnet_as_voting():
              for seed in range(2) for obj in ("can", "glue")]
     row = {r[0]: r for r in error_claims(files).rows}["ours beats two-stage PVNet on the occluded set"]
     assert row[1] == "PVNet − SSPE-ours" and row[4] == "2 x 2"
-    want = median_error_pct(method([1.0, 2.0, 3.0])) - median_error_pct(method([10.0, 20.0, 30.0]))
+    want = median([1.0, 2.0, 3.0]) - median([10.0, 20.0, 30.0])
     assert row[3].mean == pytest.approx(want) and want < 0 and row[5] == "not reproduced"
 
 
@@ -141,7 +146,7 @@ def test_bottom_line_rows_from_the_files():
                 for variant, off in (("SSPE-m", 0.0), ("SSPE-ours", 5.0)):
                     files.append(_evaluation(variant, obj, seed, split,
                                              {variant: base - drop + off + seed, "voting": base - drop + 30.0}))
-    avg = object_average(files, "test_lm", lambda r: [r["variant"]])
+    avg = object_average(files, "test_lm", lambda r: [r.variant])
     # the loop: per object the mean over seeds, then the mean over objects
     assert avg["SSPE-ours"] == pytest.approx(np.mean([np.mean([60 + 5 + s for s in (0, 1)]),
                                                      np.mean([40 + 5 + s for s in (0, 1)])]))

@@ -80,7 +80,7 @@ def test_load_study(folder, studies):
     f = head.features[1]["SSPE-ours"]
     per = SCALES["tiny"].feature_per_keypoint
     assert f["features"].shape == (N_KPT * per, 16) and np.bincount(f["labels"]).tolist() == [per] * N_KPT
-    assert head.metric(1, "SSPE-ours", "silhouette") == head.results[1]["payload"]["silhouette"]["SSPE-ours"]
+    assert head.metric(1, "SSPE-ours", "silhouette") == head.results[1].payload["silhouette"]["SSPE-ours"]
 
 
 def test_load_study_missing(tmp_path):

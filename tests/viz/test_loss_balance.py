@@ -11,11 +11,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from sspe.results import SCHEMA, Estimate  # noqa: E402
+from sspe.results import Estimate, Evaluation, Provenance, StudyResult  # noqa: E402
 from sspe.viz import loss_balance as L  # noqa: E402
 
 STEPS = [0, 5, 10]
 DEFAULT, METRES = "SSPE-ours/default", "SSPE-ours/pose_unit=m"
+PROVENANCE = Provenance(command="test", date="2026-01-01T00:00:00+00:00", wall_time_s=0.0)
 
 
 @pytest.fixture(autouse=True)
@@ -27,11 +28,10 @@ def close_figures():
 def _payload(option, obj, split, seed, pose_norms, triplet_norms, final, unit_mm, study="head_design", steps=STEPS):
     norms = [{"step": s, "pose": p, "triplet": t} for s, p, t in zip(steps, pose_norms, triplet_norms)]
     loss = {"lambda_p": 0.01, "lambda_t": 0.1, "margin": 0.1, "pose_unit_mm": unit_mm}
-    return {"schema": SCHEMA, "kind": "evaluation", "variant": "SSPE-ours [x]", "object": obj, "split": split,
-            "seed": seed, "config": {"loss": loss},
-            "experiment": {"study": study, "option": option,
-                           "training": {"gradient_norms_phi_s": norms, "final_loss": final}},
-            "methods": {}}
+    return Evaluation(variant="SSPE-ours [x]", object=obj, obj_id=1, dataset="synthetic-test", split=split,
+                      seed=seed, config={"loss": loss}, methods={}, provenance=PROVENANCE,
+                      experiment={"study": study, "option": option,
+                                  "training": {"gradient_norms_phi_s": norms, "final_loss": final}})
 
 
 @pytest.fixture
@@ -48,7 +48,7 @@ def results():
                         study="study_d"))
     no_norms = _payload(DEFAULT, "can", "test_lm", 0, [], [], {"pose": 1.0, "triplet": 1.0}, 1.0)
     out.append(no_norms)  # written before the norms were recorded: left out
-    out.append({"kind": "study", "study": "feature_clustering"})
+    out.append(StudyResult(study="feature_clustering", payload={}, config={}, provenance=PROVENANCE))
     return out
 
 
@@ -68,7 +68,7 @@ def test_gradient_balance_recounts_the_runs(results):
 
 
 def test_gradient_balance_bad_inputs(results):
-    with pytest.raises(ValueError, match="list of result payloads"):
+    with pytest.raises(ValueError, match="list of typed results"):
         L.gradient_balance("book/results", [DEFAULT])
     with pytest.raises(ValueError, match="option rows"):
         L.gradient_balance(results, DEFAULT)

@@ -11,10 +11,11 @@ import pytest  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from sspe.provenance import provenance  # noqa: E402
-from sspe.results import SCHEMA, Table, write_results  # noqa: E402
+from sspe.results import SCHEMA, Provenance, StudyResult, Table, from_json, write_results  # noqa: E402
 from sspe.viz import results as V  # noqa: E402
 
 DIAMETER = 100.0
+PROVENANCE = Provenance(command="test", date="2026-01-01T00:00:00+00:00", wall_time_s=0.0)
 
 
 @pytest.fixture(autouse=True)
@@ -85,7 +86,7 @@ def test_variant_recalls_match_a_recount(results):
     assert only_can["SSPE-r"] == {0: 25.0, 1: 25.0}
     with pytest.raises(ValueError, match="split"):
         V.variant_recalls(results, "test_lm", ["SSPE-r"])
-    with pytest.raises(ValueError, match="list of result payloads"):
+    with pytest.raises(ValueError, match="list of typed results"):
         V.variant_recalls("folder", "test_lmo", ["SSPE-r"])
 
 
@@ -141,13 +142,16 @@ def test_plot_variant_recalls_and_tables(results):
 
 
 def test_plot_training_curves_draws_one_line_per_model_and_term():
-    curves = [{"study": "training_curve", "object": o, "variant": v,
-               "payload": {"every": 10, "step": [9, 19], "seg": [0.5, 0.1], "vector": [0.6, 0.4]}}
+    def study(name, **keys):
+        return StudyResult(study=name, config={}, provenance=PROVENANCE, **keys)
+
+    curves = [study("training_curve", object=o, variant=v,
+                    payload={"every": 10, "step": [9, 19], "seg": [0.5, 0.1], "vector": [0.6, 0.4]})
               for o in ("ape", "can") for v in ("SSPE-r", "SSPE-ours")]
-    fig = V.plot_training_curves(curves + [{"study": "other"}], terms=("seg", "vector"))
+    fig = V.plot_training_curves(curves + [study("other", payload={})], terms=("seg", "vector"))
     assert len(fig.axes) == 2 and all(len(ax.get_lines()) == 4 for ax in fig.axes)
     with pytest.raises(ValueError, match="training-curve"):
-        V.plot_training_curves([{"study": "other"}])
+        V.plot_training_curves([study("other", payload={})])
 
 
 def test_variants_table_reads_export_records():
@@ -192,7 +196,8 @@ def test_window_table_averages_seeds_per_window_like_a_loop(results):
         for m in gt["methods"].values():
             m["summary"]["add_recall"] += 10.0
         files += [r, gt]
-    assert {evaluation_window(f) for f in files} == {"pred", "gt"} and evaluation_window({}) == "pred"
+    assert {evaluation_window(from_json(f)) for f in files} == {"pred", "gt"}
+    assert evaluation_window(from_json({k: v for k, v in results[0].items() if k != "evaluation"})) == "pred"
     t = V.window_table(files, "test_lmo")
     obj, variant = "ape", "SSPE-r"
     row = next(x for x in t.rows if x[:2] == [obj, variant])
