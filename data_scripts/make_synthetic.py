@@ -30,7 +30,7 @@ from sspe.scale.data import PRESETS
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="make_synthetic.py", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
     parser.add_argument("--out", required=True, help="output root, e.g. data/synth/cpu")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     if args.mesh is None and (args.name is not None or args.diameter_mm is not None or args.symmetry != "none"
                               or args.object_id != 1 or args.mesh_units != "mm"):
         parser.error("--name, --object-id, --mesh-units, --diameter-mm and --symmetry describe --mesh; give --mesh")
-    return cli.run("make_synthetic.py", _generate, args)
+    return cli.run(parser.prog, _generate, args)
 
 
 def _generate(args) -> int:

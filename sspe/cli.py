@@ -12,7 +12,10 @@ be written. The library reports one by raising
 
 :func:`run` turns such an error into one line on stderr, ``PROG: error: MESSAGE``, and exit status
 2 (:data:`EXIT_USER_ERROR`, argparse's own status for a bad argument). Every other exception keeps
-its traceback: it means a bug in the library.
+its traceback: it means a bug in the library. PROG is the parser's ``prog``, so that a bad argument
+(argparse's error) and a bad file (ours) start the same way. :func:`main` is the whole ``main()``
+of a command: parse, run, and leave torch's thread count as it was (a command called in-process,
+from a notebook or a test, changes nothing for its caller).
 
 >>> message(PermissionError(13, "Permission denied", "runs/x/.lock"))
 'runs/x/.lock: Permission denied'
@@ -20,11 +23,12 @@ its traceback: it means a bug in the library.
 
 from __future__ import annotations
 
+import argparse
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["EXIT_USER_ERROR", "is_user_error", "message", "run", "set_threads"]
+__all__ = ["EXIT_USER_ERROR", "is_user_error", "message", "run", "main", "set_threads"]
 
 #: Exit status of a user error (as argparse's for a bad argument).
 EXIT_USER_ERROR = 2
@@ -70,6 +74,20 @@ def run(prog: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> int:
             raise
         print(f"{prog}: error: {message(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
+
+
+def main(parser: argparse.ArgumentParser, fn: Callable[..., Any], argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``) with ``parser`` and return :func:`run` of
+    ``fn(args, argv)`` under the parser's ``prog``; torch's CPU thread count is restored after."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    try:
+        return run(parser.prog, fn, args, argv)
+    finally:
+        if threads is not None:
+            torch.set_num_threads(threads)
 
 
 def set_threads(threads: int | None) -> None:

@@ -379,13 +379,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
-    threads = torch.get_num_threads()
-    try:
-        return cli.run("sspe.evaluate", _main, args, argv)
-    finally:
-        torch.set_num_threads(threads)
+    return cli.main(build_parser(), _main, argv)
 
 
 def _main(args, argv: list[str]) -> int:

@@ -223,9 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
-    return cli.run("sspe.export", _main, args, argv)
+    return cli.main(build_parser(), _main, argv)
 
 
 def _main(args, argv: list[str]) -> int:

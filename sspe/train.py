@@ -194,8 +194,7 @@ def _loop(run: Trainer, stop: SignalStop, stop_after: int | None) -> RunSummary:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m sspe.train ...``: parse the arguments and call :func:`train`; returns the exit code."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run("sspe.train", _main, build_parser().parse_args(argv), argv)
+    return cli.main(build_parser(), _main, argv)
 
 
 def _main(args, argv: list[str]) -> int:

@@ -149,3 +149,17 @@ def test_chapters_start_no_subprocess():
     assert chapters
     offending = [p.name for p in chapters if re.search(r"\bsubprocess\b|^\s*!(?!\[)", p.read_text(), re.M)]
     assert not offending, f"chapters that run shell commands: {offending}"
+
+
+def test_every_command_line_reports_errors_through_cli():
+    """Each ``main`` in the package hands its work to :func:`sspe.cli.main` or :func:`sspe.cli.run`
+    (one error path: ``PROG: error: MESSAGE``, exit 2), but the suite dispatcher of sspe.bench."""
+    plain = []
+    for module, path in _modules().items():
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.FunctionDef) and node.name == "main" and module not in ("sspe.cli", "sspe.bench.__main__"):
+                calls = {f"{n.value.id}.{n.attr}" for n in ast.walk(node)
+                         if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)}
+                if not calls & {"cli.main", "cli.run"}:
+                    plain.append(module)
+    assert not plain, f"command lines outside sspe.cli's error path: {plain}"

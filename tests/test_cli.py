@@ -48,3 +48,30 @@ def test_an_error_of_a_data_loader_worker_is_reduced_to_its_message(capsys):
 
 def test_the_return_value_is_the_exit_status():
     assert cli.run("prog", lambda: None) == 0 and cli.run("prog", lambda: 3) == 3
+
+
+def test_main_parses_runs_under_the_parsers_prog_and_restores_threads(capsys):
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m sspe.demo")
+    parser.add_argument("--threads", type=int)
+    parser.add_argument("--fail", action="store_true")
+    seen = []
+
+    def work(args, argv):
+        seen.append(list(argv))
+        cli.set_threads(args.threads)
+        if args.fail:
+            raise ValueError("--fail: as asked")
+        return 0
+
+    before = torch.get_num_threads()
+    other = 1 if before != 1 else 2
+    assert cli.main(parser, work, ["--threads", str(other)]) == 0
+    assert seen == [["--threads", str(other)]] and torch.get_num_threads() == before
+    assert cli.main(parser, work, ["--threads", str(other), "--fail"]) == 2
+    assert torch.get_num_threads() == before
+    assert capsys.readouterr().err == "python -m sspe.demo: error: --fail: as asked\n"
+    with pytest.raises(SystemExit) as exit_:  # argparse's own errors: the same prog, the same status
+        cli.main(parser, work, ["--nope"])
+    assert exit_.value.code == 2 and "python -m sspe.demo: error:" in capsys.readouterr().err

@@ -336,7 +336,7 @@ def test_keypoint_noise_has_the_stated_median_distance():
 
 # --------------------------------------------------------------------------- reliability (issue 13)
 def _error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.startswith("sspe.evaluate: error: ")]
+    lines = [ln for ln in err.splitlines() if ln.startswith("python -m sspe.evaluate: error: ")]
     assert len(lines) == 1 and "Traceback" not in err, err
     return lines[0]
 

@@ -472,6 +472,8 @@ def test_typed_results_round_trip_with_extra_and_optional_keys():
     s = res.from_json(study("can", 0, 0.4, 0.2))
     assert isinstance(s, res.StudyResult) and s.payload["silhouette"]["SSPE-ours"] == 0.4
     assert s.variant is None and s.to_json() == study("can", 0, 0.4, 0.2)
+    empty = _method(0.0, n=0, n_invalid=0)  # no test image: an empty list, not a tuple
+    assert res.Method.from_json(empty).to_json() == empty
 
 
 def test_typed_results_are_read_by_a_plain_dict_walk_too():
@@ -503,3 +505,28 @@ def test_as_results_checks_what_it_is_given(tmp_path):
         res.as_results([{k: v for k, v in payload.items() if k != "seed"}])
     with pytest.raises(ValueError, match="expected kind"):
         res.as_results([], "other")
+
+
+def test_the_schema_is_read_from_the_dataclasses():
+    """The keys validate_results checks come from the typed results' fields; written out by hand
+    here, they are the schema of the module docstring."""
+    from sspe.results.schema import _spec
+
+    num, opt = "number", "number or None"
+    assert _spec(res.Summary, False) == {
+        "add_recall": num, "proj2d_recall": opt, "metric": "str", "n_images": "int", "n_invalid": "int",
+        "mean_rot_err_deg": opt, "mean_trans_err_mm": opt, "time_per_image_s": opt}
+    assert _spec(res.Summary, True) == {"diameter_mm": num, "diameter_source": "str", "add_threshold": num,
+                                        "proj2d_threshold_px": num}
+    assert _spec(res.ImageRecord, False) == {
+        "scene_id": "int", "im_id": "int", "gt_id": "int", "visib_fract": opt, "add_error_mm": opt,
+        "proj2d_px": opt, "rot_err_deg": opt, "trans_err_mm": opt, "valid": "bool"}
+    ident = {"variant": "str", "object": "str", "obj_id": "int", "dataset": "str", "split": "str", "seed": "int"}
+    assert _spec(res.Evaluation, False) == {**ident, "config": "dict", "methods": "dict", "provenance": "dict"}
+    assert _spec(res.StudyResult, True) == {**ident, "experiment": "dict"}
+    assert _spec(res.Provenance, False) == {"command": "str", "date": "str", "wall_time_s": num}
+    bad = evaluation("SSPE-ours", "can", 0, {"SSPE-ours": 80.0})
+    with pytest.raises(ValueError, match="bad key 'experiment': expected dict"):
+        res.validate_results({**bad, "experiment": "study_a"})
+    with pytest.raises(ValueError, match="bad key 'provenance.git': expected dict"):
+        res.validate_results({**bad, "provenance": {**bad["provenance"], "git": "abc"}})

@@ -298,7 +298,7 @@ def _unwritable(tmp_path) -> Path:
 
 
 def _one_error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.startswith("sspe.train: error: ")]
+    lines = [ln for ln in err.splitlines() if ln.startswith("python -m sspe.train: error: ")]
     assert len(lines) == 1 and "Traceback" not in err, err
     return lines[0]
 

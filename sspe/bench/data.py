@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.workers < 1 or not args.scale > 0:
         parser.error("--workers must be a positive integer and --scale a positive number")
-    return cli.run("python -m sspe.bench data", _main, args)
+    return cli.run(parser.prog, _main, args)
 
 
 def _main(args) -> int:

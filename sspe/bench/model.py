@@ -273,7 +273,7 @@ def main(argv=None) -> int:
         parser.error(f"expected --repeats >= 1, got {args.repeats}")
     if args.threads is not None and args.threads < 1:
         parser.error(f"expected --threads >= 1, got {args.threads}")
-    return cli.run("python -m sspe.bench model", _main, args, argv)
+    return cli.run(parser.prog, _main, args, argv)
 
 
 def _main(args, argv) -> int:

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 import torch
 
+from sspe import cli
 from sspe.data.linemod import LINEMOD_K
 from sspe.geometry import project_points
 from sspe.bench import write_result
@@ -160,6 +161,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.repeats is not None and args.repeats < 1:
         parser.error(f"expected --repeats >= 1, got {args.repeats}")
+    return cli.run(parser.prog, _main, args, argv)
+
+
+def _main(args, argv: list[str]) -> int:
     result = run(args.quick, args.repeats, argv)
     print(format_table(result))
     if args.out is not None:

@@ -186,4 +186,4 @@ def main(argv=None) -> int:
             write_result(args.out, result)
         return 0
 
-    return cli.run("sspe.bench train", go)
+    return cli.run(parser.prog, go)

@@ -411,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{a.part:12s} {a.name:22s} {flag:8s} {url}  ({a.description}; checks: {known})")
         return 0
     try:
-        return cli.run("download_bop.py", _fetch, args)
+        return cli.run(parser.prog, _fetch, args)
     except DownloadError as err:  # the host, not the input: exit 1 with the manual instructions
         print(f"error: {err}", file=sys.stderr)
         return 1

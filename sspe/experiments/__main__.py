@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--quick contradicts --scale {args.scale}")
     if args.workers < 1:
         parser.error(f"--workers: expected a positive integer, got {args.workers}")
-    return cli.run("python -m sspe.experiments", _main, args, argv)
+    return cli.run(parser.prog, _main, args, argv)
 
 
 def _main(args, argv: list[str]) -> int:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sspe import cli
 from sspe.results import Evaluation, Result, load_results
 
 __all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "main"]
@@ -151,17 +152,18 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sspe.experiments.check", description=__doc__.splitlines()[0])
     parser.add_argument("--results", default="book/results", help="results root (default book/results)")
     parser.add_argument("--studies", default=",".join(STUDIES), help=f"comma-separated, of {list(STUDIES)}")
-    args = parser.parse_args(argv)
+    return cli.main(parser, _main, argv)
+
+
+def _main(args, argv: list[str]) -> int:
     studies = [s for s in args.studies.split(",") if s]
     bad = [s for s in studies if s not in STUDIES]
     if bad:
-        print(f"--studies: unknown {bad}; expected some of {list(STUDIES)}", file=sys.stderr)
-        return 2
+        raise ValueError(f"--studies: unknown {bad}; expected some of {list(STUDIES)}")
     results = Path(args.results)
     missing = [s for s in studies if not (results / s).is_dir()]
     if missing:
-        print(f"--results {results}: no folder for {missing}", file=sys.stderr)
-        return 2
+        raise FileNotFoundError(f"--results {results}: no folder for {missing}")
     ok = [check_study(results, s) for s in studies]
     print(f"{sum(ok)} of {len(ok)} studies reproduced exactly")
     return 0 if all(ok) else 1

@@ -15,6 +15,7 @@ payload as version 2 (nothing else changed), so files written before the change 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -55,15 +56,28 @@ def upgrade(payload: Any) -> Any:
 _NUM, _OPT_NUM, _INT, _STR = "number", "number or None", "int", "str"
 _BOOL, _DICT, _LIST = "bool", "dict", "list"
 _TYPES = {_STR: str, _BOOL: bool, _DICT: dict, _LIST: list}
-_SUMMARY = {"add_recall": _NUM, "proj2d_recall": _OPT_NUM, "metric": _STR, "n_images": _INT,
-            "n_invalid": _INT, "mean_rot_err_deg": _OPT_NUM, "mean_trans_err_mm": _OPT_NUM,
-            "time_per_image_s": _OPT_NUM}
-_SUMMARY_OPT = {"diameter_mm": _NUM, "diameter_source": _STR, "add_threshold": _NUM,
-                "proj2d_threshold_px": _NUM}
-_RECORD = {"scene_id": _INT, "im_id": _INT, "gt_id": _INT, "visib_fract": _OPT_NUM,
-           "add_error_mm": _OPT_NUM, "proj2d_px": _OPT_NUM, "rot_err_deg": _OPT_NUM,
-           "trans_err_mm": _OPT_NUM, "valid": _BOOL}
-_IDENT = {"variant": _STR, "object": _STR, "obj_id": _INT, "dataset": _STR, "split": _STR, "seed": _INT}
+#: The JSON kind of each field annotation of the typed results below (``X | None`` adds None).
+_ANNOTATIONS = {"float": _NUM, "int": _INT, "str": _STR, "bool": _BOOL, "dict": _DICT, "tuple": _LIST,
+                "Summary": _DICT, "Provenance": _DICT}
+
+
+@functools.cache
+def _spec(cls: type, optional: bool) -> dict[str, str]:
+    """{key: kind} of the required (``optional=False``) or optional keys of typed result ``cls``,
+    read from its fields: the schema is written once, as the dataclasses."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        is_optional = f.default is None or f.default_factory is not dataclasses.MISSING
+        if f.name == "extra" or is_optional != optional:
+            continue
+        kind = _ANNOTATIONS[f.type.removesuffix(" | None")]
+        out[f.name] = _OPT_NUM if kind == _NUM and f.type.endswith("| None") and not optional else kind
+    return out
+
+
+def _check(obj: Mapping, cls: type, where: str, src: str) -> None:
+    _check_keys(obj, _spec(cls, False), where, src)
+    _check_keys(obj, _spec(cls, True), where, src, required=False)
 
 
 def _ok(value, kind: str) -> bool:
@@ -101,26 +115,21 @@ def validate_results(payload: Any, source: str = "results") -> dict:
         raise ValueError(f"{source}: bad key 'schema': expected {SCHEMA!r}, got {payload.get('schema')!r}{hint}")
     if payload.get("kind") not in KINDS:
         raise ValueError(f"{source}: bad key 'kind': expected one of {KINDS}, got {payload.get('kind')!r}")
-    _check_keys(payload, {"config": _DICT, "provenance": _DICT}, "", source)
-    _check_keys(payload["provenance"], {"command": _STR, "date": _STR, "wall_time_s": _NUM},
-                "provenance", source)
+    _check(payload, Evaluation if payload["kind"] == "evaluation" else StudyResult, "", source)
+    _check(payload["provenance"], Provenance, "provenance", source)
     if payload["provenance"]["wall_time_s"] < 0:
         raise ValueError(f"{source}: bad key 'provenance.wall_time_s': expected >= 0")
     if payload["kind"] == "study":
-        _check_keys(payload, {"study": _STR, "payload": _DICT}, "", source)
-        _check_keys(payload, _IDENT, "", source, required=False)
         return payload
-    _check_keys(payload, _IDENT | {"methods": _DICT}, "", source)
     if not payload["methods"]:
         raise ValueError(f"{source}: bad key 'methods': expected at least one method")
     for name, method in payload["methods"].items():
         where = f"methods.{name}"
         if not isinstance(method, dict):
             raise ValueError(f"{source}: bad key {where!r}: expected dict, got {method!r}")
-        _check_keys(method, {"summary": _DICT, "per_image": _LIST}, where, source)
+        _check(method, Method, where, source)
         summary, records = method["summary"], method["per_image"]
-        _check_keys(summary, _SUMMARY, f"{where}.summary", source)
-        _check_keys(summary, _SUMMARY_OPT, f"{where}.summary", source, required=False)
+        _check(summary, Summary, f"{where}.summary", source)
         if summary["metric"] not in ("ADD", "ADD-S"):
             raise ValueError(f"{source}: bad key '{where}.summary.metric': expected 'ADD' or 'ADD-S', "
                              f"got {summary['metric']!r}")
@@ -131,7 +140,7 @@ def validate_results(payload: Any, source: str = "results") -> dict:
         for i, record in enumerate(records):
             if not isinstance(record, dict):
                 raise ValueError(f"{source}: bad key '{where}.per_image[{i}]': expected dict")
-            _check_keys(record, _RECORD, f"{where}.per_image[{i}]", source)
+            _check(record, ImageRecord, f"{where}.per_image[{i}]", source)
         if len(records) != summary["n_images"]:
             raise ValueError(f"{source}: bad key '{where}.summary.n_images': {summary['n_images']} but "
                              f"per_image has {len(records)} records")
@@ -145,8 +154,9 @@ def validate_results(payload: Any, source: str = "results") -> dict:
 # --------------------------------------------------------------------------- typed results
 class _Record:
     """``from_json`` / ``to_json`` for a frozen dataclass of a JSON object. Fields with a default of
-    None are optional keys (absent when None); ``extra`` keeps the keys no field names; fields named
-    in ``_nested`` are built with their own class."""
+    None are optional keys (absent when None), an empty ``experiment`` is not written; ``extra``
+    keeps the keys no field names; fields named in ``_nested`` are built with their own class
+    (``methods``: a dict of them, ``per_image``: a tuple)."""
 
     _nested: ClassVar[dict] = {}
 
@@ -177,12 +187,12 @@ class _Record:
             value = getattr(self, f.name)
             if f.name == "extra" or (value is None and f.default is None) or (f.name == "experiment" and not value):
                 continue
-            if isinstance(value, _Record):
-                value = value.to_json()
-            elif isinstance(value, tuple) and value and isinstance(value[0], _Record):
-                value = [v.to_json() for v in value]
-            elif f.name == "methods":
+            if f.name == "methods":
                 value = {k: v.to_json() for k, v in value.items()}
+            elif f.name == "per_image":
+                value = [v.to_json() for v in value]
+            elif f.name in self._nested:
+                value = value.to_json()
             out[f.name] = value
         return {**out, **self.extra}
 

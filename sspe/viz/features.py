@@ -53,7 +53,7 @@ class FeatureStudy:
 
     Attributes:
         folder: where they were read. object: the object's name.
-        results: {seed: validated feature-clustering results payload}.
+        results: {seed: the feature-clustering result (:class:`sspe.results.StudyResult`)}.
         features: {seed: {variant: :func:`sspe.experiments.study_c.load_features` dict}}.
     """
 

@@ -72,12 +72,12 @@ def test_study_b_scores_each_end_to_end_model_beside_voting_on_its_own_vectors(q
                                          for s in ("test_lm", "test_lmo") for w in ("", "_window-gt"))
     for path in b:
         r = load_results(path)
-        assert r["evaluation"]["window"] == ("gt" if "_window-gt" in path.name else "pred")
+        assert r.evaluation["window"] == ("gt" if "_window-gt" in path.name else "pred")
         assert r.kind == "evaluation" and r.dataset == "synthetic-tiny" and r.config["preset"] == "tiny"
         assert set(r.methods) == {r.variant, "voting"}
         assert r.experiment["study"] == "study_b" and r.experiment["training"]["status"] == "finished"
         assert r.experiment["training"]["final_step"] == r.config["train"]["max_steps"] == 4
-        assert r["evaluation"]["finished"] and r["evaluation"]["max_images"] == 2
+        assert r.evaluation["finished"] and r.evaluation["max_images"] == 2
         assert "--quick" in r.provenance.command
         head, vote = (r.methods[k].per_image for k in (r.variant, "voting"))
         assert [(x.scene_id, x.im_id) for x in head] == [(x.scene_id, x.im_id) for x in vote]
