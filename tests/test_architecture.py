@@ -52,17 +52,18 @@ def _layer_of(module: str, layers) -> int | None:
     return None if best is None else best[0]
 
 
+def _imported(node: ast.AST) -> list[str]:
+    """The modules one import statement imports (``from sspe import viz``: ``sspe.viz``)."""
+    if isinstance(node, ast.Import):
+        return [alias.name for alias in node.names]
+    if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+        return [f"sspe.{a.name}" for a in node.names] if node.module == "sspe" else [node.module]
+    return []
+
+
 def _top_level_imports(path: Path) -> list[str]:
     """Modules of ``sspe`` imported at module level (not in functions, not under TYPE_CHECKING)."""
-    names = []
-    for node in ast.parse(path.read_text()).body:
-        if isinstance(node, ast.Import):
-            names += [alias.name for alias in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            if node.module == "sspe":
-                names += [f"sspe.{alias.name}" for alias in node.names]
-            else:
-                names.append(node.module)
+    names = [n for node in ast.parse(path.read_text()).body for n in _imported(node)]
     return [n for n in names if n == "sspe" or n.startswith("sspe.")]
 
 
@@ -135,13 +136,7 @@ def test_only_viz_imports_viz():
 
 
 def _imports_anywhere(path: Path) -> list[str]:
-    names = []
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Import):
-            names += [alias.name for alias in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            names += ([f"sspe.{a.name}" for a in node.names] if node.module == "sspe" else [node.module])
-    return names
+    return [n for node in ast.walk(ast.parse(path.read_text())) for n in _imported(node)]
 
 
 def test_chapters_start_no_subprocess():

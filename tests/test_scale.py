@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -96,3 +97,15 @@ def test_book_scale_follows_sspe_quick(monkeypatch):
     assert scale.book_scale().name == "tiny"
     monkeypatch.setenv(scale.QUICK_ENV, "0")
     assert scale.book_scale().name == "cpu"
+
+
+def test_the_scale_tables_share_one_lookup():
+    from sspe.scale.data import PRESETS, synth_preset
+    from sspe.scale.studies import SCALES, study_scale
+
+    for get, table, what in ((synth_preset, PRESETS, "synthetic preset"), (study_scale, SCALES, "study scale"),
+                             (scale.book_scale, scale.BOOK_SCALES, "book scale")):
+        for name, entry in table.items():
+            assert get(name) is entry and get(entry) is entry
+        with pytest.raises(ValueError, match=re.escape(f"unknown {what} 'nope'; expected one of {list(table)}")):
+            get("nope")

@@ -153,47 +153,44 @@ def validate_results(payload: Any, source: str = "results") -> dict:
 
 # --------------------------------------------------------------------------- typed results
 class _Record:
-    """``from_json`` / ``to_json`` for a frozen dataclass of a JSON object. Fields with a default of
-    None are optional keys (absent when None), an empty ``experiment`` is not written; ``extra``
-    keeps the keys no field names; fields named in ``_nested`` are built with their own class
-    (``methods``: a dict of them, ``per_image``: a tuple)."""
+    """``from_json`` / ``to_json`` for a frozen dataclass of a JSON object. An optional field (a
+    default of None, or a default factory) is not written at its default; ``extra`` keeps the keys
+    no field names; a field named in ``_nested`` is built with its class, one of them or, as its
+    annotation says, a ``dict`` or a ``tuple`` (a JSON list) of them."""
 
     _nested: ClassVar[dict] = {}
 
     @classmethod
-    def _names(cls) -> tuple:
-        return tuple(f.name for f in dataclasses.fields(cls) if f.name != "extra")
+    def _fields(cls) -> tuple:
+        return tuple(f for f in dataclasses.fields(cls) if f.name != "extra")
 
     @classmethod
     def from_json(cls, data: Mapping):
-        names = cls._names()
-        values = {k: cls._build(k, data[k]) for k in names if k in data}
-        return cls(**values, extra={k: v for k, v in data.items() if k not in names})
+        fields = {f.name: f for f in cls._fields()}
+        values = {k: cls._convert(fields[k], data[k], "from_json") for k in fields if k in data}
+        return cls(**values, extra={k: v for k, v in data.items() if k not in fields})
 
     @classmethod
-    def _build(cls, name: str, value):
-        kind = cls._nested.get(name)
+    def _convert(cls, f: dataclasses.Field, value, way: str):
+        kind = cls._nested.get(f.name)
         if kind is None:
             return value
-        if name == "methods":
-            return {key: kind.from_json(v) for key, v in value.items()}
-        if name == "per_image":
-            return tuple(kind.from_json(v) for v in value)
-        return kind.from_json(value)
+        one = kind.from_json if way == "from_json" else kind.to_json
+        if f.type == "dict":
+            return {key: one(v) for key, v in value.items()}
+        if f.type == "tuple":
+            return (tuple if way == "from_json" else list)(one(v) for v in value)
+        return one(value)
 
     def to_json(self) -> dict:
         out = {}
-        for f in dataclasses.fields(self):
+        for f in self._fields():
             value = getattr(self, f.name)
-            if f.name == "extra" or (value is None and f.default is None) or (f.name == "experiment" and not value):
+            if f.default_factory is not dataclasses.MISSING and value == f.default_factory():
                 continue
-            if f.name == "methods":
-                value = {k: v.to_json() for k, v in value.items()}
-            elif f.name == "per_image":
-                value = [v.to_json() for v in value]
-            elif f.name in self._nested:
-                value = value.to_json()
-            out[f.name] = value
+            if f.default is None and value is None:
+                continue
+            out[f.name] = self._convert(f, value, "to_json")
         return {**out, **self.extra}
 
 

@@ -43,6 +43,7 @@ import os
 from pathlib import Path
 
 from sspe.scale.book import BOOK_SCALES, BookScale, DemoSettings, OwnObjectDemo, TrainingDemo, TsneSettings
+from sspe.scale.table import lookup
 
 __all__ = ["QUICK_ENV", "DATA_ENV", "COMPLETE_MARKER", "is_quick", "scale_name", "data_root", "DemoSettings",
            "TsneSettings", "TrainingDemo", "OwnObjectDemo", "BookScale", "BOOK_SCALES", "book_scale"]
@@ -121,7 +122,4 @@ def data_root(check: bool = True) -> Path:
 
 def book_scale(name: str | None = None) -> BookScale:
     """The demonstration sizes of scale ``name`` (default: the selected one, :func:`scale_name`)."""
-    name = scale_name() if name is None else name
-    if name not in BOOK_SCALES:
-        raise ValueError(f"expected a book scale in {list(BOOK_SCALES)}, got {name!r}")
-    return BOOK_SCALES[name]
+    return lookup(BOOK_SCALES, scale_name() if name is None else name, "book scale")

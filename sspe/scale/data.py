@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from sspe.scale.table import lookup
+
 
 @dataclass(frozen=True)
 class SynthPreset:
@@ -56,8 +58,4 @@ PRESETS: dict[str, SynthPreset] = {
 
 def synth_preset(name: str | SynthPreset) -> SynthPreset:
     """The preset called ``name`` (a :class:`SynthPreset` is returned as is)."""
-    if isinstance(name, SynthPreset):
-        return name
-    if name not in PRESETS:
-        raise ValueError(f"unknown synthetic preset {name!r}; expected one of {sorted(PRESETS)}")
-    return PRESETS[name]
+    return lookup(PRESETS, name, "synthetic preset")

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 from sspe.config.variants import ABLATION_VARIANTS
 from sspe.results.paper import OBJECTS_TABLE1 as OBJECTS
+from sspe.scale.table import lookup
 
 if TYPE_CHECKING:
     from sspe.simulate import SimulatorConfig
@@ -122,8 +123,4 @@ SCALES: dict[str, StudyScale] = {
 
 def study_scale(name: str | StudyScale) -> StudyScale:
     """The scale called ``name`` (a :class:`StudyScale` is returned as is)."""
-    if isinstance(name, StudyScale):
-        return name
-    if name not in SCALES:
-        raise ValueError(f"unknown study scale {name!r}; valid scales: {list(SCALES)}")
-    return SCALES[name]
+    return lookup(SCALES, name, "study scale")
