@@ -95,15 +95,16 @@ def setting_changes(saved: dict, current: dict) -> list[str]:
             if key not in UNTRACKED_SETTINGS and before.get(key) != after.get(key)]
 
 
-def size_prior(root, split: str, obj_id: int, min_visib_fract: float) -> float:
-    """k (mm) of the pose head's ``"size"`` translation for ``obj_id``, from the visible masks and
-    depths of the training instances of ``split`` that a run trains on
-    (:func:`sspe.experiments.head_training.size_prior_of`)."""
+def size_prior(root, split: str, obj_id: int, min_visib_fract: float, anchor: str = "pixels",
+               kpts_3d=None) -> float:
+    """k (mm) of the pose head's ``"size"`` translation for ``obj_id``, from the visible masks (or,
+    with ``anchor="keypoints"``, the projected keypoints ``kpts_3d``) and depths of the training
+    instances of ``split`` that a run trains on (:func:`sspe.experiments.head_training.size_prior_of`)."""
     # here, not at the top: sspe.experiments imports sspe.evaluate, which imports this module
     from sspe.experiments.head_training import size_prior_of
     from sspe.experiments.instances import load_instances
 
-    return size_prior_of(load_instances(root, split, obj_id, min_visib_fract=min_visib_fract))
+    return size_prior_of(load_instances(root, split, obj_id, min_visib_fract=min_visib_fract), anchor, kpts_3d)
 
 
 class SignalStop:
@@ -173,7 +174,8 @@ class Trainer:
         self.size_prior_mm = None  # k of the "size" translation: a new run's estimate, a resumed run's own
         head = self.model.head
         if head is not None and head.translation == "size" and not (resume and self.last.exists()):
-            self.size_prior_mm = size_prior(data, tc.split, obj_id, tc.min_visib_fract)
+            self.size_prior_mm = size_prior(data, tc.split, obj_id, tc.min_visib_fract, head.anchor,
+                                            self.data.kpts_3d)
         self.clock = {"train_wall_s": 0.0, "train_cpu_s": 0.0}  # training time so far, evaluation excluded
 
     def start(self, resume: bool, new_settings: bool, command: list[str]) -> None:

@@ -52,6 +52,10 @@ class ModelConfig:
             the default) or ``"camera"`` (the rotation itself).
         pair_features: feed each pair's line intersection and |sin| of its angle to Phi_s (beyond
             the paper; pairs only).
+        anchor: the frame of the head's inputs and of its ``"size"`` translation: ``"pixels"`` (the
+            sampled pixels' centroid and RMS radius, the default) or ``"keypoints"`` (those of the
+            keypoints that a differentiable voting layer finds from the vectors; beyond the paper).
+        keypoint_inputs: also feed the voted keypoints to Phi_g (beyond the paper).
         size_prior_mm: k of the ``"size"`` translation, mm (z = k / s for pixels of RMS radius s); the
             trainers replace it by the training split's estimate, stored with the weights.
         sample_train: mask the m pixels are sampled from while training, ``"gt"`` (paper's
@@ -76,6 +80,8 @@ class ModelConfig:
     rotation: str = "6d"
     rotation_frame: str = "allocentric"
     pair_features: bool = False
+    anchor: str = "pixels"
+    keypoint_inputs: bool = False
     size_prior_mm: float = 50.0
     sample_train: str = "gt"
     sample_test: str = "pred"
@@ -99,6 +105,12 @@ class ModelConfig:
             raise ValueError(f"expected model.pair_features a bool, got {self.pair_features!r}")
         if self.pair_features and not self.pairwise:
             raise ValueError("expected model.pair_features False for single vectors (it needs pairs)")
+        _check_choice("model.anchor", self.anchor, ("pixels", "keypoints"))
+        if not isinstance(self.keypoint_inputs, bool):
+            raise ValueError(f"expected model.keypoint_inputs a bool, got {self.keypoint_inputs!r}")
+        if (self.anchor == "keypoints" or self.keypoint_inputs) and self.input_norm != "centroid":
+            raise ValueError("expected model.input_norm 'centroid' with model.anchor 'keypoints' or "
+                             "model.keypoint_inputs (the voting layer reads the centroid frame)")
         _check_choice("model.sample_train", self.sample_train, ("gt", "pred"))
         _check_choice("model.sample_test", self.sample_test, ("gt", "pred"))
         for name in ("local_widths", "global_widths"):

@@ -49,6 +49,13 @@ CHANGES = {
     "narrow": ("Phi_s 64-64-64 and Phi_g 256-128 instead of SSPE's 128-128-128 and 512-256 (about 4x "
                "cheaper at m = 16)", {"model.local_widths": (64, 64, 64), "model.global_widths": (256, 128)},
                ("SSPE-r", "SSPE-lc")),
+    "anchor=keypoints": ("inputs and translation anchored on the keypoints that a differentiable voting layer "
+                         "finds from the vectors, instead of on the visible pixels (beyond the paper)",
+                         {"model.anchor": "keypoints"}, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "anchor=keypoints,keypoint_inputs": ("the keypoint anchor, and the voted keypoints also as Phi_g's inputs "
+                                         "(beyond the paper)",
+                                         {"model.anchor": "keypoints", "model.keypoint_inputs": True},
+                                         ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "previous": ("every change undone: raw inputs, centre + log-depth, camera-frame quaternion, pose "
                  "loss in m (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "pose_unit=m": ("pose loss in m instead of mm (lambda_p L_p 1000x smaller against lambda_t L_t)",

@@ -63,7 +63,7 @@ from sspe.simulate import SimulatorConfig, mask_box, simulate_at
 from sspe.experiments.instances import Instances, ObjectModel
 
 __all__ = ["HeadOptions", "build_head", "sample_indices", "erase_object", "direction_vectors",
-           "TrainingSampler", "sampler_key", "size_prior_of", "train_heads", "train_head"]
+           "TrainingSampler", "sampler_key", "size_prior_of", "keypoint_size_prior", "train_heads", "train_head"]
 
 POSE_UPDATES = ("exact", "pnp")
 FEW_PIXELS = ("resample", "zero_pose")
@@ -254,9 +254,17 @@ class TrainingSampler:
                 "valid": torch.tensor([x[3] for x in items]), "few": torch.tensor([x[4] for x in items])}
 
 
-def size_prior_of(instances: Instances) -> float:
+def size_prior_of(instances: Instances, anchor: str = "pixels", kpts_3d=None) -> float:
     """k of the ``"size"`` translation for one object: :func:`sspe.nn.pose_head.estimate_size_prior`
-    over its (non-empty) training instances' visible pixels and depths."""
+    over its (non-empty) training instances' visible pixels and depths (``anchor="pixels"``) or
+    their true projected keypoints and depths (``anchor="keypoints"``, with ``kpts_3d`` (n, 3) mm:
+    the frame of the head's voted keypoints)."""
+    if anchor == "keypoints":
+        if kpts_3d is None:
+            raise ValueError("expected kpts_3d for the keypoint anchor's k")
+        return keypoint_size_prior(np.asarray(kpts_3d, np.float64), instances)
+    if anchor != "pixels":
+        raise ValueError(f"expected anchor 'pixels' or 'keypoints', got {anchor!r}")
     xy, depths = [], []
     for i in instances.nonempty():
         ys, xs = np.nonzero(instances.masks[i])
@@ -267,6 +275,16 @@ def size_prior_of(instances: Instances) -> float:
     if not xy:
         raise ValueError(f"no non-empty training instance of object {instances.obj_id} to estimate k from")
     return estimate_size_prior(xy, depths)
+
+
+def keypoint_size_prior(kpts_3d: np.ndarray, instances: Instances) -> float:
+    """k over the training poses: the median of z s, s the RMS radius of the projected keypoints."""
+    usable = instances.nonempty()
+    if len(usable) == 0:
+        raise ValueError(f"no non-empty training instance of object {instances.obj_id} to estimate k from")
+    R, t = instances.R[usable], instances.t[usable]
+    X = np.einsum("bij,nj->bni", R, kpts_3d) + t[:, None]  # (N, n, 3) camera frame
+    return estimate_size_prior(list(X[..., :2] / X[..., 2:3]), t[:, 2])
 
 
 def sampler_key(config: Config, options: HeadOptions) -> tuple:
@@ -403,11 +421,18 @@ def train_heads(specs: list[tuple[Config, HeadOptions]], obj: ObjectModel, insta
         groups.setdefault(sampler_key(config, options), []).append(i)
     results: list = [None] * len(specs)
     kpts_3d = torch.from_numpy(obj.kpts_3d).float()
-    k = size_prior_of(instances)
+    priors: dict[str, float] = {}  # k per anchor
+
+    def prior(config: Config) -> float:
+        anchor = config.model.anchor
+        if anchor not in priors:
+            priors[anchor] = size_prior_of(instances, anchor, obj.kpts_3d)
+        return priors[anchor]
+
     for members in groups.values():
         config, options = specs[members[0]]
         sampler = make_sampler(obj, instances, config, options, sim, seed)
-        runs = [_Run(*specs[i], seed, k) for i in members]
+        runs = [_Run(*specs[i], seed, prior(specs[i][0])) for i in members]
         bar = None
         if progress:
             from tqdm.auto import tqdm

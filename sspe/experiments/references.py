@@ -25,15 +25,15 @@ import numpy as np
 import torch
 
 from sspe.config import Config
-from sspe.nn.pose_head import PoseHead, estimate_size_prior
+from sspe.nn.pose_head import PoseHead
 
 from sspe.experiments.evaluation import (evaluate_voting, image_record, instance_generator, method_result,
                                          simulated_fields)
 from sspe.experiments.batch_sampler import make_sampler
-from sspe.experiments.head_training import HeadOptions, _Run
+from sspe.experiments.head_training import HeadOptions, _Run, keypoint_size_prior
 
 __all__ = ["KEYPOINT_HEAD", "SPARSE_VOTING", "REFERENCE_VARIANT", "keypoint_config", "keypoint_inputs",
-           "keypoint_size_prior", "train_keypoint_head", "evaluate_keypoint_head", "keypoint_head",
+           "train_keypoint_head", "evaluate_keypoint_head", "keypoint_head",
            "reference_methods"]
 
 KEYPOINT_HEAD = "keypoint head"
@@ -63,19 +63,11 @@ def keypoint_inputs(R: torch.Tensor, t: torch.Tensor, kpts_3d: torch.Tensor, noi
     return torch.cat([xy, torch.zeros_like(xy)], dim=-1)[:, :, None, :]
 
 
-def keypoint_size_prior(obj, instances) -> float:
-    """k of the keypoint head: the median of z s over the training poses, s the keypoints' RMS radius."""
-    usable = instances.nonempty()
-    R, t = instances.R[usable], instances.t[usable]
-    X = np.einsum("bij,nj->bni", R, obj.kpts_3d) + t[:, None]  # (N, n, 3)
-    return estimate_size_prior(list(X[..., :2] / X[..., 2:3]), t[:, 2])
-
-
 def train_keypoint_head(config: Config, options: HeadOptions, obj, instances, sim, seed: int):
     """Train the keypoint head on the pose stream of ``config``'s sampler; returns (head, stats)."""
     kp_config = keypoint_config(config)
     sampler = make_sampler(obj, instances, config, options, sim, seed)
-    run = _Run(kp_config, options, seed, keypoint_size_prior(obj, instances))
+    run = _Run(kp_config, options, seed, keypoint_size_prior(obj.kpts_3d, instances))
     generator = torch.Generator().manual_seed(int(seed) * 104729 + 3)
     kpts_3d = torch.from_numpy(obj.kpts_3d).float()
     focal = torch.from_numpy(np.stack([instances.K[:, 0, 0], instances.K[:, 1, 1]], 1).mean(0)).float()

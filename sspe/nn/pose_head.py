@@ -40,6 +40,15 @@ Translation (``translation``), t in mm:
   in normalised coordinates and a log-depth about ``depth_ref_mm``.
 * ``"direct"``: t = z_ref p, as SSPE regresses t itself.
 
+Anchor (``anchor``, beyond the paper). ``"pixels"`` (default): c and s above are the sampled pixels'
+centroid and RMS radius. ``"keypoints"``: a differentiable voting layer
+(:func:`sspe.nn.keypoint_vote.vote_keypoints`) estimates each keypoint's 2D position X_i from its m
+vectors, and c, s become the centroid and RMS radius of the n voted keypoints: where the vectors
+point, which occlusion does not move, instead of where the visible pixels are, which it does (and
+k of the ``"size"`` translation is then the training poses' median z s of the true projected
+keypoints). ``keypoint_inputs`` also gives Phi_g the n voted keypoints in that frame, (X_i - c) / s
+(2n inputs).
+
 The exponents are clamped to [-10, 10] so that exp cannot overflow, with the gradient passed
 through the clamp (:func:`clamp_through`): a plain clamp has no gradient outside its range, so a
 head whose exponent was once pushed below -10 would predict z = e^-10 k / s (about 0) for ever. (An
@@ -58,9 +67,10 @@ import torch
 from torch import nn
 
 from sspe.geometry import quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
+from sspe.nn.keypoint_vote import vote_keypoints
 from sspe.nn.sampling import gather_direction_vectors, sample_pixels
 
-__all__ = ["PoseHead", "mlp", "INPUT_NORMS", "TRANSLATIONS", "ROTATIONS", "ROTATION_FRAMES",
+__all__ = ["PoseHead", "mlp", "INPUT_NORMS", "TRANSLATIONS", "ROTATIONS", "ROTATION_FRAMES", "ANCHORS", "anchor_frame",
            "normalise_inputs", "pair_intersections", "rotation_6d_to_matrix", "ray_rotation",
            "clamp_through", "estimate_size_prior"]
 
@@ -68,6 +78,7 @@ INPUT_NORMS = ("centroid", "none")
 TRANSLATIONS = ("size", "centre_logdepth", "direct")
 ROTATIONS = ("6d", "quaternion")
 ROTATION_FRAMES = ("allocentric", "camera")
+ANCHORS = ("pixels", "keypoints")
 _MIN_RADIUS = 1e-6  # normalised units; guards the empty (all-zero) input of an invalid sample
 
 
@@ -96,6 +107,27 @@ def normalise_inputs(u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch
     s = (xy - c[:, None, None]).square().sum(-1).mean(dim=(1, 2)).sqrt().clamp_min(_MIN_RADIUS)  # (B,)
     xy_n = (xy - c[:, None, None]) / s[:, None, None, None]  # x' = (x - c) / s
     return torch.cat([xy_n, u[..., 2:]], dim=-1), c, s
+
+
+def anchor_frame(u_n: torch.Tensor, c: torch.Tensor, s: torch.Tensor):
+    """The keypoint anchor: the frame of the voted keypoints instead of the pixels' (``anchor``).
+
+    Args:
+        u_n: (B, n, m, 4) inputs in the pixels' frame (:func:`normalise_inputs`); c (B, 2), s (B,)
+            that frame's centroid and RMS radius in normalised camera coordinates.
+
+    Returns:
+        (u_k, c_k, s_k, X_k): the inputs in the keypoints' frame, x'' = (x' - c') / s' with c', s'
+        the centroid and RMS radius of the n voted keypoints X' (pixel frame); c_k = c + s c' and
+        s_k = s s' in normalised camera coordinates; X_k (B, n, 2) the voted keypoints in the
+        keypoints' frame.
+    """
+    X = vote_keypoints(u_n)  # (B, n, 2) voted keypoints, pixel frame
+    c_v = X.mean(dim=1)  # (B, 2): their centroid
+    s_v = (X - c_v[:, None]).square().sum(-1).mean(dim=1).sqrt().clamp_min(1e-3)  # (B,): their RMS radius
+    xy = (u_n[..., :2] - c_v[:, None, None]) / s_v[:, None, None, None]  # x'' = (x' - c') / s'
+    X_k = (X - c_v[:, None]) / s_v[:, None, None]
+    return torch.cat([xy, u_n[..., 2:]], dim=-1), c + s[:, None] * c_v, s * s_v, X_k
 
 
 def pair_intersections(pairs: torch.Tensor, limit: float = 4.0) -> torch.Tensor:
@@ -188,6 +220,8 @@ class PoseHead(nn.Module):
         rotation: one of :data:`ROTATIONS`. rotation_frame: one of :data:`ROTATION_FRAMES`.
         pair_features: feed the pair's line intersection and |sin| to Phi_s (pairs only).
         size_prior_mm: initial k of ``"size"`` (mm); :func:`estimate_size_prior` gives an object's.
+        anchor: one of :data:`ANCHORS` (see the module docstring; ``"keypoints"`` needs
+            ``input_norm="centroid"``). keypoint_inputs: the voted keypoints as Phi_g inputs.
 
     >>> head = PoseHead(n_keypoints=9, local_widths=(32, 32), global_widths=(64,))
     >>> out = head(torch.randn(2, 9, 200, 4))
@@ -210,12 +244,15 @@ class PoseHead(nn.Module):
         rotation_frame: str = "allocentric",
         pair_features: bool = False,
         size_prior_mm: float = 50.0,
+        anchor: str = "pixels",
+        keypoint_inputs: bool = False,
     ) -> None:
         super().__init__()
         for name, value, choices in (("aggregator", aggregator, ("max", "mean")),
                                      ("translation", translation, TRANSLATIONS),
                                      ("input_norm", input_norm, INPUT_NORMS), ("rotation", rotation, ROTATIONS),
-                                     ("rotation_frame", rotation_frame, ROTATION_FRAMES)):
+                                     ("rotation_frame", rotation_frame, ROTATION_FRAMES),
+                                     ("anchor", anchor, ANCHORS)):
             if value not in choices:
                 raise ValueError(f"expected {name} in {choices}, got {value!r}")
         if n_keypoints < 1 or m_vectors < 1 or (pairwise and m_vectors % 2):
@@ -224,7 +261,10 @@ class PoseHead(nn.Module):
             raise ValueError(f"expected depth_ref_mm > 0 and size_prior_mm > 0, got {depth_ref_mm}, {size_prior_mm}")
         if pair_features and not pairwise:
             raise ValueError("pair_features needs pairwise=True (single vectors have no pair to intersect)")
+        if (anchor == "keypoints" or keypoint_inputs) and input_norm != "centroid":
+            raise ValueError(f"anchor='keypoints' and keypoint_inputs need input_norm='centroid', got {input_norm!r}")
         self.n_keypoints, self.m_vectors = n_keypoints, m_vectors
+        self.anchor, self.keypoint_inputs = anchor, bool(keypoint_inputs)
         self.pairwise, self.aggregator, self.pair_features = pairwise, aggregator, pair_features
         self.translation, self.depth_ref_mm = translation, float(depth_ref_mm)
         self.input_norm, self.rotation, self.rotation_frame = input_norm, rotation, rotation_frame
@@ -232,7 +272,8 @@ class PoseHead(nn.Module):
         in_dim = (8 + 3 * pair_features) if pairwise else 4
         self.feature_dim = int(local_widths[-1])
         self.rot_dim = 6 if rotation == "6d" else 4
-        global_in = n_keypoints * self.feature_dim + (3 if input_norm == "centroid" else 0)
+        global_in = (n_keypoints * self.feature_dim + (3 if input_norm == "centroid" else 0)
+                     + 2 * n_keypoints * self.keypoint_inputs)
         self.phi_s = mlp([in_dim, *local_widths])
         self.phi_g = mlp([global_in, *global_widths, self.rot_dim + 3])
         last = self.phi_g[-1]
@@ -255,7 +296,8 @@ class PoseHead(nn.Module):
                    global_widths=config.global_widths, translation=config.translation,
                    depth_ref_mm=config.depth_ref_mm, input_norm=config.input_norm, rotation=config.rotation,
                    rotation_frame=config.rotation_frame, pair_features=config.pair_features,
-                   size_prior_mm=config.size_prior_mm)
+                   size_prior_mm=config.size_prior_mm, anchor=config.anchor,
+                   keypoint_inputs=config.keypoint_inputs)
 
     def forward(self, u: torch.Tensor) -> dict[str, torch.Tensor]:
         """Pose from sampled direction vectors.
@@ -274,6 +316,12 @@ class PoseHead(nn.Module):
         if self.pairwise and m % 2:
             raise ValueError(f"expected an even number of vectors m for pairs, got {m}")
         u_n, c, s = normalise_inputs(u)  # step 0
+        if self.anchor == "keypoints" or self.keypoint_inputs:
+            u_k, c_k, s_k, X_k = anchor_frame(u_n, c, s)
+            if self.anchor == "keypoints":
+                u_n, c, s = u_k, c_k, s_k
+            else:  # the voted keypoints in the pixels' frame
+                X_k = (X_k * (s_k / s)[:, None, None] + ((c_k - c) / s[:, None])[:, None])
         x = u_n if self.input_norm == "centroid" else u
         if self.pairwise:
             x = x.reshape(B, n, m // 2, 8)  # Eq. (1): [u_ik, u_il], k = 2h-1, l = 2h
@@ -287,6 +335,8 @@ class PoseHead(nn.Module):
         g = groups.reshape(B, n * self.feature_dim)
         if self.input_norm == "centroid":
             g = torch.cat([g, c.to(g.dtype), s.log()[:, None].to(g.dtype)], dim=1)  # (B, nD + 3)
+        if self.keypoint_inputs:
+            g = torch.cat([g, X_k.reshape(B, 2 * n).to(g.dtype)], dim=1)  # (B, nD + 3 + 2n)
         out = self.phi_g(g)  # Eq. (5): (B, rot_dim + 3)
         dtype = torch.promote_types(out.dtype, torch.float32)  # pose maths in >= fp32 (AMP)
         out, c, s = out.to(dtype), c.to(dtype), s.to(dtype)

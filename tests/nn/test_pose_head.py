@@ -300,7 +300,9 @@ def test_size_translation_and_allocentric_rotation_against_their_formulas():
 
 
 @pytest.mark.parametrize("kw", [dict(), dict(rotation="6d"), dict(pair_features=True),
-                                dict(pairwise=False, aggregator="max"), dict(translation="direct")])
+                                dict(pairwise=False, aggregator="max"), dict(translation="direct"),
+                                dict(anchor="keypoints"), dict(anchor="keypoints", keypoint_inputs=True),
+                                dict(keypoint_inputs=True)])
 def test_default_head_and_options_gradcheck(kw):
     torch.manual_seed(0)
     head = PoseHead(n_keypoints=2, m_vectors=4, local_widths=(5, 3), global_widths=(4,), **kw).double()
@@ -362,11 +364,14 @@ def test_from_config_builds_the_configured_head():
 def test_new_options_reject_bad_values():
     for kw, match in ((dict(input_norm="rms"), "input_norm"), (dict(rotation="euler"), "rotation"),
                       (dict(rotation_frame="world"), "rotation_frame"), (dict(size_prior_mm=0.0), "size_prior_mm"),
-                      (dict(pairwise=False, pair_features=True), "pair_features")):
+                      (dict(pairwise=False, pair_features=True), "pair_features"), (dict(anchor="x"), "anchor"),
+                      (dict(anchor="keypoints", input_norm="none"), "input_norm='centroid'"),
+                      (dict(keypoint_inputs=True, input_norm="none"), "input_norm='centroid'")):
         with pytest.raises(ValueError, match=match):
             PoseHead(**kw)
     for key, value in (("model.input_norm", "x"), ("model.rotation", "x"), ("model.rotation_frame", "x"),
-                       ("model.size_prior_mm", -1.0), ("model.pair_features", "yes")):
+                       ("model.size_prior_mm", -1.0), ("model.pair_features", "yes"), ("model.anchor", "x"),
+                       ("model.keypoint_inputs", 1)):
         with pytest.raises(ValueError, match=key):
             make_config("SSPE-lc", preset="tiny", **{key: value})
 
@@ -396,3 +401,50 @@ def test_a_depth_pushed_past_the_clamp_still_gets_a_gradient(translation):
     loss = (out["translation"][:, 2] - 800.0).abs().mean()  # the object is 800 mm away
     loss.backward()
     assert head.phi_g[-1].bias.grad[-1] < 0  # descent raises p_2, i.e. the depth
+
+
+def test_keypoint_anchor_uses_the_voted_keypoints_frame():
+    """anchor='keypoints': c and s of the translation are the voted keypoints' centroid and RMS radius,
+    and Phi_s reads the inputs in that frame; keypoint_inputs appends the keypoints to Phi_g's input."""
+    from sspe.nn.keypoint_vote import vote_keypoints
+    from sspe.nn.pose_head import anchor_frame
+
+    torch.manual_seed(0)
+    u = object_vectors().float()
+    u_n, c, s = normalise_inputs(u)
+    u_k, c_k, s_k, X_k = anchor_frame(u_n, c, s)
+    X = vote_keypoints(u_n)
+    c_v = X.mean(1)
+    s_v = (X - c_v[:, None]).square().sum(-1).mean(1).sqrt()
+    torch.testing.assert_close(c_k, c + s[:, None] * c_v)
+    torch.testing.assert_close(s_k, s * s_v)
+    torch.testing.assert_close(u_k[..., :2], (u_n[..., :2] - c_v[:, None, None]) / s_v[:, None, None, None])
+    torch.testing.assert_close(X_k, (X - c_v[:, None]) / s_v[:, None, None])
+    head = PoseHead(n_keypoints=3, m_vectors=6, anchor="keypoints", keypoint_inputs=True, **SMALL)
+    assert head.phi_g[0].in_features == 3 * 8 + 3 + 2 * 3
+    out = head(u)
+    torch.testing.assert_close(out["features"], head.phi_s(u_k.reshape(2, 3, 3, 8)))
+    g = torch.cat([out["features"].mean(2).reshape(2, -1), c_k, s_k.log()[:, None], X_k.reshape(2, 6)], 1)
+    p = head.phi_g(g)[:, 6:]
+    z = float(head.size_prior_mm) / s_k * torch.exp(p[:, 2])
+    ab = c_k + s_k[:, None] * p[:, :2]
+    torch.testing.assert_close(out["translation"], torch.cat([ab * z[:, None], z[:, None]], 1))
+
+
+def test_keypoint_anchor_does_not_move_when_pixels_are_hidden():
+    """The pixels' centroid moves when half the object is hidden; the voted keypoints' does not."""
+    from sspe.nn.pose_head import anchor_frame
+
+    g = torch.Generator().manual_seed(3)
+    kpts = torch.tensor([[0.0, 0.0], [0.05, 0.02], [-0.04, 0.03], [0.01, -0.05]])  # normalised units
+    pix = torch.rand(400, 2, generator=g) * 0.1 - 0.05
+    def vectors(p):
+        d = torch.nn.functional.normalize(kpts[:, None] - p[None], dim=-1)  # (n, P, 2)
+        return torch.cat([p[None].expand(4, -1, -1), d], -1)[None]  # (1, n, P, 4)
+    full, half = vectors(pix), vectors(pix[pix[:, 0] > 0.02])
+    for u in (full, half):
+        u_n, c, s = normalise_inputs(u)
+        _, c_k, s_k, _ = anchor_frame(u_n, c, s)
+        torch.testing.assert_close(c_k[0], kpts.mean(0), atol=1e-4, rtol=0)  # 0.06 px at f = 572
+        torch.testing.assert_close(s_k[0], kpts.sub(kpts.mean(0)).square().sum(1).mean().sqrt(), atol=0, rtol=2e-3)
+    assert (normalise_inputs(half)[1] - normalise_inputs(full)[1]).norm() > 0.02
