@@ -11,14 +11,14 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long check-results bench model
+.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long results-visibility check-results bench model
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
 	@echo "make book-student - the book without the exercises' solutions (for a course)"
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
-	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long: one study)"
+	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long, -visibility: one study)"
 	@echo "make check-results - rerun one committed cell of each study and compare it exactly"
 	@echo "make model  - retrain the small end-to-end model the chapters load (cpu-e2e recipe, about an hour)"
 
@@ -53,6 +53,7 @@ RESULTS_FLAGS := $(if $(filter 1,$(SSPE_QUICK)),--quick,)
 results: $(STAMP) data
 	$(PY) -m sspe.experiments all --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 	$(if $(RESULTS_FLAGS),,$(MAKE) results-a-long)
+	$(if $(RESULTS_FLAGS),,$(MAKE) results-visibility)
 
 results-a results-b results-c results-d results-design results-triplet: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
@@ -60,6 +61,10 @@ results-a results-b results-c results-d results-design results-triplet: results-
 # Study A's long subset: m = 64 and 4x the steps on 2 objects x 3 seeds (sspe.scale.studies "cpu-long").
 results-a-long: $(STAMP) data
 	$(PY) -m sspe.experiments a --scale cpu-long --data $(SYNTH_DIR) --out book/results --workers 2
+
+# Every method's errors by visible fraction, from the committed Study A files (seconds).
+results-visibility: $(STAMP)
+	$(PY) -m sspe.experiments.visibility --results book/results/study_a/cpu --split test_lmo --out book/results/visibility/study_a_cpu_test_lmo.json
 
 # Rerun one committed cell of each study from its recorded command and compare it exactly.
 check-results: $(STAMP) data

@@ -28,6 +28,7 @@ __all__ = [
     "proj_2d",
     "rotation_error_deg",
     "translation_error",
+    "translation_error_parts",
     "pose_record",
     "method_summary",
     "ADD_THRESHOLD",
@@ -233,6 +234,27 @@ def translation_error(t_est: Any, t_gt: Any) -> float:
 # --------------------------------------------------------------------------- correctness and recall
 
 
+def translation_error_parts(t_est: Any, t_gt: Any) -> tuple[float, float]:
+    """The translation error split along the true viewing ray (depth) and across it (lateral, the
+    image-plane part), in the translations' units: (|e . r|, |e - (e . r) r|), e = t_est - t_gt,
+    r = t_gt / |t_gt|. ``(inf, inf)`` for a non-finite estimate.
+
+    Args:
+        t_est: (3,) or (3, 1) estimated translation. t_gt: (3,) or (3, 1) ground-truth translation
+            (not zero: it defines the ray).
+    """
+    pair = _estimate_and_truth(t_est, t_gt, _translation, "t")
+    if pair is None:
+        return float("inf"), float("inf")
+    e, t = pair[0] - pair[1], pair[1]
+    norm = float(np.linalg.norm(t))
+    if not norm > 0:
+        raise ValueError("expected a non-zero t_gt (it defines the viewing ray)")
+    r = t / norm
+    along = float(e @ r)
+    return abs(along), float(np.linalg.norm(e - along * r))
+
+
 def _errors(error: Any, name: str) -> np.ndarray:
     e = _array(error, name)
     if np.isnan(e).any():
@@ -371,8 +393,9 @@ def recall_summary(
 def pose_record(points: Any, K: Any, R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, symmetric: bool,
                 valid: bool = True) -> dict[str, Any]:
     """The error fields of one per-image record of :mod:`sspe.results`: ``add_error_mm`` (ADD-S
-    when ``symmetric``, else ADD), ``proj2d_px``, ``rot_err_deg``, ``trans_err_mm`` (None where not
-    finite) and ``valid``. An estimate that is marked invalid, missing (``R_est`` None) or not finite
+    when ``symmetric``, else ADD), ``proj2d_px``, ``rot_err_deg``, ``trans_err_mm`` and its parts
+    ``depth_err_mm`` and ``lateral_err_mm`` (:func:`translation_error_parts`; valid records only;
+    None where not finite) and ``valid``. An estimate that is marked invalid, missing (``R_est`` None) or not finite
     is invalid, with every error None."""
     record = {"add_error_mm": None, "proj2d_px": None, "rot_err_deg": None, "trans_err_mm": None, "valid": False}
     if not valid or R_est is None or not (np.isfinite(R_est).all() and np.isfinite(t_est).all()):
@@ -380,6 +403,7 @@ def pose_record(points: Any, K: Any, R_est: Any, t_est: Any, R_gt: Any, t_gt: An
     errors = {"add_error_mm": (add_s if symmetric else add)(points, R_est, t_est, R_gt, t_gt),
               "proj2d_px": proj_2d(points, K, R_est, t_est, R_gt, t_gt),
               "rot_err_deg": rotation_error_deg(R_est, R_gt), "trans_err_mm": translation_error(t_est, t_gt)}
+    errors["depth_err_mm"], errors["lateral_err_mm"] = translation_error_parts(t_est, t_gt)
     record.update({k: float(v) if math.isfinite(v) else None for k, v in errors.items()}, valid=True)
     return record
 

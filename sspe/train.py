@@ -17,7 +17,7 @@ total over all processes (32 for ``paper``), split evenly between them.
 
 The pose head's k (``size_prior_mm`` of the ``"size"`` translation) is estimated once, at the start
 of a new run, from the training split's visible masks and depths
-(:func:`sspe.experiments.head_training.size_prior_of`, as the head studies do), and travels with
+(:func:`sspe.experiments.instances.size_prior_of`, as the head studies do), and travels with
 the weights (a buffer), in the checkpoint (``size_prior_mm``) and in ``run.json``.
 
 Recipe options of ``config.train`` beyond the paper, all off by default: a linear learning-rate

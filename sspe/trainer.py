@@ -99,10 +99,9 @@ def size_prior(root, split: str, obj_id: int, min_visib_fract: float, anchor: st
                kpts_3d=None) -> float:
     """k (mm) of the pose head's ``"size"`` translation for ``obj_id``, from the visible masks (or,
     with ``anchor="keypoints"``, the projected keypoints ``kpts_3d``) and depths of the training
-    instances of ``split`` that a run trains on (:func:`sspe.experiments.head_training.size_prior_of`)."""
+    instances of ``split`` that a run trains on (:func:`sspe.experiments.instances.size_prior_of`)."""
     # here, not at the top: sspe.experiments imports sspe.evaluate, which imports this module
-    from sspe.experiments.head_training import size_prior_of
-    from sspe.experiments.instances import load_instances
+    from sspe.experiments.instances import load_instances, size_prior_of
 
     return size_prior_of(load_instances(root, split, obj_id, min_visib_fract=min_visib_fract), anchor, kpts_3d)
 

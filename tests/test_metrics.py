@@ -326,3 +326,24 @@ def test_pose_record_and_method_summary_against_a_loop():
     assert (s["n_images"], s["n_invalid"], s["metric"]) == (6, 2, "ADD")
     assert s["mean_trans_err_mm"] == pytest.approx(np.mean(shifts))
     assert method_summary([], 7, diameter, symmetric=True)["add_recall"] == 0.0
+
+
+def test_translation_error_parts_split_the_error_along_and_across_the_ray():
+    from sspe.metrics import pose_record, translation_error, translation_error_parts
+
+    t_gt = np.array([100.0, 0.0, 0.0]) + np.array([0.0, 0.0, 800.0])
+    ray = t_gt / np.linalg.norm(t_gt)
+    across = np.cross(ray, [0.0, 1.0, 0.0])
+    across /= np.linalg.norm(across)
+    t_est = t_gt + 30.0 * ray + 40.0 * across  # 30 mm deeper, 40 mm to the side
+    depth, lateral = translation_error_parts(t_est, t_gt)
+    assert depth == pytest.approx(30.0) and lateral == pytest.approx(40.0)
+    assert np.hypot(depth, lateral) == pytest.approx(translation_error(t_est, t_gt))
+    assert translation_error_parts([np.inf, 0, 1], t_gt) == (np.inf, np.inf)
+    with pytest.raises(ValueError, match="non-zero t_gt"):
+        translation_error_parts([1.0, 2.0, 3.0], [0.0, 0.0, 0.0])
+    points = np.random.default_rng(0).normal(scale=30.0, size=(20, 3))
+    r = pose_record(points, np.eye(3), np.eye(3), t_est, np.eye(3), t_gt, symmetric=False)
+    assert r["depth_err_mm"] == pytest.approx(30.0) and r["lateral_err_mm"] == pytest.approx(40.0)
+    invalid = pose_record(points, np.eye(3), None, None, np.eye(3), t_gt, symmetric=False)
+    assert "depth_err_mm" not in invalid and not invalid["valid"]

@@ -11,6 +11,8 @@
 * Study D (:mod:`~sspe.experiments.study_d`): the paper's choices against its authors' code's.
 * Head design (:mod:`~sspe.experiments.head_design`): each change of the pose head, one at a time;
   and the triplet study (same module): the triplet term's balance and the collapse of the features.
+* Errors by visibility (:mod:`~sspe.experiments.visibility`, its own command line): every method's
+  recall and median errors per bin of the visible fraction, read from any study's evaluation files.
 
 Shared pieces: :mod:`~sspe.scale.studies` (sizes), :mod:`~sspe.experiments.instances` (data),
 :mod:`~sspe.experiments.head_training`, :mod:`~sspe.experiments.evaluation`,

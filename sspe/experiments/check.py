@@ -84,6 +84,13 @@ def _methods(result: Evaluation) -> dict:
                 "per_image": r.per_image} for m, r in result.methods.items()}
 
 
+def _same_record(committed, rerun) -> bool:
+    """Every field the committed record holds is reproduced (a field recorded since, such as the
+    translation's parts, may be new in the rerun)."""
+    a, b = committed.to_json(), rerun.to_json()
+    return all(k in b and b[k] == v for k, v in a.items())
+
+
 def compare(committed: Path, rerun: Path) -> list[str]:
     """The differences between a committed file and its rerun (empty: identical)."""
     a, b = load_results(committed), load_results(rerun)
@@ -93,7 +100,7 @@ def compare(committed: Path, rerun: Path) -> list[str]:
         for m in sorted(set(ma) & set(mb)):
             if ma[m]["summary"] != mb[m]["summary"]:
                 diffs.append(f"method {m}: summary differs")
-            same = sum(x == y for x, y in zip(ma[m]["per_image"], mb[m]["per_image"]))
+            same = sum(_same_record(x, y) for x, y in zip(ma[m]["per_image"], mb[m]["per_image"]))
             if same != len(ma[m]["per_image"]) or len(ma[m]["per_image"]) != len(mb[m]["per_image"]):
                 diffs.append(f"method {m}: {same} of {len(ma[m]['per_image'])} per-image records equal")
         return diffs

@@ -52,7 +52,7 @@ CHANGES = {
     "anchor=keypoints": ("inputs and translation anchored on the keypoints that a differentiable voting layer "
                          "finds from the vectors, instead of on the visible pixels (beyond the paper)",
                          {"model.anchor": "keypoints"}, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
-    "anchor=keypoints,keypoint_inputs": ("the keypoint anchor, and the voted keypoints also as Phi_g's inputs "
+    "anchor=keypoints+keypoint_inputs": ("the keypoint anchor, and the voted keypoints also as Phi_g's inputs "
                                          "(beyond the paper)",
                                          {"model.anchor": "keypoints", "model.keypoint_inputs": True},
                                          ("SSPE-r", "SSPE-lc", "SSPE-ours")),

@@ -30,8 +30,8 @@ every time it is used:
 torch with the same distribution (:func:`sspe.experiments.batch_sampler.make_sampler` picks one).
 
 Each head's ``size_prior_mm`` (k of the ``"size"`` translation) is set from the object's training
-instances (:func:`size_prior_of`). The training statistics hold a learning curve (the loss terms over
-20 windows) and, for SSPE-ours, the norms of the gradients of lambda_p L_p and lambda_t L_t on Phi_s
+instances (:func:`sspe.experiments.instances.size_prior_of`). The training statistics hold a
+learning curve (the loss terms over 20 windows) and, for SSPE-ours, the norms of the gradients of lambda_p L_p and lambda_t L_t on Phi_s
 at 11 steps: the balance of the two terms of Eq. (7).
 
 Random streams: a generator seeded by (seed, object) draws instances and steps 1-4; each head has its
@@ -56,14 +56,14 @@ from sspe.config import Config
 from sspe.data.augment import random_erase, warp_sample
 from sspe.geometry import project_points
 from sspe.losses import total_loss
-from sspe.nn.pose_head import PoseHead, estimate_size_prior
+from sspe.nn.pose_head import PoseHead
 from sspe.schedule import lr_factor
 from sspe.simulate import SimulatorConfig, mask_box, simulate_at
 
-from sspe.experiments.instances import Instances, ObjectModel
+from sspe.experiments.instances import Instances, ObjectModel, size_prior_of
 
 __all__ = ["HeadOptions", "build_head", "sample_indices", "erase_object", "direction_vectors",
-           "TrainingSampler", "sampler_key", "size_prior_of", "keypoint_size_prior", "train_heads", "train_head"]
+           "TrainingSampler", "sampler_key", "train_heads", "train_head"]
 
 POSE_UPDATES = ("exact", "pnp")
 FEW_PIXELS = ("resample", "zero_pose")
@@ -252,39 +252,6 @@ class TrainingSampler:
                 "R": torch.from_numpy(np.stack([x[1] for x in items])).float(),
                 "t": torch.from_numpy(np.stack([x[2] for x in items])).float(),
                 "valid": torch.tensor([x[3] for x in items]), "few": torch.tensor([x[4] for x in items])}
-
-
-def size_prior_of(instances: Instances, anchor: str = "pixels", kpts_3d=None) -> float:
-    """k of the ``"size"`` translation for one object: :func:`sspe.nn.pose_head.estimate_size_prior`
-    over its (non-empty) training instances' visible pixels and depths (``anchor="pixels"``) or
-    their true projected keypoints and depths (``anchor="keypoints"``, with ``kpts_3d`` (n, 3) mm:
-    the frame of the head's voted keypoints)."""
-    if anchor == "keypoints":
-        if kpts_3d is None:
-            raise ValueError("expected kpts_3d for the keypoint anchor's k")
-        return keypoint_size_prior(np.asarray(kpts_3d, np.float64), instances)
-    if anchor != "pixels":
-        raise ValueError(f"expected anchor 'pixels' or 'keypoints', got {anchor!r}")
-    xy, depths = [], []
-    for i in instances.nonempty():
-        ys, xs = np.nonzero(instances.masks[i])
-        x0, y0 = int(instances.boxes[i][0]), int(instances.boxes[i][1])
-        K = instances.K[i]
-        xy.append(np.stack([(xs + x0 - K[0, 2]) / K[0, 0], (ys + y0 - K[1, 2]) / K[1, 1]], axis=1))
-        depths.append(float(instances.t[i][2]))
-    if not xy:
-        raise ValueError(f"no non-empty training instance of object {instances.obj_id} to estimate k from")
-    return estimate_size_prior(xy, depths)
-
-
-def keypoint_size_prior(kpts_3d: np.ndarray, instances: Instances) -> float:
-    """k over the training poses: the median of z s, s the RMS radius of the projected keypoints."""
-    usable = instances.nonempty()
-    if len(usable) == 0:
-        raise ValueError(f"no non-empty training instance of object {instances.obj_id} to estimate k from")
-    R, t = instances.R[usable], instances.t[usable]
-    X = np.einsum("bij,nj->bni", R, kpts_3d) + t[:, None]  # (N, n, 3) camera frame
-    return estimate_size_prior(list(X[..., :2] / X[..., 2:3]), t[:, 2])
 
 
 def sampler_key(config: Config, options: HeadOptions) -> tuple:

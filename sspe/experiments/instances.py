@@ -23,9 +23,11 @@ import numpy as np
 from sspe.atomic import atomic_open
 from sspe.data.bop import BopDataset
 from sspe.data.linemod import object_id, object_name
+from sspe.nn.pose_head import estimate_size_prior
 from sspe.simulate import mask_box
 
-__all__ = ["ObjectModel", "Instances", "load_object", "load_instances", "single_object_scenes"]
+__all__ = ["ObjectModel", "Instances", "load_object", "load_instances", "single_object_scenes", "size_prior_of",
+           "keypoint_size_prior"]
 
 _FORMAT = 1
 
@@ -192,3 +194,36 @@ def load_instances(root: str | os.PathLike, split: str, obj: int | str, *, scene
         with atomic_open(cache, "wb", parents=True) as f:
             np.savez_compressed(f, **_pack(inst))
     return inst
+
+
+def size_prior_of(instances: Instances, anchor: str = "pixels", kpts_3d=None) -> float:
+    """k of the ``"size"`` translation for one object: :func:`sspe.nn.pose_head.estimate_size_prior`
+    over its (non-empty) training instances' visible pixels and depths (``anchor="pixels"``) or
+    their true projected keypoints and depths (``anchor="keypoints"``, with ``kpts_3d`` (n, 3) mm:
+    the frame of the head's voted keypoints)."""
+    if anchor == "keypoints":
+        if kpts_3d is None:
+            raise ValueError("expected kpts_3d for the keypoint anchor's k")
+        return keypoint_size_prior(np.asarray(kpts_3d, np.float64), instances)
+    if anchor != "pixels":
+        raise ValueError(f"expected anchor 'pixels' or 'keypoints', got {anchor!r}")
+    xy, depths = [], []
+    for i in instances.nonempty():
+        ys, xs = np.nonzero(instances.masks[i])
+        x0, y0 = int(instances.boxes[i][0]), int(instances.boxes[i][1])
+        K = instances.K[i]
+        xy.append(np.stack([(xs + x0 - K[0, 2]) / K[0, 0], (ys + y0 - K[1, 2]) / K[1, 1]], axis=1))
+        depths.append(float(instances.t[i][2]))
+    if not xy:
+        raise ValueError(f"no non-empty training instance of object {instances.obj_id} to estimate k from")
+    return estimate_size_prior(xy, depths)
+
+
+def keypoint_size_prior(kpts_3d: np.ndarray, instances: Instances) -> float:
+    """k over the training poses: the median of z s, s the RMS radius of the projected keypoints."""
+    usable = instances.nonempty()
+    if len(usable) == 0:
+        raise ValueError(f"no non-empty training instance of object {instances.obj_id} to estimate k from")
+    R, t = instances.R[usable], instances.t[usable]
+    X = np.einsum("bij,nj->bni", R, kpts_3d) + t[:, None]  # (N, n, 3) camera frame
+    return estimate_size_prior(list(X[..., :2] / X[..., 2:3]), t[:, 2])

@@ -30,7 +30,8 @@ from sspe.nn.pose_head import PoseHead
 from sspe.experiments.evaluation import (evaluate_voting, image_record, instance_generator, method_result,
                                          simulated_fields)
 from sspe.experiments.batch_sampler import make_sampler
-from sspe.experiments.head_training import HeadOptions, _Run, keypoint_size_prior
+from sspe.experiments.head_training import HeadOptions, _Run
+from sspe.experiments.instances import keypoint_size_prior
 
 __all__ = ["KEYPOINT_HEAD", "SPARSE_VOTING", "REFERENCE_VARIANT", "keypoint_config", "keypoint_inputs",
            "train_keypoint_head", "evaluate_keypoint_head", "keypoint_head",

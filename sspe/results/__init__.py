@@ -21,7 +21,9 @@ study), validated by :func:`validate_results` on write and on load:
     ``proj2d_threshold_px``. Recalls count invalid images as failures.
   - ``per_image``: one record per test instance: ``scene_id``, ``im_id``, ``gt_id`` (int),
     ``visib_fract``, ``add_error_mm`` (the ADD or ADD-S error used), ``proj2d_px``, ``rot_err_deg``,
-    ``trans_err_mm`` (numbers, None where invalid: JSON has no inf or NaN) and ``valid`` (bool).
+    ``trans_err_mm`` (numbers, None where invalid: JSON has no inf or NaN) and ``valid`` (bool);
+    optional ``depth_err_mm`` and ``lateral_err_mm``, the translation error along and across the
+    true viewing ray (valid records of files written since they were recorded).
     ``len(per_image) == n_images`` and ``n_invalid`` counts the records with ``valid`` false.
 
 * study files: ``study`` (str) and ``payload`` (dict); ``variant``, ``object``, ``obj_id``,

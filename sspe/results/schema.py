@@ -217,7 +217,8 @@ class Summary(_Record):
 @dataclass(frozen=True)
 class ImageRecord(_Record):
     """One test instance: its ids, the ADD(-S) error used (mm), the 2D projection error (px), the
-    rotation (deg) and translation (mm) errors; None where the pose is not valid."""
+    rotation (deg) and translation (mm) errors, the translation's parts along and across the viewing
+    ray (mm; files written before they were recorded have neither); None where the pose is not valid."""
 
     scene_id: int
     im_id: int
@@ -228,6 +229,8 @@ class ImageRecord(_Record):
     rot_err_deg: float | None
     trans_err_mm: float | None
     valid: bool
+    depth_err_mm: float | None = None
+    lateral_err_mm: float | None = None
     extra: dict = field(default_factory=dict)
 
 

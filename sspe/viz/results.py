@@ -9,7 +9,7 @@ The tables in the paper's layout are :func:`sspe.results.table1`, :func:`~sspe.r
   one dot per seed, the paper's averages beside them;
 * :func:`error_curves` / :func:`plot_error_cdf`: the whole distribution of the ADD(-S) error in
   units of the diameter (the recall is this curve read at 0.1);
-* :func:`recall_vs_visibility` / :func:`plot_recall_vs_visibility`: recall against the visible
+* :func:`plot_visibility`: recall and the median translation error against the visible
   fraction of the object (why the occluded set is harder);
 * :func:`end_to_end_table`: Study B's models, head against voting + PnP on the same vectors;
   :func:`window_table`: the same, averaged over seeds, through the pipeline and in the oracle window
@@ -36,7 +36,7 @@ from sspe.results import VOTING, Evaluation, Table, as_results, evaluation_windo
 from sspe.viz.style import WIDTH_IN, panels
 
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
-           "error_curves", "plot_error_cdf", "recall_vs_visibility", "plot_recall_vs_visibility",
+           "error_curves", "plot_error_cdf", "plot_visibility",
            "plot_training_curves", "end_to_end_table", "window_table", "variants_table",
            "plot_variant_curves"]
 
@@ -205,63 +205,58 @@ def plot_error_cdf(curves: Mapping[str, np.ndarray], threshold: float = 0.1, ax:
     return ax
 
 
-def recall_vs_visibility(results, split: str, variants: Sequence[str], bins: Sequence[float] = (0, .25, .5, .75, 1.0),
-                         voting: bool = True) -> dict:
-    """ADD(-S) recall per bin of ``visib_fract``: ``{"edges": (B+1,), "count": (B,), method: (B,) %}``."""
-    edges = np.asarray(bins, dtype=float)
-    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0):
-        raise ValueError(f"expected bins increasing edges (at least 2), got {list(bins)}")
-    hits: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
-    counts: dict = defaultdict(lambda: np.zeros(len(edges) - 1))
-    for r in [r for r in _check_results(results) if r.split == split and r.variant in variants]:
-        for key in _methods(r, voting and r.variant == variants[0]):
-            m = r.methods[key]
-            thr = (m.summary.add_threshold or 0.1) * m.summary.diameter_mm
-            for x in m.per_image:
-                v = x.visib_fract
-                if v is None:
-                    continue
-                b = min(int(np.searchsorted(edges, v, side="right")) - 1, len(edges) - 2)
-                if b < 0:
-                    continue
-                counts[key][b] += 1
-                hits[key][b] += bool(x.valid and x.add_error_mm is not None and x.add_error_mm < thr)
-    if not counts:
-        raise ValueError(f"no results of {list(variants)} on split {split!r} with visib_fract")
-    first = next(iter(counts))
-    out = {"edges": edges, "count": counts[first]}
-    for k in counts:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[k] = np.where(counts[k] > 0, 100 * hits[k] / np.maximum(counts[k], 1), np.nan)
-    return out
+def plot_visibility(study, methods: Sequence[str] | None = None, title: str | None = None):
+    """Recall and the median translation error against the visible fraction, one line per method,
+    from a visibility study file (:mod:`sspe.experiments.visibility`); the records per bin as grey
+    bars behind the recall. Voting is dashed grey.
 
+    Args:
+        study: the study file (typed, :func:`sspe.results.load_results`) or its payload dict.
+        methods: the methods drawn, in this order (default all in the file).
 
-def plot_recall_vs_visibility(binned: Mapping, ax: Axes | None = None, title: str | None = None) -> Axes:
-    """Recall per visibility bin, one line per method; the bin counts on a second axis."""
-    if "edges" not in binned or "count" not in binned:
-        raise ValueError("expected the output of recall_vs_visibility")
-    ax = ax or plt.subplots(figsize=(WIDTH_IN, 3.6))[1]
-    edges = np.asarray(binned["edges"])
+    Returns:
+        The figure (two panels stacked: recall, median translation error in % of the diameter, log scale).
+    """
+    p = study.payload if hasattr(study, "payload") else study.get("payload") if isinstance(study, Mapping) else None
+    if not isinstance(p, Mapping) or "bins" not in p or "edges" not in p:
+        raise ValueError("expected a visibility study file (python -m sspe.experiments.visibility)")
+    names = list(p["bins"]) if methods is None else list(methods)
+    missing = [m for m in names if m not in p["bins"]]
+    if missing:
+        raise ValueError(f"methods {missing} are not in the visibility file; it has {sorted(p['bins'])}")
+    edges = np.asarray(p["edges"], dtype=float)
     centres = (edges[:-1] + edges[1:]) / 2
-    width = np.diff(edges)
-    twin = ax.twinx()
-    twin.bar(centres, binned["count"], width=width * 0.9, color="0.85", zorder=0)
-    twin.set_ylabel("instances per bin", color="0.5")
-    ax.set_zorder(twin.get_zorder() + 1)
-    ax.patch.set_visible(False)
-    names = [k for k in binned if k not in ("edges", "count")]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(WIDTH_IN, 5.6), sharex=True)
+    counts = [b["n"] for b in p["bins"][names[0]]]
+    twin = top.twinx()
+    twin.bar(centres, counts, width=np.diff(edges) * 0.9, color="0.9", zorder=0)
+    twin.set_ylabel("records per bin", color="0.5")
+    top.set_zorder(twin.get_zorder() + 1)
+    top.patch.set_visible(False)
     for i, name in enumerate(names):
-        ax.plot(centres, binned[name], marker="o", label=name, color="0.3" if name == VOTING else f"C{i}",
-                ls="--" if name == VOTING else "-")
-    ax.set_xlabel("visible fraction of the object (visib_fract)")
-    ax.set_ylabel("ADD(-S) recall (%)")
-    ax.set_ylim(0, 100)
-    ax.set_xlim(edges[0], edges[-1])
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=9, loc="upper left")
+        bins = p["bins"][name]
+        style_kw = dict(color="0.3", ls="--") if name == VOTING else dict(color=f"C{i % 10}", ls="-")
+        recall = [np.nan if b["recall"] is None else b["recall"] for b in bins]
+        trans = [np.nan if b["median_trans_pct"] is None else b["median_trans_pct"] for b in bins]
+        top.plot(centres, recall, marker="o", label=name, **style_kw)
+        bottom.plot(centres, trans, marker="o", **style_kw)
+    top.set_ylabel("ADD(-S) recall (%)")
+    top.set_ylim(0, 100)
+    top.grid(alpha=0.3)
+    if any(b["median_trans_pct"] for name in names for b in p["bins"][name]):
+        bottom.set_yscale("log")
+    else:
+        bottom.text(0.5, 0.5, "no translation errors recorded", transform=bottom.transAxes, ha="center",
+                    color="0.5")
+    bottom.set_ylabel("median translation\nerror (% of d)")
+    bottom.set_xlabel("visible fraction of the object (visib_fract)")
+    bottom.set_xlim(edges[0], edges[-1])
+    bottom.grid(alpha=0.3, which="both")
+    fig.legend(*top.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=9, frameon=False)
     if title:
-        ax.set_title(title, fontsize=10)
-    return ax
+        top.set_title(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    return fig
 
 
 def plot_training_curves(curves: Sequence, terms: Sequence[str] = ("seg", "vector", "pose"),

@@ -200,7 +200,7 @@ def test_bad_inputs(box_object):
 
 
 def test_size_prior_of_is_the_median_depth_times_rms_radius(box_object):
-    from sspe.experiments.head_training import size_prior_of
+    from sspe.experiments.instances import size_prior_of
 
     obj, inst = box_object
     values = []

@@ -104,24 +104,25 @@ def test_error_curves_pool_and_sort_with_failures_infinite(results):
         V.plot_error_cdf({"x": np.array([])})
 
 
-def test_recall_vs_visibility_matches_a_loop(results):
-    binned = V.recall_vs_visibility(results, "test_lmo", ["SSPE-r"], bins=(0, 0.5, 1.0))
-    hits, counts = np.zeros(2), np.zeros(2)
-    for r in results:
-        if r["variant"] != "SSPE-r":
-            continue
-        for x in r["methods"]["SSPE-r"]["per_image"]:
-            b = 0 if x["visib_fract"] < 0.5 else 1
-            counts[b] += 1
-            hits[b] += x["valid"] and x["add_error_mm"] < 10.0
-    np.testing.assert_allclose(binned["SSPE-r"], 100 * hits / counts)
-    np.testing.assert_array_equal(binned["count"], counts)
-    ax = V.plot_recall_vs_visibility(binned)
-    assert ax.get_ylim() == (0.0, 100.0)
-    with pytest.raises(ValueError, match="increasing"):
-        V.recall_vs_visibility(results, "test_lmo", ["SSPE-r"], bins=(0.5, 0.2))
-    with pytest.raises(ValueError, match="recall_vs_visibility"):
-        V.plot_recall_vs_visibility({"SSPE-r": [1.0]})
+def test_plot_visibility_draws_every_method_of_the_file(results):
+    from sspe.experiments.visibility import by_visibility
+
+    bins = by_visibility(results, "test_lmo", (0, 0.5, 1.0))
+    study = {"payload": {"bins": bins, "edges": [0, 0.5, 1.0]}}
+    fig = V.plot_visibility(study, methods=["SSPE-r", "voting"], title="t")
+    top, bottom = fig.axes[0], fig.axes[1]
+    assert top.get_ylim() == (0.0, 100.0) and bottom.get_yscale() == "linear"  # no translation errors recorded
+    for rows in bins.values():
+        for b in rows:
+            b["median_trans_pct"] = 3.0
+    assert V.plot_visibility(study).axes[1].get_yscale() == "log"
+    np.testing.assert_allclose(top.get_lines()[0].get_ydata(), [b["recall"] for b in bins["SSPE-r"]])
+    assert top.get_lines()[1].get_linestyle() == "--"  # voting dashed
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["SSPE-r", "voting"]
+    with pytest.raises(ValueError, match="visibility study file"):
+        V.plot_visibility({"payload": {"edges": [0, 1]}})
+    with pytest.raises(ValueError, match=r"\['SSPE-x'\] are not in the visibility file"):
+        V.plot_visibility(study, methods=["SSPE-x"])
 
 
 def test_plot_variant_recalls_and_tables(results):
