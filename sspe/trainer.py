@@ -192,6 +192,8 @@ class Trainer:
             if self.resumed_from is None:  # a new run: k of this object, from its training split
                 head.size_prior_mm.fill_(self.size_prior_mm)
             self.size_prior_mm = float(head.size_prior_mm)  # a resumed run's came with the weights
+        if head is not None and head.translation == "keypoints" and self.resumed_from is None:
+            head.keypoints_mm.copy_(torch.as_tensor(self.data.kpts_3d, dtype=torch.float32))  # this object's
 
         self.amp_dtype = None
         if self.use_cuda and tc.amp:

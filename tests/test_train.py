@@ -554,3 +554,17 @@ def test_train_function_bad_input(synth_root, tmp_path):
     with pytest.raises(ValueError, match="holepunch"):
         train.train(cfg, synth_root, "holepunch", tmp_path / "a")
     assert not (tmp_path / "a").exists()  # nothing written
+
+
+def test_a_keypoint_translation_run_carries_the_objects_keypoints(synth_root, tmp_path):
+    """model.translation=keypoints end to end: the head's keypoints_mm buffer is the object's kpts_3d,
+    set at the start and saved with the weights, and every loss term stays finite."""
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "sspe.train", *_args(synth_root, out, "--set",
+                                                                      "model.translation=keypoints")],
+                          capture_output=True, text=True, env=_env(), timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    ckpt = _state(out)
+    torch.testing.assert_close(ckpt["model"]["head.keypoints_mm"], ckpt["kpts_3d"].float())
+    assert float(ckpt["kpts_3d"].abs().sum()) > 0
+    assert all(math.isfinite(r["pose"]) and math.isfinite(r["total"]) for r in _log(out))

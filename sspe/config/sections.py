@@ -41,7 +41,8 @@ class ModelConfig:
         translation: how Phi_g's 3 translation outputs map to t in mm: ``"size"`` (centre from
             the pixels' centroid, depth from their apparent size, the default), ``"centre_logdepth"``
             (object origin in normalised camera coordinates and log-depth about depth_ref_mm) or
-            ``"direct"`` (t = depth_ref_mm * output). See :mod:`sspe.nn.pose_head`.
+            ``"direct"`` (t = depth_ref_mm * output), or ``"keypoints"`` (no translation output: t
+            solved from the rotation and the voted keypoints, beyond the paper). See :mod:`sspe.nn.pose_head`.
         depth_ref_mm: reference depth in mm of ``"centre_logdepth"`` and ``"direct"`` (LINEMOD
             objects lie 0.6-1.2 m from the camera).
         input_norm: ``"centroid"`` (pixel coordinates relative to the sampled pixels' centroid in
@@ -97,7 +98,7 @@ class ModelConfig:
         if self.pairwise and self.m_vectors % 2:
             raise ValueError(f"expected an even model.m_vectors for pairs, got {self.m_vectors}")
         _check_choice("model.aggregator", self.aggregator, ("max", "mean"))
-        _check_choice("model.translation", self.translation, ("size", "centre_logdepth", "direct"))
+        _check_choice("model.translation", self.translation, ("size", "centre_logdepth", "direct", "keypoints"))
         _check_choice("model.input_norm", self.input_norm, ("centroid", "none"))
         _check_choice("model.rotation", self.rotation, ("6d", "quaternion"))
         _check_choice("model.rotation_frame", self.rotation_frame, ("allocentric", "camera"))
@@ -108,9 +109,11 @@ class ModelConfig:
         _check_choice("model.anchor", self.anchor, ("pixels", "keypoints"))
         if not isinstance(self.keypoint_inputs, bool):
             raise ValueError(f"expected model.keypoint_inputs a bool, got {self.keypoint_inputs!r}")
-        if (self.anchor == "keypoints" or self.keypoint_inputs) and self.input_norm != "centroid":
-            raise ValueError("expected model.input_norm 'centroid' with model.anchor 'keypoints' or "
-                             "model.keypoint_inputs (the voting layer reads the centroid frame)")
+        if ((self.anchor == "keypoints" or self.keypoint_inputs or self.translation == "keypoints")
+                and self.input_norm != "centroid"):
+            raise ValueError("expected model.input_norm 'centroid' with model.anchor 'keypoints', "
+                             "model.keypoint_inputs or model.translation 'keypoints' (the voting layer "
+                             "reads the centroid frame)")
         _check_choice("model.sample_train", self.sample_train, ("gt", "pred"))
         _check_choice("model.sample_test", self.sample_test, ("gt", "pred"))
         for name in ("local_widths", "global_widths"):

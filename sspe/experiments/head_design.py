@@ -56,6 +56,13 @@ CHANGES = {
                                          "(beyond the paper)",
                                          {"model.anchor": "keypoints", "model.keypoint_inputs": True},
                                          ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "translation=keypoints": ("no translation output: t solved from the head's rotation and the keypoints a "
+                              "differentiable voting layer finds from the vectors (beyond the paper)",
+                              {"model.translation": "keypoints"}, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "translation=keypoints+keypoint_inputs": ("t solved from the voted keypoints, and the voted keypoints also as "
+                                              "Phi_g's inputs (beyond the paper)",
+                                              {"model.translation": "keypoints", "model.keypoint_inputs": True},
+                                              ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "previous": ("every change undone: raw inputs, centre + log-depth, camera-frame quaternion, pose "
                  "loss in m (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "pose_unit=m": ("pose loss in m instead of mm (lambda_p L_p 1000x smaller against lambda_t L_t)",

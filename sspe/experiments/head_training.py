@@ -263,11 +263,16 @@ def sampler_key(config: Config, options: HeadOptions) -> tuple:
 class _Run:
     """One head being trained: its model, optimiser, loss config and statistics."""
 
-    def __init__(self, config: Config, options: HeadOptions, seed: int, size_prior_mm: float) -> None:
+    def __init__(self, config: Config, options: HeadOptions, seed: int, size_prior_mm: float,
+                 kpts_3d: np.ndarray | None = None) -> None:
         self.config, self.options = config, options
         torch.manual_seed(int(seed))
         self.head = build_head(config).train()
         self.head.size_prior_mm.fill_(size_prior_mm)  # k of the "size" translation, this object's
+        if self.head.translation == "keypoints":  # the object's 3D keypoints, for the translation solve
+            if kpts_3d is None:
+                raise ValueError("translation='keypoints' needs the object's kpts_3d")
+            self.head.keypoints_mm.copy_(torch.as_tensor(np.asarray(kpts_3d), dtype=torch.float32))
         self.size_prior_mm = size_prior_mm
         self.optimiser = torch.optim.Adam(self.head.parameters(), lr=config.train.lr)
         self.loss_cfg = dataclasses.replace(config.loss, lambda_s=0.0, lambda_k=0.0)
@@ -399,7 +404,7 @@ def train_heads(specs: list[tuple[Config, HeadOptions]], obj: ObjectModel, insta
     for members in groups.values():
         config, options = specs[members[0]]
         sampler = make_sampler(obj, instances, config, options, sim, seed)
-        runs = [_Run(*specs[i], seed, prior(specs[i][0])) for i in members]
+        runs = [_Run(*specs[i], seed, prior(specs[i][0]), obj.kpts_3d) for i in members]
         bar = None
         if progress:
             from tqdm.auto import tqdm

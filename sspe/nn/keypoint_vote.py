@@ -21,13 +21,25 @@ n_k = (-d_y, d_x) / |d|. The keypoint X_i minimises the weighted squared distanc
 Everything is differentiable (the median passes its gradient to the element it picks). A zero vector
 (padding, or a pixel without a prediction) has no line and weight 0; the ridge lambda keeps the
 system invertible (all lines parallel, or no vector) by pulling X towards ``X_prior``.
+
+The translation the keypoints imply (:func:`translation_from_keypoints`, the head's
+``translation="keypoints"``): given a rotation R and the voted keypoints x_i (normalised camera
+coordinates) of the 3D keypoints P_i, the t that best reprojects them. With q_i = R P_i the
+projection is x_i = (q_i,xy + t_xy) / (q_i,z + t_z), linear in t once multiplied out:
+
+    [1, 0, -x_i; 0, 1, -y_i] t = x_i q_i,z - q_i,xy          (two rows per keypoint)
+
+solved by weighted least squares (3x3), then reweighted ``iterations`` times by 1 / (q_i,z + t_z)^2
+(so that the algebraic residual becomes the reprojection error) times Cauchy weights on that error
+(scale ``sigma`` times the keypoints' RMS spread), so that a keypoint voted far off counts little.
 """
 
 from __future__ import annotations
 
 import torch
 
-__all__ = ["line_normals", "pairwise_intersections", "weighted_line_point", "vote_keypoints"]
+__all__ = ["line_normals", "pairwise_intersections", "weighted_line_point", "vote_keypoints",
+           "translation_from_keypoints"]
 
 _EPS = 1e-12
 
@@ -132,3 +144,56 @@ def vote_keypoints(u: torch.Tensor, sigma: float = 0.1, iterations: int = 3, rid
         w = 1.0 / (1.0 + (r / sigma).square())  # Cauchy weights
         X = weighted_line_point(u, w, prior, ridge)
     return X.clamp(-limit, limit)
+
+
+def translation_from_keypoints(R: torch.Tensor, X: torch.Tensor, kpts_3d: torch.Tensor, iterations: int = 3,
+                               sigma: float = 0.1) -> torch.Tensor:
+    """The translation that best reprojects the 3D keypoints onto the voted ones, given R (module docstring).
+
+    Args:
+        R: (B, 3, 3) rotations. X: (B, n, 2) keypoints in normalised camera coordinates (n >= 2).
+        kpts_3d: (n, 3) or (B, n, 3) 3D keypoints in the object frame (mm; t comes in their units).
+        iterations: reweighting rounds after the first solve (0: plain algebraic least squares).
+        sigma: the Cauchy weights' scale, relative to the keypoints' RMS spread about their centroid.
+
+    Returns:
+        (B, 3) t, in the units of ``kpts_3d`` (computed in float64, returned in X's dtype).
+
+    >>> P = torch.tensor([[0.0, 0, 0], [50, 0, 0], [0, 50, 0], [0, 0, 50]])
+    >>> t = torch.tensor([[10.0, -20.0, 800.0]])
+    >>> X = (P + t[:, None])[..., :2] / (P + t[:, None])[..., 2:]
+    >>> [round(v, 3) for v in translation_from_keypoints(torch.eye(3)[None], X, P)[0].tolist()]
+    [10.0, -20.0, 800.0]
+    """
+    if R.dim() != 3 or tuple(R.shape[1:]) != (3, 3):
+        raise ValueError(f"expected R of shape (B, 3, 3), got {tuple(R.shape)}")
+    B = R.shape[0]
+    if X.dim() != 3 or X.shape[0] != B or X.shape[2] != 2 or X.shape[1] < 2:
+        raise ValueError(f"expected X of shape ({B}, n >= 2, 2), got {tuple(X.shape)}")
+    n = X.shape[1]
+    if tuple(kpts_3d.shape) not in ((n, 3), (B, n, 3)):
+        raise ValueError(f"expected kpts_3d of shape ({n}, 3) or ({B}, {n}, 3), got {tuple(kpts_3d.shape)}")
+    if not (isinstance(iterations, int) and iterations >= 0) or not sigma > 0:
+        raise ValueError(f"expected iterations an int >= 0 and sigma > 0, got {iterations!r}, {sigma!r}")
+    R64, X64 = R.to(torch.float64), X.to(torch.float64)
+    P = kpts_3d.to(device=R.device, dtype=torch.float64).expand(B, n, 3)
+    q = torch.einsum("bij,bnj->bni", R64, P)  # (B, n, 3): q_i = R P_i
+    ones, zeros = torch.ones_like(X64[..., 0]), torch.zeros_like(X64[..., 0])
+    M = torch.stack([torch.stack([ones, zeros, -X64[..., 0]], -1),
+                     torch.stack([zeros, ones, -X64[..., 1]], -1)], dim=-2)  # (B, n, 2, 3)
+    b = X64 * q[..., 2:3] - q[..., :2]  # (B, n, 2): x_i q_i,z - q_i,xy
+    spread = (X64 - X64.mean(1, keepdim=True)).square().sum(-1).mean(1).sqrt().clamp_min(1e-6)  # (B,)
+    w = torch.ones_like(X64[..., 0])  # (B, n)
+    eye = torch.eye(3, dtype=torch.float64, device=R.device)
+    for it in range(iterations + 1):
+        A = torch.einsum("bn,bnki,bnkj->bij", w, M, M)  # sum_i w_i M_i^T M_i
+        rhs = torch.einsum("bn,bnki,bnk->bi", w, M, b)
+        A = A + 1e-12 * A.diagonal(dim1=-2, dim2=-1).sum(-1)[:, None, None] * eye  # keeps A invertible
+        t = torch.linalg.solve(A, rhs)  # (B, 3)
+        if it == iterations:
+            break
+        z = (q[..., 2] + t[:, None, 2]).clamp_min(1e-6)  # (B, n) depths of the keypoints
+        r = (torch.einsum("bnki,bi->bnk", M, t) - b) / z[..., None]  # reprojection errors (B, n, 2)
+        cauchy = 1.0 / (1.0 + (torch.linalg.vector_norm(r, dim=-1) / (sigma * spread[:, None])).square())
+        w = cauchy / z.square()
+    return t.to(X.dtype)

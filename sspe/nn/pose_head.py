@@ -39,6 +39,15 @@ Translation (``translation``), t in mm:
 * ``"centre_logdepth"``: (a, b) = (p_0, p_1), z = z_ref exp(p_2) - the object's projected centre
   in normalised coordinates and a log-depth about ``depth_ref_mm``.
 * ``"direct"``: t = z_ref p, as SSPE regresses t itself.
+* ``"keypoints"`` (beyond the paper): no translation output; t is solved from the head's rotation R
+  and the keypoints voted from the vectors (:func:`sspe.nn.keypoint_vote.translation_from_keypoints`:
+  the t that best reprojects the object's 3D keypoints, buffer ``keypoints_mm``, onto them), and the
+  allocentric frame's ray is the one through the voted keypoints' centroid. Depth then comes from
+  the keypoints' geometry, as in PnP, instead of from a regressed correction of the apparent size.
+  R enters the solve without its gradient: t has no parameter of the head behind it, and the pose
+  loss trains R only through R P. (With R's gradient through t, measured in the head-design study on
+  holepuncher, the rotation drifts to explain translation errors: about 50 deg, recall 0-4 %.) End
+  to end, t's gradient reaches the network's vectors through the vote.
 
 Anchor (``anchor``, beyond the paper). ``"pixels"`` (default): c and s above are the sampled pixels'
 centroid and RMS radius. ``"keypoints"``: a differentiable voting layer
@@ -67,15 +76,15 @@ import torch
 from torch import nn
 
 from sspe.geometry import quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
-from sspe.nn.keypoint_vote import vote_keypoints
+from sspe.nn.keypoint_vote import translation_from_keypoints, vote_keypoints
+from sspe.nn.pose_parts import clamp_through, ray_rotation, rotation_6d_to_matrix
 from sspe.nn.sampling import gather_direction_vectors, sample_pixels
 
 __all__ = ["PoseHead", "mlp", "INPUT_NORMS", "TRANSLATIONS", "ROTATIONS", "ROTATION_FRAMES", "ANCHORS", "anchor_frame",
-           "normalise_inputs", "pair_intersections", "rotation_6d_to_matrix", "ray_rotation",
-           "clamp_through", "estimate_size_prior"]
+           "normalise_inputs", "pair_intersections", "estimate_size_prior"]
 
 INPUT_NORMS = ("centroid", "none")
-TRANSLATIONS = ("size", "centre_logdepth", "direct")
+TRANSLATIONS = ("size", "centre_logdepth", "direct", "keypoints")
 ROTATIONS = ("6d", "quaternion")
 ROTATION_FRAMES = ("allocentric", "camera")
 ANCHORS = ("pixels", "keypoints")
@@ -158,52 +167,6 @@ def pair_intersections(pairs: torch.Tensor, limit: float = 4.0) -> torch.Tensor:
     return torch.cat([X, sin[..., None]], dim=-1)
 
 
-def rotation_6d_to_matrix(r: torch.Tensor) -> torch.Tensor:
-    """Zhou et al. (2019): (..., 6) -> (..., 3, 3) by Gram-Schmidt on the two 3-vectors (columns)."""
-    a1, a2 = r[..., :3], r[..., 3:6]
-    b1 = torch.nn.functional.normalize(a1, dim=-1, eps=1e-8)  # b1 = a1 / |a1|
-    b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1, eps=1e-8)
-    b3 = torch.linalg.cross(b1, b2, dim=-1)  # b3 = b1 x b2
-    return torch.stack([b1, b2, b3], dim=-1)  # columns [b1 b2 b3]
-
-
-def ray_rotation(t: torch.Tensor) -> torch.Tensor:
-    """The smallest rotation taking the optical axis e_z to the ray t / |t|: (B, 3) -> (B, 3, 3).
-
-    Rodrigues for the axis-angle between e_z and r: with v = e_z x r = (-r_y, r_x, 0) and
-    c = r_z, R = I + [v]_x + [v]_x^2 / (1 + c) (c > -1: the object is in front of the camera).
-    """
-    r = torch.nn.functional.normalize(t, dim=-1, eps=1e-12)
-    rx, ry, rz = r.unbind(-1)
-    zero = torch.zeros_like(rx)
-    vx = torch.stack([torch.stack([zero, zero, rx], -1), torch.stack([zero, zero, ry], -1),
-                      torch.stack([-rx, -ry, zero], -1)], dim=-2)  # [v]_x for v = (-r_y, r_x, 0)
-    eye = torch.eye(3, dtype=t.dtype, device=t.device).expand_as(vx)
-    return eye + vx + vx @ vx / (1 + rz).clamp_min(1e-6)[:, None, None]
-
-
-def clamp_through(x: torch.Tensor, limit: float) -> torch.Tensor:
-    """``x`` clamped to [-limit, limit] in the forward pass, with the identity as its gradient.
-
-    ``x.clamp`` has gradient 0 where it clamps, so an output once pushed past the limit can never
-    come back; here the gradient reaches ``x`` everywhere (a straight-through clamp), so the
-    optimiser can move it back. The values are exactly ``x.clamp(-limit, limit)``.
-    """
-    if not limit > 0:
-        raise ValueError(f"expected limit > 0, got {limit!r}")
-    return _ClampThrough.apply(x, float(limit))
-
-
-class _ClampThrough(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, x: torch.Tensor, limit: float) -> torch.Tensor:
-        return x.clamp(-limit, limit)
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        return grad, None
-
-
 class PoseHead(nn.Module):
     """SSPE pose estimator on direction vectors.
 
@@ -261,21 +224,24 @@ class PoseHead(nn.Module):
             raise ValueError(f"expected depth_ref_mm > 0 and size_prior_mm > 0, got {depth_ref_mm}, {size_prior_mm}")
         if pair_features and not pairwise:
             raise ValueError("pair_features needs pairwise=True (single vectors have no pair to intersect)")
-        if (anchor == "keypoints" or keypoint_inputs) and input_norm != "centroid":
-            raise ValueError(f"anchor='keypoints' and keypoint_inputs need input_norm='centroid', got {input_norm!r}")
+        if (anchor == "keypoints" or keypoint_inputs or translation == "keypoints") and input_norm != "centroid":
+            raise ValueError("anchor='keypoints', keypoint_inputs and translation='keypoints' need "
+                             f"input_norm='centroid', got {input_norm!r}")
         self.n_keypoints, self.m_vectors = n_keypoints, m_vectors
         self.anchor, self.keypoint_inputs = anchor, bool(keypoint_inputs)
         self.pairwise, self.aggregator, self.pair_features = pairwise, aggregator, pair_features
         self.translation, self.depth_ref_mm = translation, float(depth_ref_mm)
         self.input_norm, self.rotation, self.rotation_frame = input_norm, rotation, rotation_frame
         self.register_buffer("size_prior_mm", torch.tensor(float(size_prior_mm)))
+        if translation == "keypoints":  # the object's 3D keypoints (mm), set from its model before training
+            self.register_buffer("keypoints_mm", torch.zeros(n_keypoints, 3))
         in_dim = (8 + 3 * pair_features) if pairwise else 4
         self.feature_dim = int(local_widths[-1])
         self.rot_dim = 6 if rotation == "6d" else 4
         global_in = (n_keypoints * self.feature_dim + (3 if input_norm == "centroid" else 0)
                      + 2 * n_keypoints * self.keypoint_inputs)
         self.phi_s = mlp([in_dim, *local_widths])
-        self.phi_g = mlp([global_in, *global_widths, self.rot_dim + 3])
+        self.phi_g = mlp([global_in, *global_widths, self.rot_dim + 3 * (translation != "keypoints")])
         last = self.phi_g[-1]
         with torch.no_grad():  # start at the identity (relative) rotation and p = 0
             last.bias.zero_()
@@ -316,8 +282,9 @@ class PoseHead(nn.Module):
         if self.pairwise and m % 2:
             raise ValueError(f"expected an even number of vectors m for pairs, got {m}")
         u_n, c, s = normalise_inputs(u)  # step 0
-        if self.anchor == "keypoints" or self.keypoint_inputs:
+        if self.anchor == "keypoints" or self.keypoint_inputs or self.translation == "keypoints":
             u_k, c_k, s_k, X_k = anchor_frame(u_n, c, s)
+            X_cam = c_k[:, None] + s_k[:, None, None] * X_k  # (B, n, 2) normalised camera coordinates
             if self.anchor == "keypoints":
                 u_n, c, s = u_k, c_k, s_k
             else:  # the voted keypoints in the pixels' frame
@@ -341,15 +308,25 @@ class PoseHead(nn.Module):
         dtype = torch.promote_types(out.dtype, torch.float32)  # pose maths in >= fp32 (AMP)
         out, c, s = out.to(dtype), c.to(dtype), s.to(dtype)
         r, p = out[:, :self.rot_dim], out[:, self.rot_dim:]
-        t = self._translation(p, c, s)
         R = rotation_6d_to_matrix(r) if self.rotation == "6d" else quaternion_to_rotation_matrix(r)
-        if self.rotation_frame == "allocentric":
-            R = ray_rotation(t) @ R  # R = R_ray(t) R_allo
+        if self.translation == "keypoints":  # t from R and the voted keypoints; the ray through their centroid
+            ray = torch.cat([X_cam.mean(1), torch.ones_like(X_cam[:, :1, 0])], dim=1).to(dtype)
+            R = ray_rotation(ray) @ R if self.rotation_frame == "allocentric" else R
+            t = translation_from_keypoints(R.detach(), X_cam.to(dtype), self._keypoints())
+        else:
+            t = self._translation(p, c, s)
+            R = ray_rotation(t) @ R if self.rotation_frame == "allocentric" else R  # R = R_ray(t) R_allo
         if self.rotation == "quaternion" and self.rotation_frame == "camera":
             quaternion = r / torch.linalg.vector_norm(r, dim=-1, keepdim=True)
         else:
             quaternion = rotation_matrix_to_quaternion(R)
         return {"features": features, "quaternion": quaternion, "R": R, "translation": t}
+
+    def _keypoints(self) -> torch.Tensor:
+        if not bool(self.keypoints_mm.abs().sum() > 0):
+            raise ValueError("translation='keypoints' needs the object's 3D keypoints: set head.keypoints_mm "
+                             "((n, 3) mm, e.g. head.keypoints_mm.copy_(torch.as_tensor(obj.kpts_3d))) before use")
+        return self.keypoints_mm
 
     def _translation(self, p: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
         """t (B, 3) mm from Phi_g's 3 translation outputs p (see the module docstring)."""

@@ -76,8 +76,8 @@ class StudyScale:
     knn_k: int = 10
     d_objects: tuple = ("holepuncher", "glue")
     d_seeds: tuple = (0, 1, 2)
-    design_objects: tuple = ("holepuncher",)
-    design_seeds: tuple = (0, 1)
+    design_objects: tuple = ("holepuncher", "glue")
+    design_seeds: tuple = (0, 1, 2)
     b_objects: tuple = ("holepuncher", "eggbox")
     b_variants: tuple = ("SSPE-r", "SSPE-lc", "SSPE-ours")
     b_seeds: tuple = (0,)

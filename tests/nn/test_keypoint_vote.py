@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from sspe.nn.keypoint_vote import pairwise_intersections, vote_keypoints, weighted_line_point
+from sspe.nn.keypoint_vote import (pairwise_intersections, translation_from_keypoints, vote_keypoints,
+                                   weighted_line_point)
 
 
 def vectors_towards(kpts, pixels, noise_deg=0.0, outliers=0.0, seed=0, dtype=torch.float64):
@@ -118,3 +119,69 @@ def test_vote_keypoints_bad_input():
     for kw in (dict(sigma=0.0), dict(ridge=-1.0), dict(limit=0.0), dict(iterations=-1), dict(iterations=1.5)):
         with pytest.raises(ValueError, match="sigma, ridge, limit"):
             vote_keypoints(torch.zeros(1, 1, 4, 4), **kw)
+
+
+def _posed_keypoints(B=3, n=9, seed=0):
+    """Random poses, 3D keypoints (mm) and their exact projections (normalised coordinates)."""
+    from sspe.geometry import quaternion_to_rotation_matrix
+
+    g = torch.Generator().manual_seed(seed)
+    R = quaternion_to_rotation_matrix(torch.randn(B, 4, generator=g, dtype=torch.float64))
+    P = 60.0 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+    t = torch.cat([100 * torch.randn(B, 2, generator=g, dtype=torch.float64),
+                   700 + 300 * torch.rand(B, 1, generator=g, dtype=torch.float64)], dim=1)
+    cam = torch.einsum("bij,nj->bni", R, P) + t[:, None]
+    return R, P, t, cam[..., :2] / cam[..., 2:]
+
+
+def test_translation_from_keypoints_recovers_the_true_translation():
+    R, P, t, X = _posed_keypoints()
+    for iterations in (0, 3):
+        torch.testing.assert_close(translation_from_keypoints(R, X, P, iterations=iterations), t)
+    torch.testing.assert_close(translation_from_keypoints(R, X, P.expand(3, -1, -1)), t)  # per-sample keypoints
+
+
+def test_translation_from_keypoints_against_a_loop_of_reprojection_fits():
+    """With noise, one reweighted solve per sample in numpy (lstsq on the weighted rows) agrees."""
+    R, P, t, X = _posed_keypoints(seed=1)
+    noisy = X + 0.002 * torch.randn(X.shape, generator=torch.Generator().manual_seed(5), dtype=X.dtype)
+    noisy[0, 4] += 0.05  # one keypoint voted far off
+    got = translation_from_keypoints(R, noisy, P, iterations=2, sigma=0.1)
+    for b in range(3):
+        x, q = noisy[b].numpy(), (R[b].numpy() @ P.numpy().T).T
+        M = np.concatenate([np.stack([np.ones(9), np.zeros(9), -x[:, 0]], 1),
+                            np.stack([np.zeros(9), np.ones(9), -x[:, 1]], 1)])  # rows: all x, then all y
+        rhs = np.concatenate([x[:, 0] * q[:, 2] - q[:, 0], x[:, 1] * q[:, 2] - q[:, 1]])
+        w = np.ones(9)
+        spread = np.sqrt(((x - x.mean(0)) ** 2).sum(1).mean())
+        for it in range(3):
+            sw = np.sqrt(np.concatenate([w, w]))
+            tb = np.linalg.lstsq(M * sw[:, None], rhs * sw, rcond=None)[0]
+            if it == 2:
+                break
+            z = q[:, 2] + tb[2]
+            proj = (q[:, :2] + tb[:2]) / z[:, None]
+            err = np.linalg.norm(proj - x, axis=1)
+            w = 1 / (1 + (err / (0.1 * spread)) ** 2) / z ** 2
+        np.testing.assert_allclose(got[b].numpy(), tb, rtol=1e-7, atol=1e-6)  # mm
+    # the reweighting resists the outlier: closer to the truth than the plain solve
+    plain = translation_from_keypoints(R, noisy, P, iterations=0)
+    assert float((got[0] - t[0]).norm()) < 0.5 * float((plain[0] - t[0]).norm())
+
+
+def test_translation_from_keypoints_gradcheck():
+    R, P, _, X = _posed_keypoints(B=2, n=5, seed=2)
+    X = (X + 0.001).requires_grad_(True)
+    R = R.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda r, x: translation_from_keypoints(r, x, P, iterations=2), (R, X))
+
+
+def test_translation_from_keypoints_bad_input():
+    R, P, _, X = _posed_keypoints()
+    for args, message in (((R[0], X, P), r"R of shape \(B, 3, 3\)"), ((R, X[:2], P), r"X of shape \(3, n >= 2, 2\)"),
+                          ((R, X[:, :1], P[:1]), "n >= 2"), ((R, X, P[:4]), r"kpts_3d of shape \(9, 3\)")):
+        with pytest.raises(ValueError, match=message):
+            translation_from_keypoints(*args)
+    for kw in (dict(iterations=-1), dict(iterations=1.0), dict(sigma=0.0)):
+        with pytest.raises(ValueError, match="iterations an int"):
+            translation_from_keypoints(R, X, P, **kw)

@@ -183,8 +183,8 @@ import numpy as np  # noqa: E402
 
 from sspe.config import make_config  # noqa: E402
 from sspe.geometry import rotation_matrix_to_quaternion  # noqa: E402
-from sspe.nn.pose_head import (clamp_through, estimate_size_prior, normalise_inputs, pair_intersections,  # noqa: E402
-                               ray_rotation, rotation_6d_to_matrix)
+from sspe.nn.pose_head import estimate_size_prior, normalise_inputs, pair_intersections  # noqa: E402
+from sspe.nn.pose_parts import clamp_through, ray_rotation, rotation_6d_to_matrix  # noqa: E402
 
 
 def object_vectors(B=2, n=3, m=6, seed=0, dtype=torch.float64):
@@ -448,3 +448,67 @@ def test_keypoint_anchor_does_not_move_when_pixels_are_hidden():
         torch.testing.assert_close(c_k[0], kpts.mean(0), atol=1e-4, rtol=0)  # 0.06 px at f = 572
         torch.testing.assert_close(s_k[0], kpts.sub(kpts.mean(0)).square().sum(1).mean().sqrt(), atol=0, rtol=2e-3)
     assert (normalise_inputs(half)[1] - normalise_inputs(full)[1]).norm() > 0.02
+
+
+def test_keypoint_translation_is_solved_from_the_rotation_and_the_voted_keypoints():
+    """translation='keypoints': Phi_g has no translation output; t is translation_from_keypoints of the
+    head's R and the voted keypoints, R's allocentric ray the one through their centroid."""
+    from sspe.nn.keypoint_vote import translation_from_keypoints
+    from sspe.nn.pose_head import anchor_frame
+
+    torch.manual_seed(0)
+    head = PoseHead(n_keypoints=3, m_vectors=6, translation="keypoints", **SMALL).double()
+    assert head.phi_g[-1].out_features == 6
+    u = object_vectors()
+    with pytest.raises(ValueError, match="keypoints_mm"):
+        head(u)  # the object's keypoints not set
+    kpts = torch.tensor([[0.0, 0.0, 0.0], [40.0, 10.0, -5.0], [-20.0, 30.0, 15.0]], dtype=torch.float64)
+    head.keypoints_mm.copy_(kpts)
+    out = head(u)
+    u_n, c, s = normalise_inputs(u)
+    _, c_k, s_k, X_k = anchor_frame(u_n, c, s)
+    X = c_k[:, None] + s_k[:, None, None] * X_k
+    g = torch.cat([head.phi_s(u_n.reshape(2, 3, 3, 8)).mean(2).reshape(2, -1), c, s.log()[:, None]], 1)
+    ray = torch.cat([X.mean(1), torch.ones(2, 1, dtype=X.dtype)], 1)
+    R = ray_rotation(ray) @ rotation_6d_to_matrix(head.phi_g(g))
+    torch.testing.assert_close(out["R"], R)
+    torch.testing.assert_close(out["translation"], translation_from_keypoints(R, X, kpts))
+    # R enters the solve without its gradient: t reaches the vectors (through the vote), not Phi_g
+    assert out["R"].requires_grad and not out["translation"].requires_grad  # no parameter reaches t
+    assert "keypoints_mm" in head.state_dict()  # travels with the weights
+    assert "keypoints_mm" not in PoseHead(n_keypoints=3, m_vectors=6, **SMALL).state_dict()
+    u.requires_grad_(True)
+    frozen = out["R"].detach()  # with R held fixed, t is differentiable in the vectors
+    assert torch.autograd.gradcheck(
+        lambda x: translation_from_keypoints(frozen, _voted(x), kpts), (u,))
+    with pytest.raises(ValueError, match="input_norm='centroid'"):
+        PoseHead(n_keypoints=3, m_vectors=6, translation="keypoints", input_norm="none", **SMALL)
+
+
+def _voted(u):
+    from sspe.nn.pose_head import anchor_frame
+
+    u_n, c, s = normalise_inputs(u)
+    _, c_k, s_k, X_k = anchor_frame(u_n, c, s)
+    return c_k[:, None] + s_k[:, None, None] * X_k
+
+
+def test_keypoint_translation_recovers_the_pose_of_perfect_vectors():
+    """With vectors that point exactly at projected keypoints and the true rotation, the solved t is the true one."""
+    from sspe.geometry import quaternion_to_rotation_matrix
+    from sspe.nn.keypoint_vote import translation_from_keypoints, vote_keypoints
+
+    g = torch.Generator().manual_seed(1)
+    R = quaternion_to_rotation_matrix(torch.randn(1, 4, generator=g, dtype=torch.float64))
+    P = 50 * torch.randn(9, 3, generator=g, dtype=torch.float64)
+    t = torch.tensor([[30.0, -40.0, 800.0]], dtype=torch.float64)
+    cam = (R[0] @ P.T).T + t
+    kp = cam[:, :2] / cam[:, 2:]  # (9, 2)
+    pix = kp.mean(0) + 0.04 * torch.randn(200, 2, generator=g, dtype=torch.float64)
+    d = torch.nn.functional.normalize(kp[:, None] - pix[None], dim=-1)
+    u = torch.cat([pix[None].expand(9, -1, -1), d], -1)[None]
+    u_n, c, s = normalise_inputs(u)
+    X = c[:, None] + s[:, None, None] * vote_keypoints(u_n)
+    torch.testing.assert_close(X[0], kp, atol=3e-4, rtol=0)  # the vote's ridge: < 0.2 px at f = 572
+    err = (translation_from_keypoints(R, X, P) - t)[0]
+    assert float(err.norm()) < 1.0  # mm
