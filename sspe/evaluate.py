@@ -214,7 +214,9 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     Returns:
         dict with ``methods``: ``{"head": (R, t, valid), "voting": (R, t, valid)}`` (``head`` only
         with a pose head; R (3, 3), t (3,) mm float64 in the original camera frame, NaN when not
-        valid) and ``times``: seconds of ``prep``, ``network``, ``head``, ``voting``; with a pose
+        valid) and ``times``: seconds of ``prep``, ``network``, ``head``, ``voting``; ``score``: the
+        mean foreground probability of the kept pass's predicted mask (0 when it is empty; the
+        confidence of every method's estimate, as the BOP results file records it); with a pose
         head and a non-empty mask also ``features``, the head's (n, h, D) local features (float32
         numpy) of this prediction (Figure 2 of the paper; :mod:`sspe.experiments.study_b`).
     """
@@ -234,7 +236,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     if crop == "object" and window == "gt":
         found = mask_window(np.asarray(oracle_mask, bool), cfg.train.crop_margin)
         if found is None:
-            return {"methods": failed, "times": times}
+            return {"methods": failed, "times": times, "score": 0.0}
         view = object_window(blank, size, found[0], found[1])
     else:
         view = letterbox(blank, size if crop == "full" else (cfg.train.first_pass_size or size))
@@ -250,7 +252,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         _sync(device)
         times["network"] += time.perf_counter() - tic
         if not windows:
-            return {"methods": failed, "times": times}
+            return {"methods": failed, "times": times, "score": 0.0}
         tic = time.perf_counter()
         A = view["K"] @ np.linalg.inv(K)  # view pixel = A @ source pixel (a scale and a shift)
         views = [object_window(blank, size, ((c[0] - A[0, 2]) / A[0, 0], (c[1] - A[1, 2]) / A[1, 1]), side / A[0, 0])
@@ -276,7 +278,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         field = {"image": view["image"], "K": view["K"], "mask_pred": mask[0].cpu().numpy(),
                  "vectors": out["vectors"][0].float().cpu().numpy(), "mask_gt": np.asarray(view["mask"], bool)}
     if empty:
-        return {"methods": failed, "times": times} | ({"field": field} if keep_field else {})
+        return {"methods": failed, "times": times, "score": 0.0} | ({"field": field} if keep_field else {})
     methods = {}
     if model.head is not None:
         tic = time.perf_counter()
@@ -295,7 +297,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     if keep_field:
         field["kpts_2d_voted"] = voted[0]  # (n, 2) view pixels
     times["voting"] = time.perf_counter() - tic
-    result = {"methods": methods, "times": times}
+    result = {"methods": methods, "times": times, "score": _confidence(out["seg"])}
     if model.head is not None:
         result["features"] = features
     if keep_field:

@@ -27,6 +27,8 @@ __all__ = [
     "project_points",
     "farthest_point_sampling",
     "select_keypoints",
+    "box_corners",
+    "BOX_EDGES",
     "as_hw",
 ]
 
@@ -268,7 +270,19 @@ def project_points(points: Any, K: Any, R: Any, t: Any) -> Any:
     return uv
 
 
-# --------------------------------------------------------------------------- keypoints
+# --------------------------------------------------------------------------- keypoints and 3D boxes
+#: The 12 edges of :func:`box_corners`' box as pairs of corner indices: along z, y, then x.
+BOX_EDGES: tuple[tuple[int, int], ...] = ((0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7),
+                                         (0, 4), (1, 5), (2, 6), (3, 7))
+
+
+def box_corners(points: Any) -> np.ndarray:
+    """(8, 3) corners of the axis-aligned bounding box of (N, 3) model points; corner k has x from
+    bit 2 of k, y from bit 1 and z from bit 0 (0: min, 1: max), so its edges are :data:`BOX_EDGES`."""
+    p = _as_points(points)
+    bits = np.array([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)])
+    return np.where(bits == 1, p.max(axis=0), p.min(axis=0))
+
 
 
 def _as_points(points: Any, name: str = "points") -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -12,6 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from sspe.data.linemod import LINEMOD_K
 from sspe.geometry import (
+    BOX_EDGES,
+    box_corners,
     farthest_point_sampling,
     project_points,
     quaternion_to_rotation_matrix,
@@ -361,3 +364,17 @@ def test_as_hw_takes_a_pair_of_whole_pixels():
         as_hw((4, 64), "out_hw", minimum=8)
     with pytest.raises(ValueError, match=r"at least \(1, 1\)"):
         as_hw((0, 64), "size")
+
+
+def test_box_corners_and_edges():
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(50, 3)) * [10.0, 20.0, 5.0]
+    corners = box_corners(points)
+    lo, hi = points.min(0), points.max(0)
+    expected = {tuple(c) for c in itertools.product(*zip(lo, hi))}
+    assert {tuple(c) for c in corners} == expected
+    assert len(set(BOX_EDGES)) == 12
+    for a, b in BOX_EDGES:  # each edge changes exactly one coordinate
+        assert np.sum(corners[a] != corners[b]) == 1
+    with pytest.raises(ValueError, match="points"):
+        box_corners(np.zeros((0, 3)))

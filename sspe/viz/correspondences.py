@@ -10,7 +10,7 @@ two-stage baseline turns them into keypoints by RANSAC voting and into a pose by
   field as colours (hue = direction) and as arrows.
 * :func:`voting_hypotheses`, :func:`plot_voting`: one round of RANSAC hypotheses for a keypoint
   (built from :mod:`sspe.voting`'s own pieces) with their inlier counts.
-* :func:`box_corners`, :func:`plot_pose_boxes`: poses drawn as projected 3D bounding boxes.
+* :func:`plot_pose_boxes`: poses drawn as projected 3D bounding boxes (:func:`sspe.geometry.box_corners`).
 
 Pixel convention (as in :mod:`sspe.data.targets` and :mod:`sspe.voting`): pixel (u, v) - column u,
 row v - has its centre at (x, y) = (u, v); x right, y down.
@@ -26,15 +26,15 @@ import torch
 from matplotlib.colors import hsv_to_rgb
 from torch import nn
 
-from sspe.geometry import as_hw, project_points
+from sspe.geometry import BOX_EDGES, as_hw, box_corners, project_points
 from sspe.viz.data import _int, as_image, as_mask, overlay_masks, set_view
 from sspe.viz.style import COLOURS, WIDTH_IN
 from sspe.voting import count_inliers, inlier_mask, line_intersections
 
 __all__ = [
     "architecture_summary", "format_summary", "field_to_rgb", "direction_wheel",
-    "plot_vector_field", "plot_field_panels", "voting_hypotheses", "plot_voting", "BOX_EDGES",
-    "box_corners", "plot_pose_boxes",
+    "plot_vector_field", "plot_field_panels", "voting_hypotheses", "plot_voting",
+    "plot_pose_boxes",
 ]
 
 
@@ -357,28 +357,6 @@ def plot_voting(image, votes: Mapping[str, np.ndarray], voted=None, truth=None, 
 
 
 # --------------------------------------------------------------------------- 3D boxes
-
-#: The 12 edges of :func:`box_corners`' box, as pairs of corner indices.
-BOX_EDGES: tuple[tuple[int, int], ...] = (
-    (0, 1), (2, 3), (4, 5), (6, 7),  # along z
-    (0, 2), (1, 3), (4, 6), (5, 7),  # along y
-    (0, 4), (1, 5), (2, 6), (3, 7),  # along x
-)
-
-
-def box_corners(points) -> np.ndarray:
-    """(8, 3) corners of the axis-aligned bounding box of (N, 3) model points.
-
-    Corner k has x from bit 2 of k, y from bit 1 and z from bit 0 (0: min, 1: max), so the
-    edges are :data:`BOX_EDGES`.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
-        raise ValueError(f"expected points of shape (N, 3) with N >= 1, got {points.shape}")
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    bits = np.array([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)])
-    return np.where(bits == 1, hi, lo)
-
 
 def plot_pose_boxes(image, K, points, poses: Mapping[str, tuple], ax=None, colors: Sequence[str] | None = None,
                     title: str | None = None, zoom: float | None = None):

@@ -1,6 +1,5 @@
 """Tests of sspe.viz.correspondences (figures of the correspondences chapter)."""
 
-import itertools
 
 import matplotlib
 
@@ -14,6 +13,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from sspe.data.targets import vector_field_targets  # noqa: E402
+from sspe.geometry import box_corners  # noqa: E402
 from sspe.nn import PVNet  # noqa: E402
 from sspe.viz import correspondences as vc  # noqa: E402
 
@@ -198,20 +198,6 @@ def test_plot_voting():
 # ----------------------------------------------------------------------------- boxes
 
 
-def test_box_corners_and_edges():
-    rng = np.random.default_rng(0)
-    points = rng.normal(size=(50, 3)) * [10.0, 20.0, 5.0]
-    corners = vc.box_corners(points)
-    lo, hi = points.min(0), points.max(0)
-    expected = {tuple(c) for c in itertools.product(*zip(lo, hi))}
-    assert {tuple(c) for c in corners} == expected
-    assert len(set(vc.BOX_EDGES)) == 12
-    for a, b in vc.BOX_EDGES:  # each edge changes exactly one coordinate
-        assert np.sum(corners[a] != corners[b]) == 1
-    with pytest.raises(ValueError, match="points"):
-        vc.box_corners(np.zeros((0, 3)))
-
-
 def test_plot_pose_boxes_projects_the_corners():
     image = np.zeros((60, 80, 3), np.uint8)
     K = np.array([[100.0, 0.0, 40.0], [0.0, 100.0, 30.0], [0.0, 0.0, 1.0]])
@@ -223,7 +209,7 @@ def test_plot_pose_boxes_projects_the_corners():
     assert len(lines) == 12
     ends = {(round(float(x), 9), round(float(y), 9)) for line in lines for x, y in line.get_xydata()}
     manual = set()
-    for c in vc.box_corners(points):
+    for c in box_corners(points):
         p = K @ (R @ c + t)
         manual.add((round(p[0] / p[2], 9), round(p[1] / p[2], 9)))
     assert ends == manual

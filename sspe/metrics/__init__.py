@@ -9,6 +9,9 @@ distance below 5 px) and rotation / translation errors are reported as diagnosti
 
 All functions work in numpy float64 and in the units of their inputs (mm for BOP data, pixels for
 projections). Poses map model to camera coordinates, ``X_c = R X_m + t``.
+
+The BOP challenge's measures (MSSD, MSPD with the symmetries of ``models_info.json``, and their
+average recalls) are in :mod:`sspe.metrics.bop`, importable from here.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from sspe.data.linemod import SYMMETRIC_OBJECT_IDS
+from sspe.metrics.bop import (MSPD_THRESHOLDS_PX, MSSD_THRESHOLDS, average_recall, bop_errors, bop_summary, mspd, mssd,
+                              symmetry_transformations)
 
 __all__ = [
     "add",
@@ -36,6 +41,14 @@ __all__ = [
     "is_correct_add",
     "is_correct_proj2d",
     "recall_summary",
+    "mssd",
+    "mspd",
+    "symmetry_transformations",
+    "average_recall",
+    "bop_errors",
+    "bop_summary",
+    "MSSD_THRESHOLDS",
+    "MSPD_THRESHOLDS_PX",
 ]
 
 
