@@ -2,7 +2,7 @@
 
     python -m sspe.evaluate --checkpoint runs/.../last.pt --data data/synth/cpu --split test_lmo \\
         --out results/cpu/SSPE-ours_holepuncher_test_lmo.json [--diameter-source models_info|bop|pvnet] \\
-        [--max-images N] [--device auto|cpu|cuda]
+        [--max-images N] [--device auto|cpu|cuda] [--bop-csv OUT.csv [--bop-method NAME]]
 
 Every instance of the checkpoint's object in ``SPLIT`` is scored twice on identical
 correspondences: by the learned pose head (the variant's own method, keyed by its name) and by the
@@ -32,7 +32,12 @@ Metrics (:mod:`sspe.metrics`): ADD at 0.1 d for asymmetric objects, ADD-S for sy
 the dataset's ``is_symmetric`` says), the diameter from ``--diameter-source`` (``pvnet``: the
 paper's protocol on real data; ``models_info``, the default: the dataset's own, right for the
 synthetic benchmark), the 2D projection error at 5 px, rotation (deg) and translation (mm) errors,
-and per-image times of the network (all passes), the head and voting + PnP. Images are taken in
+and per-image times of the network (all passes), the head and voting + PnP; and the BOP challenge's
+MSSD and MSPD with the symmetries of ``models_info.json`` and their average recalls AR_MSSD, AR_MSPD
+(:mod:`sspe.metrics.bop`; AR_VSD, which needs depth rendering, is not computed). Each record keeps
+the estimate (``R_est`` row-major, ``t_est_mm``) and its ``score``; ``--bop-csv`` writes one
+method's estimates (``--bop-method``, default the variant's own) as the BOP challenge's results
+file (:mod:`sspe.results.bop`). Images are taken in
 dataset order; ``--max-images N`` keeps N evenly spaced ones. The file follows
 :mod:`sspe.results`' schema.
 
@@ -68,7 +73,7 @@ from sspe.data.bop import BopDataset
 from sspe.data.windows import candidate_windows, letterbox, mask_window, object_window
 from sspe.nn import build_model
 from sspe.provenance import provenance
-from sspe.results import SCHEMA, VOTING, Evaluation, from_json, write_results
+from sspe.results import SCHEMA, VOTING, Evaluation, from_json, write_bop_csv, write_results
 from sspe.rundir import lock_output
 from sspe.distributed import resolve_device
 from sspe.voting import voting_pnp
@@ -100,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", choices=WINDOWS, default="pred",
                    help="second-pass window (crop 'object'): from the first pass (pred, the pipeline) or, "
                         "as an oracle diagnostic, from the ground-truth mask (gt)")
+    p.add_argument("--bop-csv", default=None, help="also write the BOP challenge's results file (CSV) of one method")
+    p.add_argument("--bop-method", default=None, help="the method of --bop-csv (default: the variant's own)")
     p.add_argument("--allow-other-model", action="store_true",
                    help="evaluate although the dataset's object model differs from the checkpoint's (recorded)")
     return p
@@ -309,10 +316,12 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool, source: str, time_key: str) -> dict:
-    """:func:`sspe.metrics.method_summary` plus the mean time per image and its parts."""
+def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool, source: str, time_key: str,
+             width: int) -> dict:
+    """:func:`sspe.metrics.method_summary`, the BOP average recalls and the mean time per image and its parts."""
     parts = ("time_prep_s", "time_network_s", time_key)
     return {**metrics.method_summary(records, obj_id, diameter, symmetric, source),
+            **metrics.bop_summary(records, diameter, width),
             "time_per_image_s": float(np.mean([sum(r[p] for p in parts) for r in records])) if records else None,
             "time_breakdown_s": {p[5:-2]: float(np.mean([r[p] for r in records])) if records else None for p in parts}}
 
@@ -340,6 +349,8 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
     kpts_3d = ckpt["kpts_3d"].double().numpy()  # (n, 3) mm, what the network learned to point at
     points = ds.model_points(obj_id)  # (N, 3) mm
     symmetric, diameter = ds.is_symmetric(obj_id), ds.diameter(obj_id, source=diameter_source)
+    syms = metrics.symmetry_transformations(ds.models_info(obj_id))  # (S, 3, 3), (S, 3): BOP's symmetry set
+    width = 640
     seed = int(cfg.train.seed if seed is None else seed)
     indices = image_indices(len(ds), max_images)
     names = {"head": cfg.variant, "voting": VOTING}
@@ -353,17 +364,21 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         vote_gen.manual_seed(seed * 1_000_003 + count)
         oracle = s["mask"] if model.config.sample_test == "gt" or window == "gt" else None
         pred = predict(model, cfg, s["image"], s["K"], kpts_3d, dev, head_gen, vote_gen, oracle, window=window)
+        width = s["image"].shape[1]
         for key, (R, t, valid) in pred["methods"].items():
+            record = metrics.pose_record(points, s["K"], R, t, s["R"], s["t"], symmetric, valid=bool(valid))
+            if record["valid"]:
+                record.update(metrics.bop_errors(points, s["K"], R, t, s["R"], s["t"], syms),
+                              R_est=np.asarray(R).reshape(9).tolist(), t_est_mm=np.asarray(t).reshape(3).tolist())
             records[key].append({
                 "scene_id": s["scene_id"], "im_id": s["im_id"], "gt_id": s["gt_id"],
-                "visib_fract": _finite(s["visib_fract"]),
-                **metrics.pose_record(points, s["K"], R, t, s["R"], s["t"], symmetric, valid=bool(valid)),
+                "visib_fract": _finite(s["visib_fract"]), **record, "score": float(pred["score"]),
                 "time_prep_s": pred["times"]["prep"], "time_network_s": pred["times"]["network"],
                 f"time_{key}_s": pred["times"][key],
             })
     methods = {}
     for key, recs in records.items():
-        summary = _summary(recs, obj_id, diameter, symmetric, diameter_source, f"time_{key}_s")
+        summary = _summary(recs, obj_id, diameter, symmetric, diameter_source, f"time_{key}_s", width)
         methods[names[key]] = {"summary": summary, "per_image": recs}
     prov = provenance(command)
     prov["wall_time_s"] = round(time.time() - start, 3)
@@ -386,11 +401,19 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args, argv: list[str]) -> int:
     cli.set_threads(args.threads)
+    if args.bop_csv is not None and not Path(args.bop_csv).resolve().parent.is_dir():
+        raise FileNotFoundError(f"--bop-csv {args.bop_csv}: folder {Path(args.bop_csv).parent} does not exist")
+    if args.bop_method is not None:  # a misspelt method fails now, not after the evaluation
+        known = (Config.from_dict(load_checkpoint(args.checkpoint)["config"]).variant, VOTING)
+        if args.bop_method not in known:
+            raise ValueError(f"--bop-method {args.bop_method!r}: expected one of {list(known)}")
     with lock_output(args.out):  # an unwritable --out fails now, not after the evaluation
         result = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
                           allow_other_model=args.allow_other_model, window=args.window)
         write_results(Path(args.out), result)
+        if args.bop_csv is not None:
+            write_bop_csv(args.bop_csv, result, args.bop_method)
     ev = result.evaluation
     if not ev["model_check"]["matches"]:
         print("sspe.evaluate: note: evaluated with another object model than the checkpoint's "
@@ -400,9 +423,11 @@ def _main(args, argv: list[str]) -> int:
     for name, method in result.methods.items():
         s = method.summary
         proj = "-" if s.proj2d_recall is None else f"{s.proj2d_recall:.1f}"
+        ar = "  ".join(f"{k} {'-' if v is None else f'{v:.1f}'} %" for k, v in
+                       (("AR_MSSD", s.ar_mssd), ("AR_MSPD", s.ar_mspd)))
         print(f"{result.object} {result.split} {name:10s} {s.metric}@0.1d {s.add_recall:5.1f} %  "
-              f"2D@5px {proj} %  invalid {s.n_invalid}/{s.n_images}  {1e3 * s.time_per_image_s:.1f} ms/image")
-    print(f"wrote {args.out}")
+              f"2D@5px {proj} %  {ar}  invalid {s.n_invalid}/{s.n_images}  {1e3 * s.time_per_image_s:.1f} ms/image")
+    print(f"wrote {args.out}" + (f" and {args.bop_csv}" if args.bop_csv is not None else ""))
     return 0
 
 

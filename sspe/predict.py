@@ -247,7 +247,10 @@ def predict_images(checkpoint: str | Path, image: str | Path, K: str | None = No
     folder = Path(image).is_dir()
     entries = []
     for path in tqdm(files, disable=not progress or len(files) == 1, desc="predict", unit="img", leave=False):
-        rgb = read_image(path, "RGB").astype(np.uint8, copy=False)  # (H, W, 3)
+        try:
+            rgb = read_image(path, "RGB").astype(np.uint8, copy=False)  # (H, W, 3)
+        except ValueError:
+            raise ValueError(f"--image {path}: not a readable image file") from None
         K_img = (parse_K(K) if camera is None else read_camera(camera, im_id, path))
         K_img = check_K(K_img, rgb.shape[:2], "--K" if camera is None else f"--camera {camera} for {path.name}")
         entry = {"image": str(path), "height": int(rgb.shape[0]), "width": int(rgb.shape[1]), "K": K_img.tolist(),

@@ -18,12 +18,15 @@ study), validated by :func:`validate_results` on write and on load:
     (% at 5 px, or None), ``metric`` (``"ADD"`` | ``"ADD-S"``), ``n_images``, ``n_invalid``,
     ``mean_rot_err_deg``, ``mean_trans_err_mm`` (over valid images, or None), ``time_per_image_s``
     (or None); optional ``diameter_mm``, ``diameter_source``, ``add_threshold``,
-    ``proj2d_threshold_px``. Recalls count invalid images as failures.
+    ``proj2d_threshold_px``, and the BOP challenge's average recalls ``ar_mssd``, ``ar_mspd`` and
+    their mean ``ar_mssd_mspd`` (%, :mod:`sspe.metrics.bop`). Recalls count invalid images as failures.
   - ``per_image``: one record per test instance: ``scene_id``, ``im_id``, ``gt_id`` (int),
     ``visib_fract``, ``add_error_mm`` (the ADD or ADD-S error used), ``proj2d_px``, ``rot_err_deg``,
     ``trans_err_mm`` (numbers, None where invalid: JSON has no inf or NaN) and ``valid`` (bool);
     optional ``depth_err_mm`` and ``lateral_err_mm``, the translation error along and across the
-    true viewing ray (valid records of files written since they were recorded).
+    true viewing ray (valid records of files written since they were recorded); optional
+    ``mssd_mm``, ``mspd_px`` (BOP's errors), ``R_est`` (9 numbers, row-major), ``t_est_mm`` (3
+    numbers) and ``score`` (the estimate, as the BOP results file writes it: :mod:`sspe.results.bop`).
     ``len(per_image) == n_images`` and ``n_invalid`` counts the records with ``valid`` false.
 
 * study files: ``study`` (str) and ``payload`` (dict); ``variant``, ``object``, ``obj_id``,
@@ -34,10 +37,12 @@ study), validated by :func:`validate_results` on write and on load:
 Readers get typed results (:class:`Evaluation`, :class:`StudyResult`; ``r.methods[name].summary.add_recall``)
 with ``to_json`` / ``from_json`` round trips. The package: :mod:`sspe.results.schema` (this schema,
 the typed results, reading and writing), :mod:`sspe.results.paper`
-(the paper's numbers and claims, :data:`PAPER`) and :mod:`sspe.results.tables` (:class:`Estimate`,
+(the paper's numbers and claims, :data:`PAPER`), :mod:`sspe.results.bop` (the BOP challenge's
+results file, :func:`write_bop_csv`) and :mod:`sspe.results.tables` (:class:`Estimate`,
 :class:`Table`, Tables 1 and 2 and the claims table). Everything is importable from here.
 """
 
+from sspe.results.bop import BOP_COLUMNS, bop_rows, write_bop_csv
 from sspe.results.paper import CLAIMS, PAPER, SYMMETRIC
 from sspe.results.schema import (KINDS, SCHEMA, VOTING, Evaluation, ImageRecord, Method, Provenance, Result,
                                  StudyResult, Summary, as_results, from_json, load_results, load_results_dir, upgrade,
@@ -45,7 +50,7 @@ from sspe.results.schema import (KINDS, SCHEMA, VOTING, Evaluation, ImageRecord,
 from sspe.results.tables import (AT_THE_FLOOR, FLOOR_RECALL, Estimate, Table, claims, evaluation_window, is_occluded,
                                  preset_label, seed_differences, table1, table2, verdict)
 
-__all__ = ["SCHEMA", "KINDS", "VOTING", "upgrade", "Evaluation", "StudyResult", "Result", "Method", "Summary",
+__all__ = ["BOP_COLUMNS", "bop_rows", "write_bop_csv", "SCHEMA", "KINDS", "VOTING", "upgrade", "Evaluation", "StudyResult", "Result", "Method", "Summary",
            "ImageRecord", "Provenance", "from_json", "as_results", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results",
            "load_results", "load_results_dir", "Estimate", "Table", "is_occluded", "evaluation_window", "preset_label",
            "seed_differences", "table1", "table2", "verdict", "claims", "FLOOR_RECALL", "AT_THE_FLOOR"]

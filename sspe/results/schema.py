@@ -57,7 +57,7 @@ _NUM, _OPT_NUM, _INT, _STR = "number", "number or None", "int", "str"
 _BOOL, _DICT, _LIST = "bool", "dict", "list"
 _TYPES = {_STR: str, _BOOL: bool, _DICT: dict, _LIST: list}
 #: The JSON kind of each field annotation of the typed results below (``X | None`` adds None).
-_ANNOTATIONS = {"float": _NUM, "int": _INT, "str": _STR, "bool": _BOOL, "dict": _DICT, "tuple": _LIST,
+_ANNOTATIONS = {"float": _NUM, "int": _INT, "str": _STR, "bool": _BOOL, "dict": _DICT, "tuple": _LIST, "list": _LIST,
                 "Summary": _DICT, "Provenance": _DICT}
 
 
@@ -211,6 +211,9 @@ class Summary(_Record):
     diameter_source: str | None = None
     add_threshold: float | None = None
     proj2d_threshold_px: float | None = None
+    ar_mssd: float | None = None
+    ar_mspd: float | None = None
+    ar_mssd_mspd: float | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -218,7 +221,10 @@ class Summary(_Record):
 class ImageRecord(_Record):
     """One test instance: its ids, the ADD(-S) error used (mm), the 2D projection error (px), the
     rotation (deg) and translation (mm) errors, the translation's parts along and across the viewing
-    ray (mm; files written before they were recorded have neither); None where the pose is not valid."""
+    ray (mm; files written before they were recorded have neither); None where the pose is not valid.
+    Files written since the BOP measures were added also hold ``mssd_mm``, ``mspd_px``
+    (:mod:`sspe.metrics.bop`), the estimate ``R_est`` (9 numbers, row-major) and ``t_est_mm`` (3),
+    and ``score`` (the estimate's confidence); older files have none of them."""
 
     scene_id: int
     im_id: int
@@ -231,6 +237,11 @@ class ImageRecord(_Record):
     valid: bool
     depth_err_mm: float | None = None
     lateral_err_mm: float | None = None
+    mssd_mm: float | None = None
+    mspd_px: float | None = None
+    R_est: list | None = None
+    t_est_mm: list | None = None
+    score: float | None = None
     extra: dict = field(default_factory=dict)
 
 
