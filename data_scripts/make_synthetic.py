@@ -1,7 +1,11 @@
 """Generate the synthetic LINEMOD-like benchmark in BOP format.
 
     python data_scripts/make_synthetic.py --preset {tiny,cpu,paper} --out data/synth/<preset> [--workers N] [--seed S]
-        [--verify]
+        [--verify] [--camera fx,fy,cx,cy,W,H | --camera camera.json]
+
+--camera renders with another camera than LINEMOD's (pixels; or a BOP camera.json with fx, fy, cx, cy,
+width, height), recorded in camera.json and every scene_camera.json; the view distances follow the focal
+length, so the objects keep their size in pixels (sspe.data.synthetic.camera).
 
 Your own object: the same splits for one object from a mesh file (PLY, OBJ + MTL + textures, STL, OFF,
 GLB, ... whatever trimesh reads), the eight stand-ins as unannotated distractors and occluders:
@@ -24,8 +28,10 @@ import os
 import sys
 
 from sspe import cli
+from sspe.data.synthetic.camera import camera_spec
 from sspe.data.synthetic.custom import SYMMETRIES, UNITS, custom_spec
 from sspe.data.synthetic.generate import generate
+from sspe.provenance import read_json
 from sspe.scale.data import PRESETS
 
 
@@ -35,6 +41,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", required=True, help="output root, e.g. data/synth/cpu")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--camera", default=None,
+                        help="fx,fy,cx,cy,W,H (pixels) or a BOP camera.json (default: LINEMOD's, 640 x 480)")
     parser.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--verify", action="store_true",
@@ -61,8 +69,11 @@ def _generate(args) -> int:
     custom = None if args.mesh is None else custom_spec(
         args.mesh, name=args.name, obj_id=args.object_id, units=args.mesh_units, diameter_mm=args.diameter_mm,
         symmetry=args.symmetry)
+    camera = args.camera
+    if camera is not None and camera.endswith(".json"):
+        camera = camera_spec(read_json(camera, f"--camera: camera file {camera} does not exist"))
     summary = generate(args.out, args.preset, seed=args.seed, workers=args.workers, backend=args.backend,
-                       progress=not args.no_progress, verify=args.verify, custom=custom)
+                       progress=not args.no_progress, verify=args.verify, custom=custom, camera=camera)
     print(f"{'split':10s} {'images':>7s} {'instances':>9s} {'objects':>7s} {'visib_fract':>11s} {'visib<0.7':>9s}")
     for split, s in summary["splits"].items():
         visib = "-" if s["mean_visib_fract"] is None else f"{s['mean_visib_fract']:.3f}"

@@ -269,12 +269,14 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     times["prep"] += time.perf_counter() - tic
     tic = time.perf_counter()
     out = model.pvnet(x)
+    score = None  # the kept pass's confidence
     if crop == "object" and window == "pred" and len(views) > 1:  # the candidate the network is surest of
         best = _confidence(out["seg"])
         for other in views[1:]:
             o = model.pvnet(_network_input(other, device))
             if (c := _confidence(o["seg"])) > best:
                 best, view, out = c, other, o
+        score = best
     Kv = torch.as_tensor(view["K"], dtype=torch.float32, device=device)[None]  # (1, 3, 3)
     mask = out["seg"].argmax(dim=1) == 1  # (1, H, W) predicted mask
     empty = not bool(mask.any())
@@ -304,7 +306,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
     if keep_field:
         field["kpts_2d_voted"] = voted[0]  # (n, 2) view pixels
     times["voting"] = time.perf_counter() - tic
-    result = {"methods": methods, "times": times, "score": _confidence(out["seg"])}
+    result = {"methods": methods, "times": times, "score": _confidence(out["seg"]) if score is None else score}
     if model.head is not None:
         result["features"] = features
     if keep_field:
@@ -368,7 +370,8 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         for key, (R, t, valid) in pred["methods"].items():
             record = metrics.pose_record(points, s["K"], R, t, s["R"], s["t"], symmetric, valid=bool(valid))
             if record["valid"]:
-                record.update(metrics.bop_errors(points, s["K"], R, t, s["R"], s["t"], syms),
+                bop = metrics.bop_errors(points, s["K"], R, t, s["R"], s["t"], syms)  # None (not finite): left out
+                record.update({k: v for k, v in bop.items() if v is not None},
                               R_est=np.asarray(R).reshape(9).tolist(), t_est_mm=np.asarray(t).reshape(3).tolist())
             records[key].append({
                 "scene_id": s["scene_id"], "im_id": s["im_id"], "gt_id": s["gt_id"],

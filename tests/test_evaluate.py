@@ -217,7 +217,7 @@ def test_candidate_windows_keep_the_most_confident_second_pass(synth_root, check
     monkeypatch.setattr(E, "candidate_windows", lambda mask, margin, near, k: two[:k])
     monkeypatch.setattr(E, "mask_window", lambda mask, margin, near=None: two[0])
     scores = iter([0.2, 0.9])  # the second candidate is surer
-    monkeypatch.setattr(E, "_confidence", lambda seg: next(scores))
+    monkeypatch.setattr(E, "_confidence", lambda seg: next(scores, 0.5))  # then any: a single pass's score
     k3 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, first_pass_near=0.5, first_pass_candidates=3))
     got = E.predict(model, k3, s["image"], s["K"], kpts, torch.device("cpu"), keep_field=True)
     one = E.predict(model, dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, first_pass_near=0.5)),

@@ -17,6 +17,9 @@ composite shows it with two to five of them, the ``test_lmo`` scenes stand it am
 it is annotated, and only its model is in ``models/`` (theirs in ``distractors/``). Its view
 distances scale with its diameter (:data:`~sspe.data.synthetic.custom.REFERENCE_DIAMETER_MM`).
 
+The camera is LINEMOD's at 640 x 480 unless ``camera`` names another (:mod:`sspe.data.synthetic.camera`:
+recorded in ``camera.json`` and ``scene_camera.json``, view distances scaled by its focal length).
+
 Training rgb is jpg at quality 95 (as BOP's ``train_pbr``; 3-4x smaller and faster to write), test rgb
 png (lossless, as BOP's LINEMOD test images), so evaluation sees no compression artefacts.
 
@@ -46,8 +49,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sspe.data.linemod import IMAGE_HEIGHT, IMAGE_WIDTH, LINEMOD_K, LMO_TEST_SCENE
+from sspe.data.linemod import LMO_TEST_SCENE
 from sspe.data.synthetic import writer
+from sspe.data.synthetic.camera import LINEMOD_CAMERA, camera_K, camera_spec, focal_scale
 from sspe.data.synthetic.custom import DISTRACTORS, REFERENCE_DIAMETER_MM, BenchmarkObjects, benchmark_objects
 from sspe.data.synthetic.objects import OBJECT_IDS, mesh_diameter
 from sspe.scale.data import SynthPreset, synth_preset
@@ -117,19 +121,20 @@ def _load_state(out: str, backend: str, single_thread: bool) -> None:
     if single_thread:  # one process per core: keep llvmpipe and OpenCV from oversubscribing
         os.environ["LP_NUM_THREADS"] = "1"
         cv2.setNumThreads(1)
-    objects = benchmark_objects(_recorded_custom(Path(out)))
+    objects, camera = benchmark_objects(_recorded(Path(out), "object")), _recorded(Path(out), "camera")
+    W, H = (camera or LINEMOD_CAMERA)["width"], (camera or LINEMOD_CAMERA)["height"]
     vertices, meshes = {}, {}
     for oid in objects.targets + objects.distractors:
         v, f, c = writer.read_ply(Path(out) / objects.model_path(oid))
         vertices[oid], meshes[oid] = v, RenderMesh.from_arrays(v, f, c)
-    renderer = Renderer(meshes, IMAGE_WIDTH, IMAGE_HEIGHT, backend=backend)
+    renderer = Renderer(meshes, W, H, backend=backend)
     sources = load_sources()
-    banks = {"train": BackgroundBank(False, sources=sources), "test": BackgroundBank(True, sources=sources)}
+    banks = {"train": BackgroundBank(False, W, H, sources=sources), "test": BackgroundBank(True, W, H, sources=sources)}
     scale = {oid: mesh_diameter(vertices[oid]) / REFERENCE_DIAMETER_MM for oid in objects.targets} \
         if objects.custom else None
     _STATE.update(out=Path(out), renderer=renderer,
-                  maker=SceneMaker(renderer, vertices, LINEMOD_K, banks, annotated=objects.targets,
-                                   distance_scale=scale))
+                  maker=SceneMaker(renderer, vertices, camera_K(camera), banks, annotated=objects.targets,
+                                   distance_scale=scale, focal_scale=focal_scale(camera)))
 
 
 def _run_job(args: tuple[Job, int]) -> tuple[Job, list[float], str]:
@@ -144,9 +149,10 @@ def _run_job(args: tuple[Job, int]) -> tuple[Job, list[float], str]:
     return job, [i["visib_fract"] for i in record.info], _STATE["renderer"].backend
 
 
-def _recorded_custom(out: Path) -> dict | None:
-    """The custom object that ``<out>/.config.json`` records (None: the eight stand-ins)."""
-    return read_json(out / ".config.json", f"missing {out / '.config.json'}").get("object")
+def _recorded(out: Path, key: str) -> dict | None:
+    """What ``<out>/.config.json`` records as ``key``: the custom ``"object"`` (None: the eight
+    stand-ins) or the ``"camera"`` (None: LINEMOD's)."""
+    return read_json(out / ".config.json", f"missing {out / '.config.json'}").get(key)
 
 
 def _ready(_: int) -> int:
@@ -221,10 +227,13 @@ def verify_files(out: str | os.PathLike, files: dict) -> list[tuple[str, str]]:
     return bad
 
 
-def _check_config(out: Path, preset: SynthPreset, seed: int, custom: dict | None = None) -> None:
+def _check_config(out: Path, preset: SynthPreset, seed: int, custom: dict | None = None,
+                  camera: dict | None = None) -> None:
     config = {"format": FORMAT_VERSION, "preset": dataclasses.asdict(preset), "seed": int(seed)}
     if custom is not None:
         config["object"] = custom
+    if camera is not None:  # LINEMOD's is not recorded: benchmarks made before --camera resume as they are
+        config["camera"] = camera
     path = out / ".config.json"
     if path.is_file():
         old = read_json(path, f"missing {path}")
@@ -262,7 +271,7 @@ def summarize(out: str | os.PathLike, preset: SynthPreset, objects: BenchmarkObj
 # --------------------------------------------------------------------------- main entry
 def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: int = 0, workers: int = 1,
              backend: str = "auto", progress: bool = True, log=print, verify: bool = False,
-             custom: dict | None = None) -> dict:
+             custom: dict | None = None, camera: str | dict | None = None) -> dict:
     """Generate (or finish, or repair) the synthetic benchmark in ``out``.
 
     Args:
@@ -278,6 +287,8 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
             ``.complete`` and make again what differs (see the module docstring).
         custom: a user's object (:func:`sspe.data.synthetic.custom.custom_spec`): the benchmark of that
             one object, the eight stand-ins as unannotated distractors and occluders (module docstring).
+        camera: ``"fx,fy,cx,cy,W,H"`` or a mapping (:func:`sspe.data.synthetic.camera.camera_spec`);
+            None is LINEMOD's. View distances follow its focal length.
 
     Returns:
         The summary also written to ``<out>/.complete`` (``already_complete`` True if nothing ran,
@@ -289,17 +300,17 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
     """
     from sspe.data.synthetic.render import BACKENDS
 
-    preset = synth_preset(preset)
+    preset, camera = synth_preset(preset), camera_spec(camera)
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected a positive integer, got {workers!r}")
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     out = Path(out)
     with lock_folder(out):
-        return _generate(out, preset, seed, workers, backend, progress, log, verify, custom)
+        return _generate(out, preset, seed, workers, backend, progress, log, verify, custom, camera)
 
 
-def _read_complete(complete: Path, preset: SynthPreset, seed: int, custom: dict | None) -> dict:
+def _read_complete(complete: Path, preset: SynthPreset, seed: int, custom: dict | None, camera: dict | None) -> dict:
     again = "delete it and rerun to check the output and write it again"
     try:
         summary = read_json(complete, f"missing {complete}")
@@ -313,14 +324,17 @@ def _read_complete(complete: Path, preset: SynthPreset, seed: int, custom: dict 
     if summary.get("object") != custom:
         raise ValueError(f"{complete.parent} is complete for another object ({summary.get('object')}); "
                          "choose another --out")
+    if summary.get("camera") != camera:
+        raise ValueError(f"{complete.parent} is complete for another camera ({summary.get('camera') or 'LINEMOD'}); "
+                         "choose another --out")
     return summary
 
 
 def _generate(out: Path, preset: SynthPreset, seed: int, workers: int, backend: str, progress: bool, log,
-              verify: bool, custom: dict | None) -> dict:
+              verify: bool, custom: dict | None, camera: dict | None) -> dict:
     complete = out / ".complete"
     if complete.is_file():
-        summary = _read_complete(complete, preset, seed, custom)
+        summary = _read_complete(complete, preset, seed, custom, camera)
         if not verify:
             log(f"{out}: already complete ({preset.name}, seed {seed}); nothing to do (--verify checks every file)")
             return {**summary, "already_complete": True}
@@ -341,13 +355,14 @@ def _generate(out: Path, preset: SynthPreset, seed: int, workers: int, backend: 
             (out / rel).unlink(missing_ok=True)
         complete.unlink()  # not complete until every file is back
     t_start = time.perf_counter()
-    _check_config(out, preset, seed, custom)
+    _check_config(out, preset, seed, custom, camera)
     objects = benchmark_objects(custom)
     clean_temporaries(out)
     rewritten = _write_models(out, objects)
     if rewritten:
         log(f"{out}: wrote models {rewritten}")
-    writer.write_camera(out, LINEMOD_K, IMAGE_WIDTH, IMAGE_HEIGHT)
+    cam = camera or LINEMOD_CAMERA
+    writer.write_camera(out, camera_K(camera), cam["width"], cam["height"])
 
     plan = []  # (split, kind, [(scene_id, n, jobs, stale)])
     for split, kind, scenes in phases(preset, objects.targets):
@@ -412,7 +427,7 @@ def _generate(out: Path, preset: SynthPreset, seed: int, workers: int, backend: 
 
     summary = {
         "preset": dataclasses.asdict(preset), "seed": seed, "format": FORMAT_VERSION,
-        **({"object": custom} if custom is not None else {}),
+        **({"object": custom} if custom is not None else {}), **({"camera": camera} if camera is not None else {}),
         "splits": summarize(out, preset, objects), "generated_images": n_todo, "workers": workers,
         "backend": sorted(backends), "startup_seconds": round(startup, 3), "timing": timing,
         "seconds": round(time.perf_counter() - t_start, 3), "files": manifest(out, preset, objects),

@@ -98,10 +98,13 @@ class SceneMaker:
             others are distractors: rendered, occluding, never annotated (a custom benchmark's
             stand-ins). Every composite then shows an annotated object.
         distance_scale: per object, a factor on its view distances (default 1: LINEMOD-sized).
+        focal_scale: a factor on every view distance, the camera's focal length over LINEMOD's
+            (:func:`sspe.data.synthetic.camera.focal_scale`), so objects keep their size in pixels.
     """
 
     def __init__(self, renderer: Renderer, vertices: dict[int, np.ndarray], K: np.ndarray,
-                 banks: dict[str, BackgroundBank], annotated=None, distance_scale: dict | None = None):
+                 banks: dict[str, BackgroundBank], annotated=None, distance_scale: dict | None = None,
+                 focal_scale: float = 1.0):
         self.renderer, self.K = renderer, np.asarray(K, dtype=np.float64)
         self.W, self.H = renderer.width, renderer.height
         self.vertices = {k: np.asarray(v, dtype=np.float64) for k, v in vertices.items()}
@@ -112,6 +115,9 @@ class SceneMaker:
         if not self.annotated <= set(self.obj_ids):
             raise ValueError(f"annotated: expected ids among {self.obj_ids}, got {sorted(self.annotated)}")
         self.distance_scale = {int(k): float(v) for k, v in (distance_scale or {}).items()}
+        if not focal_scale > 0:
+            raise ValueError(f"focal_scale: expected a positive factor, got {focal_scale!r}")
+        self.focal_scale = float(focal_scale)
 
     # ------------------------------------------------------------------ poses
     def _ray(self, u: float, v: float) -> np.ndarray:
@@ -129,7 +135,7 @@ class SceneMaker:
         elev, azim = np.arcsin(rng.uniform(lo, hi)), rng.uniform(0, 2 * np.pi)
         cam = np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
         R = rotation_about([0, 0, 1], rng.uniform(-inplane_deg, inplane_deg)) @ look_at(-cam, [0, 0, 1])
-        d = rng.uniform(*distance) * self.distance_scale.get(obj_id, 1.0)
+        d = rng.uniform(*distance) * self.distance_scale.get(obj_id, 1.0) * self.focal_scale
         r_px = self.K[0, 0] * self.radius[obj_id] / d
         mx, my = min(margin * r_px, self.W / 2 - 1), min(margin * r_px, self.H / 2 - 1)
         if near is None:
@@ -216,7 +222,7 @@ class SceneMaker:
         xy = np.array([q[2][:2] for q in placed_w])
         centre = np.array([*xy.mean(axis=0), 50.0])
         extent = max(np.linalg.norm(q[2][:2] - centre[:2]) + q[3] for q in placed_w)
-        d = max(rng.uniform(750.0, 1050.0), self.K[0, 0] * extent / 230.0)
+        d = max(rng.uniform(750.0, 1050.0) * self.focal_scale, self.K[0, 0] * extent / 230.0)
         elev, azim = np.deg2rad(rng.uniform(*LMO_ELEVATION_DEG)), rng.uniform(0, 2 * np.pi)
         cam = centre + d * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
         ray = self._ray(self.K[0, 2] + rng.uniform(-40, 40), self.K[1, 2] + rng.uniform(-30, 30))
