@@ -136,7 +136,7 @@ def bench_head(field, repeats, warmup, device):
     vectors = field["vectors"].to(device)
     mask = field["mask"].to(device)
     K = torch.as_tensor(field["K"], dtype=torch.float32, device=device)[None]
-    n, m = vectors.shape[1], head.m_vectors
+    n, m = vectors.shape[1], head.sampled_vectors
     u = torch.randn(1, n, m, 4, device=device)
     with torch.inference_mode():
         sampled, _ = _timed(lambda: head(u), repeats, warmup, device)

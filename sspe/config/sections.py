@@ -57,6 +57,10 @@ class ModelConfig:
             sampled pixels' centroid and RMS radius, the default) or ``"keypoints"`` (those of the
             keypoints that a differentiable voting layer finds from the vectors; beyond the paper).
         keypoint_inputs: also feed the voted keypoints to Phi_g (beyond the paper).
+        vote_vectors: M, vectors per keypoint sampled for the voting layer (0: m, the default); Phi_s
+            reads the first m of them (M >= m; only with a keypoint mode above; beyond the paper).
+            The vote's cost grows as M^2 and Phi_s' does not grow at all, so a CPU budget's small m
+            can locate the keypoints from more vectors.
         size_prior_mm: k of the ``"size"`` translation, mm (z = k / s for pixels of RMS radius s); the
             trainers replace it by the training split's estimate, stored with the weights.
         sample_train: mask the m pixels are sampled from while training, ``"gt"`` (paper's
@@ -83,6 +87,7 @@ class ModelConfig:
     pair_features: bool = False
     anchor: str = "pixels"
     keypoint_inputs: bool = False
+    vote_vectors: int = 0
     size_prior_mm: float = 50.0
     sample_train: str = "gt"
     sample_test: str = "pred"
@@ -114,6 +119,12 @@ class ModelConfig:
             raise ValueError("expected model.input_norm 'centroid' with model.anchor 'keypoints', "
                              "model.keypoint_inputs or model.translation 'keypoints' (the voting layer "
                              "reads the centroid frame)")
+        if not (isinstance(self.vote_vectors, int) and (self.vote_vectors == 0 or self.vote_vectors >= self.m_vectors)):
+            raise ValueError(f"expected model.vote_vectors 0 or an int >= model.m_vectors = {self.m_vectors}, "
+                             f"got {self.vote_vectors!r}")
+        if self.vote_vectors and not self.votes:
+            raise ValueError("expected model.vote_vectors 0 without a voting layer (model.anchor 'keypoints', "
+                             "model.keypoint_inputs or model.translation 'keypoints')")
         _check_choice("model.sample_train", self.sample_train, ("gt", "pred"))
         _check_choice("model.sample_test", self.sample_test, ("gt", "pred"))
         for name in ("local_widths", "global_widths"):
@@ -124,6 +135,16 @@ class ModelConfig:
         for name in ("depth_ref_mm", "size_prior_mm"):
             if not (isinstance(getattr(self, name), (int, float)) and getattr(self, name) > 0):
                 raise ValueError(f"expected model.{name} > 0, got {getattr(self, name)!r}")
+
+    @property
+    def votes(self) -> bool:
+        """Whether the head has the voting layer (a keypoint anchor, keypoint inputs or translation)."""
+        return self.anchor == "keypoints" or self.keypoint_inputs or self.translation == "keypoints"
+
+    @property
+    def sampled_vectors(self) -> int:
+        """Vectors sampled per keypoint: M = vote_vectors when set, else m."""
+        return self.vote_vectors or self.m_vectors
 
 
 @dataclass(frozen=True)

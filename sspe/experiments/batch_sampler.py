@@ -126,7 +126,7 @@ class BatchedSampler:
         self.usable = u = instances.nonempty()
         if len(u) == 0:
             raise ValueError(f"no training instance of object {obj.name} has a visible pixel")
-        self.n, self.m, N = len(kpts), config.model.m_vectors, len(u)
+        self.n, self.m, N = len(kpts), config.model.sampled_vectors, len(u)
         self.K, R, self.t = (np.asarray(a, np.float64)[u] for a in (instances.K, instances.R, instances.t))
         c_m = 0.5 * (kpts.min(0) + kpts.max(0))  # model-frame centre c_m, mm
         self.X_c = R @ c_m + self.t  # (N, 3) the centre in the camera frame, mm

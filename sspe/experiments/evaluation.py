@@ -150,7 +150,7 @@ def evaluate_heads(heads: dict[str, PoseHead], obj: ObjectModel, inst: Instances
         for name, head in heads.items():
             if visible:
                 start = time.perf_counter()
-                m = head.m_vectors
+                m = head.sampled_vectors
                 if m not in inputs:  # the same pixels for every head with this m
                     inputs[m] = head_inputs(visible, n, m)
                 with torch.no_grad():

@@ -63,6 +63,11 @@ CHANGES = {
                                               "Phi_g's inputs (beyond the paper)",
                                               {"model.translation": "keypoints", "model.keypoint_inputs": True},
                                               ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "translation=keypoints+keypoint_inputs+vote_vectors=64": (
+        "t solved from keypoints voted from 64 vectors per keypoint (Phi_s still reads m), the voted keypoints "
+        "also as Phi_g's inputs (beyond the paper)",
+        {"model.translation": "keypoints", "model.keypoint_inputs": True, "model.vote_vectors": 64},
+        ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "previous": ("every change undone: raw inputs, centre + log-depth, camera-frame quaternion, pose "
                  "loss in m (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "pose_unit=m": ("pose loss in m instead of mm (lambda_p L_p 1000x smaller against lambda_t L_t)",

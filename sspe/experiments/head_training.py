@@ -198,7 +198,7 @@ class TrainingSampler:
         if len(self.usable) == 0:
             raise ValueError(f"no training instance of object {obj.name} has a visible pixel")
         self.rng = np.random.default_rng([int(seed), obj.obj_id])
-        self.n, self.m = len(obj.kpts_3d), config.model.m_vectors
+        self.n, self.m = len(obj.kpts_3d), config.model.sampled_vectors
 
     def augment_pose(self, crop: np.ndarray, box: tuple, K: np.ndarray, R: np.ndarray, t: np.ndarray):
         """Step 1: rotate and zoom one instance about its projected centre, on a window around it.
@@ -256,7 +256,7 @@ class TrainingSampler:
 
 def sampler_key(config: Config, options: HeadOptions) -> tuple:
     """What determines a head's stream of training samples: heads with equal keys share batches."""
-    return (repr(config.augment), config.model.m_vectors, config.model.n_keypoints, options.steps,
+    return (repr(config.augment), config.model.sampled_vectors, config.model.n_keypoints, options.steps,
             options.batch_size, options.pose_augment, options.pose_update, options.sampler)
 
 

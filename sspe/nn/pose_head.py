@@ -209,6 +209,7 @@ class PoseHead(nn.Module):
         size_prior_mm: float = 50.0,
         anchor: str = "pixels",
         keypoint_inputs: bool = False,
+        vote_vectors: int = 0,
     ) -> None:
         super().__init__()
         for name, value, choices in (("aggregator", aggregator, ("max", "mean")),
@@ -227,7 +228,12 @@ class PoseHead(nn.Module):
         if (anchor == "keypoints" or keypoint_inputs or translation == "keypoints") and input_norm != "centroid":
             raise ValueError("anchor='keypoints', keypoint_inputs and translation='keypoints' need "
                              f"input_norm='centroid', got {input_norm!r}")
-        self.n_keypoints, self.m_vectors = n_keypoints, m_vectors
+        votes = anchor == "keypoints" or keypoint_inputs or translation == "keypoints"
+        if not (isinstance(vote_vectors, int) and (vote_vectors == 0 or (votes and vote_vectors >= m_vectors))):
+            raise ValueError(f"expected vote_vectors 0, or >= m_vectors = {m_vectors} with a voting layer, "
+                             f"got {vote_vectors!r}")
+        self.n_keypoints, self.m_vectors, self.vote_vectors = n_keypoints, m_vectors, int(vote_vectors)
+        self.sampled_vectors = self.vote_vectors or m_vectors  # M: the vectors per keypoint forward() reads
         self.anchor, self.keypoint_inputs = anchor, bool(keypoint_inputs)
         self.pairwise, self.aggregator, self.pair_features = pairwise, aggregator, pair_features
         self.translation, self.depth_ref_mm = translation, float(depth_ref_mm)
@@ -263,13 +269,15 @@ class PoseHead(nn.Module):
                    depth_ref_mm=config.depth_ref_mm, input_norm=config.input_norm, rotation=config.rotation,
                    rotation_frame=config.rotation_frame, pair_features=config.pair_features,
                    size_prior_mm=config.size_prior_mm, anchor=config.anchor,
-                   keypoint_inputs=config.keypoint_inputs)
+                   keypoint_inputs=config.keypoint_inputs, vote_vectors=config.vote_vectors)
 
     def forward(self, u: torch.Tensor) -> dict[str, torch.Tensor]:
         """Pose from sampled direction vectors.
 
         Args:
-            u: (B, n, m, 4) direction vectors [x_n, y_n, dx, dy]; m even for pairs.
+            u: (B, n, m, 4) direction vectors [x_n, y_n, dx, dy]; m even for pairs. With
+                ``vote_vectors`` M, u holds M vectors per keypoint: the voting layer and the input
+                frame read all of them, Phi_s the first ``m_vectors``.
 
         Returns:
             dict with ``features`` (B, n, h, D) local features (h = m/2 for pairs, m for single),
@@ -279,6 +287,8 @@ class PoseHead(nn.Module):
         if u.dim() != 4 or u.shape[1] != self.n_keypoints or u.shape[3] != 4:
             raise ValueError(f"expected vectors of shape (B, {self.n_keypoints}, m, 4), got {tuple(u.shape)}")
         B, n, m, _ = u.shape
+        if self.vote_vectors and m != self.vote_vectors:
+            raise ValueError(f"expected {self.vote_vectors} vectors per keypoint (vote_vectors), got {m}")
         if self.pairwise and m % 2:
             raise ValueError(f"expected an even number of vectors m for pairs, got {m}")
         u_n, c, s = normalise_inputs(u)  # step 0
@@ -290,6 +300,8 @@ class PoseHead(nn.Module):
             else:  # the voted keypoints in the pixels' frame
                 X_k = (X_k * (s_k / s)[:, None, None] + ((c_k - c) / s[:, None])[:, None])
         x = u_n if self.input_norm == "centroid" else u
+        if self.vote_vectors:  # Phi_s reads the first m of the M vectors (a random subset: the draw's order)
+            x, m = x[:, :, :self.m_vectors], self.m_vectors
         if self.pairwise:
             x = x.reshape(B, n, m // 2, 8)  # Eq. (1): [u_ik, u_il], k = 2h-1, l = 2h
             if self.pair_features:
@@ -365,7 +377,7 @@ class PoseHead(nn.Module):
         if not isinstance(mask, torch.Tensor) or tuple(mask.shape) != (B, H, W):
             shape = tuple(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
             raise ValueError(f"expected mask of shape ({B}, {H}, {W}), got {shape}")
-        pixels, valid = sample_pixels(mask, self.n_keypoints, self.m_vectors, generator)
+        pixels, valid = sample_pixels(mask, self.n_keypoints, self.sampled_vectors, generator)
         out = self.forward(gather_direction_vectors(vectors, pixels, K))
         out.update(pixels=pixels, valid=valid)
         return out

@@ -246,3 +246,12 @@ def test_learning_curve_and_gradient_probes(box_object):
         loss, _ = total_loss(outputs, targets, cfg, generator=torch.Generator().set_state(state))
         grads = torch.autograd.grad(loss, params, retain_graph=True)
         assert got[name] == pytest.approx(float(torch.cat([g.flatten() for g in grads]).norm()), rel=1e-5)
+
+
+def test_the_sampler_draws_vote_vectors_per_keypoint(box_object):
+    obj, inst = box_object
+    config = tiny_config("SSPE-r", **{"model.translation": "keypoints", "model.vote_vectors": 12})
+    batch = TrainingSampler(obj, inst, config, HeadOptions(), SimulatorConfig(), 5).batch(3)
+    assert batch["u"].shape == (3, 9, 12, 4)
+    (head, stats), = train_heads([(config, HeadOptions(steps=2, batch_size=2))], obj, inst, SimulatorConfig(), seed=0)
+    assert head.sampled_vectors == 12 and np.isfinite(stats["final_loss"]["total"])

@@ -512,3 +512,42 @@ def test_keypoint_translation_recovers_the_pose_of_perfect_vectors():
     torch.testing.assert_close(X[0], kp, atol=3e-4, rtol=0)  # the vote's ridge: < 0.2 px at f = 572
     err = (translation_from_keypoints(R, X, P) - t)[0]
     assert float(err.norm()) < 1.0  # mm
+
+
+def test_vote_vectors_feed_the_vote_all_and_phi_s_the_first_m():
+    """vote_vectors M: the frame and the voting layer read all M vectors, Phi_s the first m."""
+    from sspe.nn.keypoint_vote import translation_from_keypoints
+    from sspe.nn.sampling import sample_pixels
+
+    torch.manual_seed(0)
+    head = PoseHead(n_keypoints=3, m_vectors=4, translation="keypoints", keypoint_inputs=True, vote_vectors=10,
+                    **SMALL).double()
+    kpts = torch.tensor([[0.0, 0.0, 0.0], [40.0, 10.0, -5.0], [-20.0, 30.0, 15.0]], dtype=torch.float64)
+    head.keypoints_mm.copy_(kpts)
+    assert head.sampled_vectors == 10 and head.m_vectors == 4
+    u = object_vectors(m=10)
+    out = head(u)
+    u_n, _, _ = normalise_inputs(u)  # the frame of all M pixels
+    torch.testing.assert_close(out["features"], head.phi_s(u_n[:, :, :4].reshape(2, 3, 2, 8)))
+    torch.testing.assert_close(out["translation"], translation_from_keypoints(out["R"], _voted(u), kpts))
+    assert not torch.equal(_voted(u), _voted(u[:, :, :4]))  # the vote used more than the first m
+    with pytest.raises(ValueError, match="vote_vectors"):
+        head(object_vectors(m=4))
+    for bad in (dict(vote_vectors=2), dict(vote_vectors=10, translation="size")):
+        with pytest.raises(ValueError, match="vote_vectors"):
+            PoseHead(n_keypoints=3, m_vectors=4, **{"translation": "keypoints", **bad}, **SMALL)
+    # the first m of a draw of M are the draw of m with the same generator (the keys' top-k order)
+    mask = torch.rand(1, 12, 12, generator=torch.Generator().manual_seed(3)) > 0.4
+    big, _ = sample_pixels(mask, 3, 10, torch.Generator().manual_seed(5))
+    small, _ = sample_pixels(mask, 3, 4, torch.Generator().manual_seed(5))
+    assert torch.equal(big[..., :4], small)
+
+
+def test_vote_vectors_config():
+    cfg = make_config("SSPE-r", "tiny", **{"model.translation": "keypoints", "model.vote_vectors": 256})
+    assert cfg.model.sampled_vectors == 256 and make_config("SSPE-r", "tiny").model.sampled_vectors == cfg.model.m_vectors
+    head = PoseHead.from_config(cfg.model)
+    assert head.vote_vectors == 256 and head.sampled_vectors == 256
+    for bad in ({"model.vote_vectors": 256}, {"model.translation": "keypoints", "model.vote_vectors": 1}):
+        with pytest.raises(ValueError, match="model.vote_vectors"):
+            make_config("SSPE-r", "tiny", **bad)
