@@ -17,8 +17,12 @@ loads with ``torch.load(..., weights_only=True)`` (no arbitrary code runs on loa
 
 from __future__ import annotations
 
+import io
 import os
+import pickle
 import random
+import re
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +30,10 @@ import numpy as np
 import torch
 
 from sspe.atomic import atomic_open
+from sspe.errors import UserError
 
-__all__ = ["FORMAT", "rng_state", "set_rng_state", "save_checkpoint", "load_checkpoint", "check_compatible"]
+__all__ = ["FORMAT", "rng_state", "set_rng_state", "save_checkpoint", "load_weights_only", "load_checkpoint",
+           "check_compatible"]
 
 FORMAT = "sspe-checkpoint/1"
 _REQUIRED = ("format", "step", "variant", "object", "obj_id", "n_keypoints", "kpts_3d", "config", "model")
@@ -64,6 +70,8 @@ def save_checkpoint(path: str | os.PathLike, checkpoint: dict[str, Any]) -> Path
     """Write ``checkpoint`` atomically: a temporary file in the same folder, fsync, then rename.
 
     A reader (or a resumed run after a crash mid-write) sees the old file or the new one, never half.
+    The checkpoint is serialised in memory first, so that a full disk is an ``OSError`` naming
+    ``path`` (torch's own writer reports it as an unnamed ``RuntimeError``).
     """
     path = Path(path)
     if not path.parent.is_dir():
@@ -71,9 +79,50 @@ def save_checkpoint(path: str | os.PathLike, checkpoint: dict[str, Any]) -> Path
     missing = [k for k in _REQUIRED if k not in checkpoint]
     if missing:
         raise ValueError(f"checkpoint lacks key(s) {missing}")
+    buffer = io.BytesIO()
+    torch.save(checkpoint, buffer)
     with atomic_open(path, "wb") as f:
-        torch.save(checkpoint, f)
+        f.write(buffer.getbuffer())
     return path
+
+
+def load_weights_only(path: str | os.PathLike, map_location: str | torch.device = "cpu",
+                      what: str = "torch file") -> Any:
+    """``torch.load(path, weights_only=True)`` with one clear message for each kind of bad file.
+
+    Args:
+        what: what the file should be, for the messages (``"sspe checkpoint"``).
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        UserError: ``PATH is not a readable WHAT: REASON``, the file truncated or corrupt, not a
+            torch file, or holding objects other than tensors and plain types (which are never
+            loaded: no code of a file runs here). torch's advice to load with
+            ``weights_only=False`` (unsafe for a file of unknown origin) is left out.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "Weights only load failed" in str(err):
+            found = re.search(r"Unsupported global: GLOBAL (\S+)", str(err))
+            reason = (f"it holds Python objects other than tensors and plain types"
+                      f"{f' ({found.group(1)})' if found else ''}, which are not loaded (they could run code)")
+        else:
+            reason = f"not a torch file ({_first_line(err)})"
+    except (RuntimeError, EOFError, zipfile.BadZipFile) as err:
+        reason = f"truncated or corrupt ({_first_line(err)})"
+    except (KeyError, ValueError, TypeError, AttributeError, IndexError, UnicodeDecodeError) as err:
+        reason = f"not a torch file ({type(err).__name__}: {_first_line(err)})"
+    raise UserError(f"{path} is not a readable {what}: {reason}")
+
+
+def _first_line(err: BaseException) -> str:
+    """The first sentence of ``err``'s message (torch's advice after it left out), or its type."""
+    text = str(err).strip().splitlines()[0].strip() if str(err).strip() else ""
+    return text.split(". ")[0].rstrip(".") or type(err).__name__
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -81,16 +130,13 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        ValueError: the file is not a torch file, not loadable safely, or not an sspe checkpoint.
+        UserError: the file is not a torch file, not loadable safely (:func:`load_weights_only`),
+            or not an sspe checkpoint.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist (training writes OUT/last.pt)")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # torch raises UnpicklingError, RuntimeError, EOFError, ... for bad files
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ValueError(f"{path} is not a readable sspe checkpoint ({first})") from None
+    ckpt = load_weights_only(path, map_location, "sspe checkpoint")
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise ValueError(f"{path} is not an sspe training checkpoint: expected format {FORMAT!r}, got {got!r} "

@@ -3,19 +3,23 @@
 Not a section of the paper. Every command line of the package (``python -m sspe.train``,
 ``sspe.evaluate``, ``sspe.bench``, ``sspe.experiments``, ``data_scripts/*.py``) runs its work through
 :func:`run`. A *user error* is a bad argument, a bad or missing input file, or an output that cannot
-be written. The library reports one by raising
-
-* ``ValueError``, whose message names the argument or the file and says what was expected and what
-  came (the convention of every public function here), or
-* an ``OSError`` about a file: ``FileNotFoundError``, ``PermissionError``, ``FileExistsError``,
-  ``IsADirectoryError``, ``NotADirectoryError``, or any other ``OSError`` that carries a file name.
+be written; which exceptions are user errors is decided in :mod:`sspe.errors`
+(:func:`~sspe.errors.is_user_error`): the project's :class:`~sspe.errors.UserError`, a
+``ValueError`` raised by a ``raise`` statement of the project's own code (never numpy's
+``LinAlgError`` or a ``ValueError`` from inside a library), and an ``OSError`` about a file (a
+missing file, a permission, a full disk: the file is named).
 
 :func:`run` turns such an error into one line on stderr, ``PROG: error: MESSAGE``, and exit status
 2 (:data:`EXIT_USER_ERROR`, argparse's own status for a bad argument). Every other exception keeps
-its traceback: it means a bug in the library. PROG is the parser's ``prog``, so that a bad argument
-(argparse's error) and a bad file (ours) start the same way. :func:`main` is the whole ``main()``
-of a command: parse, run, and leave torch's thread count as it was (a command called in-process,
-from a notebook or a test, changes nothing for its caller).
+its traceback: it means a bug in the library. Ctrl-C (``KeyboardInterrupt``) ends a command with
+one line and status 130. PROG is the parser's ``prog``, so that a bad argument (argparse's error)
+and a bad file (ours) start the same way. :func:`main` is the whole ``main()`` of a command: parse,
+run, and leave torch's thread count as it was (a command called in-process, from a notebook or a
+test, changes nothing for its caller).
+
+Numeric options are range-checked while parsing, before anything is written: ``type=``
+:func:`int_in` / :func:`float_in` (``--seed``: :func:`seed`, the range of ``train.seed``), :func:`set_threads` (at most
+:data:`MAX_THREADS`).
 
 >>> message(PermissionError(13, "Permission denied", "runs/x/.lock"))
 'runs/x/.lock: Permission denied'
@@ -24,22 +28,22 @@ from a notebook or a test, changes nothing for its caller).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["EXIT_USER_ERROR", "is_user_error", "message", "run", "main", "set_threads"]
+from sspe.errors import UserError, is_user_error
+
+__all__ = ["EXIT_USER_ERROR", "EXIT_INTERRUPTED", "MAX_THREADS", "is_user_error", "message", "run",
+           "main", "set_threads", "int_in", "float_in", "seed"]
 
 #: Exit status of a user error (as argparse's for a bad argument).
 EXIT_USER_ERROR = 2
-_FILE_ERRORS = (FileNotFoundError, PermissionError, FileExistsError, IsADirectoryError, NotADirectoryError)
-
-
-def is_user_error(err: BaseException) -> bool:
-    """Whether ``err`` reports a bad argument, input file or output (see the module docstring)."""
-    if isinstance(err, (ValueError, *_FILE_ERRORS)):
-        return True
-    return isinstance(err, OSError) and err.filename is not None
+#: Exit status of a command stopped by Ctrl-C (the shell's 128 + SIGINT).
+EXIT_INTERRUPTED = 130
+#: Most torch CPU threads a command may ask for (more than any machine this runs on has cores).
+MAX_THREADS = 1024
 
 
 def message(err: BaseException) -> str:
@@ -65,10 +69,14 @@ def run(prog: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> int:
     """Call ``fn(*args, **kwargs)`` and return its exit status (None counts as 0).
 
     A user error (:func:`is_user_error`) prints ``PROG: error: MESSAGE`` to stderr and returns
-    :data:`EXIT_USER_ERROR`; any other exception propagates with its traceback.
+    :data:`EXIT_USER_ERROR`; Ctrl-C prints ``PROG: interrupted`` and returns
+    :data:`EXIT_INTERRUPTED`; any other exception propagates with its traceback.
     """
     try:
         return int(fn(*args, **kwargs) or 0)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except Exception as err:  # noqa: BLE001 - sorted into user errors and bugs
         if not is_user_error(err):
             raise
@@ -95,6 +103,53 @@ def set_threads(threads: int | None) -> None:
     import torch
 
     if threads is not None:
-        if threads < 1:
-            raise ValueError(f"expected --threads a positive number, got {threads}")
+        if not 1 <= threads <= MAX_THREADS:
+            raise UserError(f"expected --threads a positive number of at most {MAX_THREADS}, got {threads}")
         torch.set_num_threads(threads)
+
+
+def int_in(low: int | None = None, high: int | None = None) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in [low, high] (None: unbounded), else argparse's one-line error.
+
+    >>> int_in(0, 5)("3")
+    3
+    """
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"expected an integer in {_interval(low, high)}, got {text}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def float_in(low: float | None = None, high: float | None = None, *, open_low: bool = False) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number in [low, high] (``open_low``: (low, high]), else argparse's error."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        too_low = low is not None and (value <= low if open_low else value < low)
+        if not math.isfinite(value) or too_low or (high is not None and value > high):
+            where = _interval(low, high).replace("[", "(", 1) if open_low else _interval(low, high)
+            raise argparse.ArgumentTypeError(f"expected a number in {where}, got {text}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def _interval(low, high) -> str:
+    return f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
+
+
+def seed(text: str) -> int:
+    """The argparse ``type`` of every ``--seed``: an integer in [0, :data:`sspe.config.sections.MAX_SEED`]."""
+    from sspe.config.sections import MAX_SEED  # the config's own range (train.seed)
+
+    return int_in(0, MAX_SEED)(text)

@@ -43,8 +43,9 @@ learned (another mesh, another scale) and the evaluation is refused, unless
 ``--allow-other-model`` (recorded in the file: ``evaluation.model_check``).
 
 Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`; also
-an ``--out`` that cannot be written, found before the evaluation, or one that another process
-is writing).
+an ``--out`` that cannot be written, found before the evaluation, one that another process
+is writing, or one that is an input or lies in a training run or dataset folder:
+:func:`sspe.rundir.check_not_an_input`).
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ from sspe.data.windows import candidate_windows, letterbox, mask_window, object_
 from sspe.nn import build_model
 from sspe.provenance import provenance
 from sspe.results import SCHEMA, VOTING, Evaluation, from_json, write_results
-from sspe.rundir import lock_output
+from sspe.rundir import check_not_an_input, lock_output
 from sspe.distributed import resolve_device
 from sspe.voting import voting_pnp
 
@@ -96,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--dataset-name", default=None, help="label in the results (default: from the root)")
-    p.add_argument("--seed", type=int, default=None, help="seed of pixel draws and RANSAC (default: the run's)")
+    p.add_argument("--seed", type=cli.seed, default=None, help="seed of pixel draws and RANSAC (default: the run's)")
     p.add_argument("--window", choices=WINDOWS, default="pred",
                    help="second-pass window (crop 'object'): from the first pass (pred, the pipeline) or, "
                         "as an oracle diagnostic, from the ground-truth mask (gt)")
@@ -384,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args, argv: list[str]) -> int:
     cli.set_threads(args.threads)
+    check_not_an_input(args.out, {"--checkpoint": args.checkpoint, "--data": args.data})
     with lock_output(args.out):  # an unwritable --out fails now, not after the evaluation
         result = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],

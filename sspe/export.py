@@ -28,6 +28,11 @@ Not a section of the paper: it turns a finished training run (``python -m sspe.t
   ``--data``, :func:`sspe.experiments.e2e_limits.limits`: voting + PnP with one more piece of the
   prediction replaced by the truth at a time (window, mask, vectors).
 
+Nothing is destroyed on the way: the pair is written to temporaries beside ``OUT``, measured and
+checked there, and put in place only when complete (a kill, a bad ``--check-data`` or a too small
+``--max-mb`` leave a previous pair as it was); ``OUT`` may be neither an input nor a file of a
+training run or dataset folder; two exports into one ``OUT`` cannot both run (the second is refused).
+
 Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`).
 """
 
@@ -35,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -42,10 +48,13 @@ from pathlib import Path
 import torch
 
 from sspe import cli
+from sspe.atomic import staged_files
 from sspe.checkpoint import FORMAT, load_checkpoint, save_checkpoint
 from sspe.config import Config, apply_overrides, parse_overrides
 from sspe.learning_curve import CURVE_FILE, CurveProbe, read_curve
+from sspe.errors import UserError
 from sspe.provenance import atomic_write_json, provenance, read_json, sha256_file
+from sspe.rundir import check_not_an_input, lock_output
 
 __all__ = ["MAX_MB", "SHIPPED_KEYS", "TEST_TIME_SETTINGS", "shipped_checkpoint", "measure", "record_path", "read_record", "load_shipped",
            "export", "main"]
@@ -159,52 +168,76 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
            settings: dict | None = None) -> dict:
     """Write the shipped model ``out`` and its record (module docstring); returns the record.
 
+    Nothing of a previous pair at ``out`` changes until the new one is complete: both files are
+    written to temporaries beside their targets (:func:`sspe.atomic.staged_files`), measured and
+    checked there, and put in place together at the end (the model, then the record that vouches
+    for it). One export at a time writes an ``out`` (:func:`sspe.rundir.lock_output`).
+
     Raises:
-        ValueError: the run is unfinished (unless ``allow_unfinished``), has no learning curve, or
-            the file would exceed ``max_mb``.
-        FileNotFoundError: a missing checkpoint, run folder file or dataset.
+        ValueError: the run is unfinished (unless ``allow_unfinished``), has no learning curve, the
+            file would exceed ``max_mb``, ``out`` is an input or lies in a run or dataset folder, a
+            dataset folder is missing, or another export is writing ``out``.
+        FileNotFoundError: a missing checkpoint or run folder file.
     """
     start = time.time()
     prov = provenance(command)  # the tree as the export starts (it then rewrites the tracked model file)
     checkpoint, out = Path(checkpoint), Path(out)
     if out.suffix != ".pt":
-        raise ValueError(f"expected --out a .pt file, got {out}")
-    if not max_mb > 0:
-        raise ValueError(f"expected --max-mb > 0, got {max_mb}")
+        raise UserError(f"expected --out a .pt file, got {out}")
+    if not (isinstance(max_mb, (int, float)) and math.isfinite(max_mb) and max_mb > 0):
+        raise UserError(f"expected --max-mb a number > 0, got {max_mb}")
+    inputs = {"--checkpoint": checkpoint, "--data": data, "--check-data": check_data}
+    check_not_an_input(out, inputs)
+    check_not_an_input(record_path(out), inputs, option="the record of --out")
+    for option, root in (("--data", data), ("--check-data", check_data)):
+        if not Path(root).is_dir():
+            raise UserError(f"{option} {root}: no such dataset folder (expected a BOP dataset root)")
     ckpt = load_checkpoint(checkpoint)
     if not ckpt.get("finished") and not allow_unfinished:
-        raise ValueError(f"{checkpoint}: the run has not finished (step {ckpt['step']} of "
-                         f"{ckpt.get('total_steps')}); resume it, or pass --allow-unfinished")
+        raise UserError(f"{checkpoint}: the run has not finished (step {ckpt['step']} of "
+                        f"{ckpt.get('total_steps')}); resume it, or pass --allow-unfinished")
     run_dir = checkpoint.parent
     run_info = read_json(run_dir / "run.json", f"{run_dir / 'run.json'} does not exist (written by sspe.train)")
     curve = read_curve(run_dir / CURVE_FILE)
-    curve_info = run_info.get("curve")
+    curve_info = run_info.get("curve") if isinstance(run_info, dict) else None
     if not curve or not isinstance(curve_info, dict):
-        raise ValueError(f"{run_dir}: the run has no learning curve (train.eval_every = 0)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, shipped_checkpoint(ckpt, settings=settings))
-    size = out.stat().st_size
-    if size > max_mb * 1e6:
-        out.unlink()
-        raise ValueError(f"{out}: {size / 1e6:.2f} MB is over --max-mb {max_mb:g}; train a smaller model")
-    metrics = {
-        "curve_images": {"data": str(data),
-                         **measure(out, data, curve_info["split"], len(curve_info["instances"]),
-                                   seed=int(ckpt["config"]["train"]["seed"]))},
-    }
-    for split in CHECK_SPLITS:
-        metrics[f"all_{split}"] = {"data": str(data), **measure(out, data, split)}
-        metrics[f"check_{split}"] = {"data": str(check_data), **measure(out, check_data, split)}
-    limits = {split: {"data": str(data), **_limits(out, data, split)} for split in CHECK_SPLITS}
-    record = {
-        "kind": "shipped-model", "model_file": out.name, "sha256": sha256_file(out), "size_bytes": size,
-        "dtype": "float16", "variant": ckpt["variant"], "object": ckpt["object"], "obj_id": int(ckpt["obj_id"]),
-        "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
-        "training": run_info, "curve": curve, "metrics": metrics, "limits": limits,
-        "provenance": {**prov, "wall_time_s": round(time.time() - start, 3)},
-    }
-    atomic_write_json(record_path(out), record)
+        raise UserError(f"{run_dir}: the run has no learning curve (train.eval_every = 0)")
+    shipped = shipped_checkpoint(ckpt, settings=settings)
+    with lock_output(out, record_path(out)), staged_files(out, record_path(out)) as (model_tmp, record_tmp):
+        save_checkpoint(model_tmp, shipped)
+        size = model_tmp.stat().st_size
+        if size > max_mb * 1e6:
+            raise UserError(f"{out}: {size / 1e6:.2f} MB is over --max-mb {max_mb:g}; train a smaller model "
+                            "(nothing was written)")
+        record = {
+            "kind": "shipped-model", "model_file": out.name, "sha256": sha256_file(model_tmp), "size_bytes": size,
+            "dtype": "float16", "variant": ckpt["variant"], "object": ckpt["object"], "obj_id": int(ckpt["obj_id"]),
+            "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")), "training": run_info, "curve": curve,
+            "metrics": _metrics(model_tmp, data, check_data, curve_info, int(ckpt["config"]["train"]["seed"])),
+            "limits": {split: {"data": str(data), **_limits(model_tmp, data, split)} for split in CHECK_SPLITS},
+            "provenance": {**prov, "wall_time_s": round(time.time() - start, 3)},
+        }
+        atomic_write_json(record_tmp, record)
+        _check_pair(model_tmp, record_tmp, out)
     return record
+
+
+def _metrics(model_file: Path, data, check_data, curve_info: dict, seed: int) -> dict:
+    """The record's ``metrics``: the curve's own images, then every instance of the test splits."""
+    metrics = {"curve_images": {"data": str(data), **measure(model_file, data, curve_info["split"],
+                                                             len(curve_info["instances"]), seed=seed)}}
+    for split in CHECK_SPLITS:
+        metrics[f"all_{split}"] = {"data": str(data), **measure(model_file, data, split)}
+        metrics[f"check_{split}"] = {"data": str(check_data), **measure(model_file, check_data, split)}
+    return metrics
+
+
+def _check_pair(model_file: Path, record_file: Path, out: Path) -> None:
+    """The staged pair as :func:`read_record` and :func:`load_shipped` will read it, before it goes in place."""
+    load_checkpoint(model_file)
+    record = read_json(record_file, f"{record_file} vanished while exporting {out}")
+    if record.get("size_bytes") != model_file.stat().st_size or record.get("sha256") != sha256_file(model_file):
+        raise RuntimeError(f"{out}: the staged model changed while it was measured")  # a bug, not bad input
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -213,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="model file to write (.pt); its record goes beside it (.json)")
     p.add_argument("--data", required=True, help="the benchmark the run was trained on (its curve's images)")
     p.add_argument("--check-data", required=True, help="the tiny benchmark the tests measure the file on again")
-    p.add_argument("--max-mb", type=float, default=MAX_MB, help=f"refuse a larger file (default {MAX_MB:g})")
+    p.add_argument("--max-mb", type=cli.float_in(0, open_low=True), default=MAX_MB, help=f"refuse a larger file (default {MAX_MB:g})")
     p.add_argument("--allow-unfinished", action="store_true", help="export a run that has not finished")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -16,7 +16,10 @@ Not a section of the paper: the machinery that keeps two runs from mixing their 
   ...); a process killed mid-write leaves its temporary. The owner removes them when it starts,
   with :func:`clean_temporaries` (which leaves alone the sub-folders that have owners of their own).
 * **Outputs checked first.** :func:`check_output_file` fails at once on an output path that cannot
-  be written, before an expensive run.
+  be written, before an expensive run; :func:`check_not_an_input` refuses an output that is one of
+  the command's inputs, lies inside an input folder, or lies inside a folder that another command
+  owns (a training run, a dataset: :data:`OWNED_MARKERS`), so that ``sspe.evaluate --out RUN/last.pt``
+  cannot replace a checkpoint with a JSON file.
 """
 
 from __future__ import annotations
@@ -26,19 +29,26 @@ import fcntl
 import os
 import re
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["LOCK_NAME", "TEMPORARY", "FolderBusy", "RunLock", "lock_folder", "lock_output",
-           "clean_temporaries", "check_output_file"]
+from sspe.errors import UserError
+
+__all__ = ["LOCK_NAME", "TEMPORARY", "OWNED_MARKERS", "FolderBusy", "RunLock", "lock_folder", "lock_output",
+           "clean_temporaries", "check_output_file", "check_not_an_input"]
 
 LOCK_NAME = ".lock"
 #: Names of the temporaries this package writes: ``.NAME.XXXX.tmp`` (:mod:`sspe.atomic`); also
 #: those of earlier versions, ``.NAME.extracting`` (archive extraction) and ``.NAME.npz.XXXX.npz``
 #: (the experiments' instance cache), so that a folder they left is cleaned too.
 TEMPORARY = re.compile(r"^\..+(\.tmp|\.extracting|\.npz\.[^.]+\.npz)$")
+#: Files that mark a folder as another command's (what they are, for the message): a training run,
+#: a generated benchmark, any BOP dataset.
+OWNED_MARKERS = {"run.json": "a training run", "last.pt": "a training run", ".complete": "a generated dataset",
+                 ".config.json": "a generated dataset", "models/models_info.json": "a BOP dataset"}
 
 
-class FolderBusy(ValueError):
+class FolderBusy(UserError):
     """Another process holds the lock of a run folder or output."""
 
 
@@ -130,15 +140,53 @@ def check_output_file(path: str | os.PathLike) -> Path:
     return path
 
 
-def lock_output(path: str | os.PathLike) -> RunLock:
+def check_not_an_input(out: str | os.PathLike, inputs: Mapping[str, str | os.PathLike | None],
+                       option: str = "--out") -> Path:
+    """Refuse an output file that would destroy an input or another command's folder.
+
+    Args:
+        out: the output file.
+        inputs: the command's inputs by option, ``{"--checkpoint": path, "--data": root}`` (None: not given).
+        option: the output's option, for the message.
+
+    Returns:
+        ``out`` as a ``Path``.
+
+    Raises:
+        UserError: ``out`` is one of ``inputs`` (also through a link), lies inside an input folder,
+            or lies inside a folder holding one of :data:`OWNED_MARKERS`; the message names both.
+    """
+    out = Path(out)
+    target = out.resolve()
+    for name, given in inputs.items():
+        if given is None:
+            continue
+        source = Path(given).resolve()
+        same = target == source or (out.exists() and Path(given).exists() and os.path.samefile(out, given))
+        if same:
+            raise UserError(f"{option} {out} is the {name} input {given}; writing it would destroy it: "
+                            "choose another output")
+        if source.is_dir() and source in target.parents:
+            raise UserError(f"{option} {out} lies inside the {name} folder {given}; choose an output outside it")
+    for folder in target.parents:
+        for marker, what in OWNED_MARKERS.items():
+            if (folder / marker).is_file():
+                raise UserError(f"{option} {out} lies inside {folder}, {what} (it holds {marker}); writing "
+                                "there could replace its files: choose an output outside it")
+    return out
+
+
+def lock_output(path: str | os.PathLike, *companions: str | os.PathLike) -> RunLock:
     """Lock the output file ``path`` for this process (``.NAME.lock`` beside it); see :func:`lock_folder`.
 
-    Its folder is created; stale temporaries of ``path`` (``.NAME.XXXX.tmp``) are removed.
+    Its folder is created; stale temporaries of ``path`` and of ``companions`` (files written with
+    it, e.g. a shipped model's record; ``.NAME.XXXX.tmp``) are removed.
     """
     path = check_output_file(path)
     lock = _lock(path.parent / f".{path.name}.lock", str(path))
-    for stale in path.parent.glob(f".{path.name}.*.tmp"):
-        stale.unlink(missing_ok=True)
+    for other in (path, *map(Path, companions)):
+        for stale in other.parent.glob(f".{other.name}.*.tmp"):
+            stale.unlink(missing_ok=True)
     return lock
 
 

@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
     p.add_argument("--new-settings", action="store_true",
                    help="with --resume: continue although settings differ from the checkpoint's (recorded)")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: the config's train.seed)")
+    p.add_argument("--seed", type=cli.seed, default=None, help="seed (default: the config's train.seed)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.batch_size=16 (JSON, parsed against the field's type)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")

@@ -1,11 +1,17 @@
 """Tests of sspe.cli: user errors are exit 2 and one line, anything else keeps its traceback."""
 
+import argparse
 import errno
+import linecache
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
+import sspe
 from sspe import cli
+from sspe.errors import UserError, is_user_error
 
 
 def _fail(err):
@@ -13,12 +19,12 @@ def _fail(err):
 
 
 @pytest.mark.parametrize("err, line", [
-    (ValueError("expected --threads a positive number, got 0"), "expected --threads a positive number, got 0"),
+    (UserError("expected --threads a positive number, got 0"), "expected --threads a positive number, got 0"),
     (FileNotFoundError("missing mask runs/m.png"), "missing mask runs/m.png"),
     (PermissionError(errno.EACCES, "Permission denied", "out/.lock"), "out/.lock: Permission denied"),
     (FileExistsError(errno.EEXIST, "File exists", "out"), "out: File exists"),
     (OSError(errno.ENOSPC, "No space left on device", "out/last.pt"), "out/last.pt: No space left on device"),
-    (ValueError("first line\n  second line"), "first line second line"),
+    (UserError("first line\n  second line"), "first line second line"),
 ])
 def test_user_errors_are_exit_2_with_one_line(err, line, capsys):
     assert cli.run("prog", _fail, err) == cli.EXIT_USER_ERROR == 2
@@ -62,7 +68,7 @@ def test_main_parses_runs_under_the_parsers_prog_and_restores_threads(capsys):
         seen.append(list(argv))
         cli.set_threads(args.threads)
         if args.fail:
-            raise ValueError("--fail: as asked")
+            raise UserError("--fail: as asked")
         return 0
 
     before = torch.get_num_threads()
@@ -75,3 +81,63 @@ def test_main_parses_runs_under_the_parsers_prog_and_restores_threads(capsys):
     with pytest.raises(SystemExit) as exit_:  # argparse's own errors: the same prog, the same status
         cli.main(parser, work, ["--nope"])
     assert exit_.value.code == 2 and "python -m sspe.demo: error:" in capsys.readouterr().err
+
+
+def test_a_value_error_raised_by_the_projects_own_check_is_a_user_error(capsys):
+    assert cli.run("prog", cli.set_threads, 0) == 2
+    assert capsys.readouterr().err == f"prog: error: expected --threads a positive number of at most {cli.MAX_THREADS}, got 0\n"
+
+
+@pytest.mark.parametrize("work", [
+    lambda: np.linalg.inv(np.zeros((3, 3))),  # numpy's LinAlgError (a ValueError): "Singular matrix", no file named
+    lambda: int("x"),  # a ValueError from inside a library
+    lambda: _fail(ValueError("a plain ValueError of a test, not of the project")),
+])
+def test_value_errors_from_libraries_keep_their_traceback(work):
+    with pytest.raises(ValueError):
+        cli.run("prog", work)
+
+
+def test_a_value_error_of_a_non_raise_line_of_the_project_is_a_bug():
+    """``a, b = (1, 2, 3)`` in the library's code is a bug, not a user's bad input."""
+    fake = str(Path(sspe.__file__).parent / "_fake_module_for_test.py")
+    source = "def unpack():\n    a, b = (1, 2, 3)\n\ndef check():\n    raise ValueError('expected 2, got 3')\n"
+    linecache.cache[fake] = (len(source), None, source.splitlines(True), fake)
+    try:
+        namespace = {}
+        exec(compile(source, fake, "exec"), namespace)
+        for fn, user in ((namespace["unpack"], False), (namespace["check"], True)):
+            try:
+                fn()
+            except ValueError as err:
+                assert is_user_error(err) is user
+    finally:
+        linecache.cache.pop(fake, None)
+
+
+def test_an_os_error_without_a_file_is_a_bug_and_ctrl_c_is_one_line(capsys):
+    assert not is_user_error(OSError(errno.ENOSPC, "No space left on device"))
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    assert cli.run("prog", interrupted) == cli.EXIT_INTERRUPTED == 130
+    assert capsys.readouterr().err == "prog: interrupted\n"
+
+
+def test_numeric_option_types_range_check_while_parsing(capsys):
+    parser = argparse.ArgumentParser(prog="demo")
+    parser.add_argument("--seed", type=cli.seed)
+    parser.add_argument("--retries", type=cli.int_in(0))
+    parser.add_argument("--timeout", type=cli.float_in(0, open_low=True))
+    assert parser.parse_args(["--seed", "4294967295", "--retries", "0", "--timeout", "0.5"]).seed == 2**32 - 1
+    for argv, expected in ((["--seed", "100000000000000000000"], "argument --seed: expected an integer in [0, 4294967295]"),
+                           (["--seed", "-1"], "argument --seed: expected an integer in [0, 4294967295], got -1"),
+                           (["--retries", "-5"], "argument --retries: expected an integer in [0, inf], got -5"),
+                           (["--timeout", "-1"], "argument --timeout: expected a number in (0, inf], got -1"),
+                           (["--timeout", "0"], "argument --timeout"), (["--timeout", "nan"], "argument --timeout")):
+        with pytest.raises(SystemExit) as exit_:
+            parser.parse_args(argv)
+        assert exit_.value.code == 2 and expected in capsys.readouterr().err
+    with pytest.raises(ValueError, match="at most 1024, got 100000"):
+        cli.set_threads(100000)

@@ -135,3 +135,102 @@ def test_read_record_checks_the_file_against_its_record(run, synth_root, tmp_pat
         export.read_record(other)
     with pytest.raises(FileNotFoundError, match="make model"):
         export.read_record(tmp_path / "absent.pt")
+
+
+# --------------------------------------------------------------------------- nothing destroyed (issue 26)
+
+
+@pytest.fixture(scope="module")
+def good_pair(run, synth_root, tmp_path_factory):
+    """A shipped pair exported once; tests copy it (see :func:`_pair_at`)."""
+    out = tmp_path_factory.mktemp("good") / "m.pt"
+    export.export(run / "last.pt", out, synth_root, synth_root)
+    return out
+
+
+def _pair_at(good_pair, folder):
+    out = folder / "m.pt"
+    out.write_bytes(good_pair.read_bytes())
+    export.record_path(out).write_bytes(export.record_path(good_pair).read_bytes())
+    return out, (out.read_bytes(), export.record_path(out).read_bytes())
+
+
+def _unchanged(out, before):
+    assert (out.read_bytes(), export.record_path(out).read_bytes()) == before
+    export.read_record(out)  # still a valid pair
+    assert not list(out.parent.glob(".*.tmp")), "temporaries left behind"
+
+
+def _argv(run, out, data, check_data, *extra):
+    return ["--checkpoint", str(run / "last.pt"), "--out", str(out), "--data", str(data), "--check-data",
+            str(check_data), "--threads", "1", *extra]
+
+
+def test_a_failed_export_leaves_the_previous_pair_intact(run, synth_root, good_pair, tmp_path, capsys):
+    """Defect 1: a misspelt --check-data (found after the model was written), a --max-mb too small
+    (which unlinked the file) or an error during the measurements broke the shipped pair."""
+    out, before = _pair_at(good_pair, tmp_path)
+    assert export.main(_argv(run, out, synth_root, tmp_path / "misspelt")) == 2
+    assert "--check-data" in capsys.readouterr().err
+    _unchanged(out, before)
+    assert export.main(_argv(run, out, synth_root, synth_root, "--max-mb", "0.01")) == 2
+    assert "over --max-mb" in capsys.readouterr().err
+    _unchanged(out, before)
+    empty = tmp_path / "empty_split"  # a dataset folder whose test splits cannot be read: fails mid-measurement
+    empty.mkdir()
+    assert export.main(_argv(run, out, synth_root, empty)) == 2
+    capsys.readouterr()
+    _unchanged(out, before)
+    for bad in ("0", "-1", "nan"):
+        with pytest.raises(SystemExit):
+            export.main(_argv(run, out, synth_root, synth_root, "--max-mb", bad))
+        assert "argument --max-mb" in capsys.readouterr().err
+    _unchanged(out, before)
+
+
+def test_a_killed_export_leaves_the_previous_pair_intact(run, synth_root, good_pair, tmp_path):
+    out, before = _pair_at(good_pair, tmp_path)
+    script = ("import sys, time; from sspe import export as E\n"
+              "E.measure = lambda *a, **k: (print('measuring', flush=True), time.sleep(120))\n"
+              f"E.main({_argv(run, out, synth_root, synth_root)!r})\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "measuring"
+        assert list(tmp_path.glob(".m.pt.*.tmp"))  # the new model is staged beside the old one
+    finally:
+        proc.kill()
+        proc.wait()
+    assert (out.read_bytes(), export.record_path(out).read_bytes()) == before
+    export.read_record(out)
+    export.export(run / "last.pt", out, synth_root, synth_root)  # the next export cleans the temporaries
+    assert not list(tmp_path.glob(".*.tmp"))
+    export.read_record(out)
+
+
+def test_two_exports_into_one_out_cannot_both_run(run, synth_root, good_pair, tmp_path, capsys):
+    """Defect 2: two exports into one --out both exited 0, the record possibly describing the other's model."""
+    out, before = _pair_at(good_pair, tmp_path)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; from sspe.rundir import lock_output; "
+                               f"lock = lock_output({str(out)!r}); print('locked', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert export.main(_argv(run, out, synth_root, synth_root)) == 2
+        assert f"is in use by process {holder.pid}" in capsys.readouterr().err
+    finally:
+        holder.kill()
+        holder.wait()
+    _unchanged(out, before)
+
+
+def test_an_out_that_is_an_input_or_in_a_run_folder_is_refused(run, synth_root, tmp_path, capsys):
+    """Defect 3: --out RUN/last.pt replaced the checkpoint (train --resume then died with KeyError)."""
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    for out, expected in ((run / "last.pt", "is the --checkpoint input"),
+                          (run / "model.pt", "a training run"),
+                          (synth_root / "m.pt", "lies inside the --data folder")):
+        assert export.main(_argv(run, out, synth_root, synth_root)) == 2
+        err = capsys.readouterr().err
+        assert expected in err and err.count("\n") == 1, err
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+    assert not (run / "model.pt").exists() and not (synth_root / "m.pt").exists()

@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scale", type=float, default=5.0, help="multiply the preset's image counts")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=cli.seed, default=0)
     parser.add_argument("--out", help="write the result as JSON to this file")
     args = parser.parse_args(argv)
     if args.workers < 1 or not args.scale > 0:

@@ -8,7 +8,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ModelConfig", "LossConfig", "AugmentConfig", "TrainConfig"]
+__all__ = ["MAX_SEED", "ModelConfig", "LossConfig", "AugmentConfig", "TrainConfig"]
+
+#: Largest ``train.seed`` (and ``--seed`` of every command): numpy's legacy ``np.random.seed`` takes 32 bits.
+MAX_SEED = 2**32 - 1
 
 
 def _check_choice(name: str, value: Any, choices: tuple) -> None:
@@ -343,8 +346,8 @@ class TrainConfig:
             raise ValueError(f"expected train.lr > 0 and 0 < train.lr_gamma <= 1, got {self.lr!r}, {self.lr_gamma!r}")
         if not (isinstance(self.num_workers, int) and self.num_workers >= 0):
             raise ValueError(f"expected train.num_workers an int >= 0, got {self.num_workers!r}")
-        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
-            raise ValueError(f"expected train.seed an int >= 0, got {self.seed!r}")
+        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed <= MAX_SEED):
+            raise ValueError(f"expected train.seed an int in [0, {MAX_SEED}], got {self.seed!r}")
         if not (isinstance(self.split, str) and self.split):
             raise ValueError(f"expected train.split a non-empty str, got {self.split!r}")
         _check_choice("train.crop", self.crop, ("full", "object"))

@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import http.client
 import json
+import math
 import os
 import re
 import shutil
@@ -47,6 +48,7 @@ from pathlib import Path, PurePosixPath
 
 from sspe import cli
 from sspe.atomic import atomic_open, atomic_write_text
+from sspe.errors import UserError
 from sspe.provenance import sha256_file
 from sspe.rundir import clean_temporaries, lock_folder
 
@@ -338,7 +340,18 @@ def fetch_dataset(
         mirror: base URL replacing :data:`DEFAULT_BASE_URL`.
         from_dir: folder of already-downloaded archives; nothing is downloaded.
         archives_dir: where downloads are kept (default ``<out>/archives``).
+        timeout: seconds (> 0) to wait on connect and on each read. retries: >= 0.
+
+    Raises:
+        UserError: a bad ``timeout``, ``retries`` or ``parts``, or ``from_dir`` is not a folder.
+        DownloadError: the host, a download, or an archive of ``from_dir`` (missing, corrupt).
     """
+    if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
+        raise UserError(f"expected --timeout a number of seconds > 0, got {timeout!r}")
+    if not (isinstance(retries, int) and not isinstance(retries, bool) and retries >= 0):
+        raise UserError(f"expected --retries an integer >= 0, got {retries!r}")
+    if from_dir is not None and not Path(from_dir).is_dir():
+        raise UserError(f"--from-dir {from_dir}: no such folder (expected the folder holding the downloaded archives)")
     archives = select_archives(dataset, parts)
     out = Path(out)
     archives_dir = Path(archives_dir) if archives_dir is not None else out / "archives"
@@ -397,8 +410,9 @@ def main(argv: list[str] | None = None) -> int:
                                                    "(default: the required ones; --list shows them)")
     parser.add_argument("--from-dir", help="extract archives already downloaded to this folder")
     parser.add_argument("--archives-dir", help="where to keep downloads (default: <out>/archives)")
-    parser.add_argument("--timeout", type=float, default=30.0, help="connection timeout, s (default: 30)")
-    parser.add_argument("--retries", type=int, default=3, help="resumed attempts after a broken transfer")
+    parser.add_argument("--timeout", type=cli.float_in(0, open_low=True), default=30.0,
+                        help="connection timeout, s (default: 30)")
+    parser.add_argument("--retries", type=cli.int_in(0), default=3, help="resumed attempts after a broken transfer")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--list", action="store_true", help="list the archives and exit")
     args = parser.parse_args(argv)

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from sspe import cli
+from sspe.errors import UserError
 from sspe.config import VARIANTS
 from sspe.data.linemod import object_name
 from sspe.experiments import STUDIES, STUDY_NAMES, study_key
@@ -47,9 +48,10 @@ def _list(text: str | None, cast=str, option: str = "") -> tuple | None:
 
 
 def _seed(text: str) -> int:
-    if not text.isdigit():
-        raise ValueError(f"expected seeds as integers >= 0, got {text!r}")
-    return int(text)
+    try:
+        return cli.seed(text)
+    except argparse.ArgumentTypeError as err:
+        raise UserError(str(err)) from None
 
 
 def _variant_names(studies: list[str]) -> list[str]:

@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="book/results", help="results root (default book/results)")
     p.add_argument("--work", default="runs/experiments", help="cache root (default runs/experiments)")
     p.add_argument("--scale", choices=sorted(SCALES), default="cpu-e2e", help="the study scale (default cpu-e2e)")
-    p.add_argument("--seed", type=int, default=0, help="the models' seed (default 0)")
+    p.add_argument("--seed", type=cli.seed, default=0, help="the models' seed (default 0)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     return p
 
