@@ -112,6 +112,10 @@ def load_weights_only(path: str | os.PathLike, map_location: str | torch.device 
                       f"{f' ({found.group(1)})' if found else ''}, which are not loaded (they could run code)")
         else:
             reason = f"not a torch file ({_first_line(err)})"
+    except OSError as err:
+        if err.filename is not None:  # a permission, a vanished file: the system's own message names it
+            raise
+        reason = f"truncated or corrupt ({_first_line(err)})"  # torch's zip reader: [Errno 22] on a cut file
     except (RuntimeError, EOFError, zipfile.BadZipFile) as err:
         reason = f"truncated or corrupt ({_first_line(err)})"
     except (KeyError, ValueError, TypeError, AttributeError, IndexError, UnicodeDecodeError) as err:

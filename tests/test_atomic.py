@@ -57,3 +57,52 @@ def test_folders_and_modes(tmp_path):
     with pytest.raises(ValueError, match="mode must be one of"):
         with atomic_open(tmp_path / "a", "a"):
             pass
+
+
+def test_an_unnamed_os_error_of_the_writing_names_the_target(tmp_path):
+    """Issue 26: a full disk gave ``OSError: [Errno 28]`` naming no file (a traceback, not one line)."""
+    import errno
+
+    from sspe.errors import is_user_error
+
+    path = tmp_path / "r.json"
+    path.write_text("old")
+    with pytest.raises(OSError) as info:
+        with atomic_open(path, "w") as f:
+            f.write("new")
+            raise OSError(errno.ENOSPC, "No space left on device")  # as a write on a full disk
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(path)
+    assert is_user_error(info.value) and path.read_text() == "old" and not _temporaries(tmp_path)
+
+
+def test_staged_files_replace_all_targets_or_none(tmp_path):
+    from sspe.atomic import staged_files
+
+    a, b = tmp_path / "m.pt", tmp_path / "m.json"
+    a.write_text("old a")
+    b.write_text("old b")
+    with pytest.raises(RuntimeError, match="measuring failed"):
+        with staged_files(a, b) as (ta, tb):
+            assert ta.parent == tmp_path and TEMPORARY.match(ta.name) and TEMPORARY.match(tb.name)
+            ta.write_text("new a")
+            tb.write_text("new b")
+            raise RuntimeError("measuring failed")
+    assert (a.read_text(), b.read_text()) == ("old a", "old b") and not _temporaries(tmp_path)
+    with staged_files(a, b) as (ta, tb):
+        ta.write_text("new a")
+        tb.write_text("new b")
+        assert (a.read_text(), b.read_text()) == ("old a", "old b")  # nothing in place before the end
+    assert (a.read_text(), b.read_text()) == ("new a", "new b") and not _temporaries(tmp_path)
+    assert stat.S_IMODE(a.stat().st_mode) == 0o666 & ~_umask()
+    with pytest.raises(ValueError, match="distinct paths"):
+        with staged_files(a, a):
+            pass
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        with staged_files(tmp_path / "absent" / "x"):
+            pass
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -90,3 +90,50 @@ def test_check_compatible():
         C.check_compatible(ckpt, "SSPE-ours", 1, 8, {**model, "n_keypoints": 8})
     with pytest.raises(ValueError, match="model.base_channels 16"):
         C.check_compatible(ckpt, "SSPE-ours", 1, 9, {**model, "base_channels": 32})
+
+
+def test_each_kind_of_unreadable_file_has_its_own_message_without_torchs_unsafe_advice(tmp_path):
+    """Issue 26: every torch.load failure read alike and carried torch's advice to retry with
+    weights_only=False (unsafe for a file of unknown origin)."""
+    good = tmp_path / "good.pt"
+    C.save_checkpoint(good, _ckpt())
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"format": C.FORMAT, "array": np.zeros(3)}, pickled)  # a numpy array: not weights-only
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    for path, reason in ((truncated, "truncated or corrupt"), (empty, "truncated or corrupt"),
+                         (pickled, "it holds Python objects other than tensors and plain types")):
+        with pytest.raises(ValueError) as info:
+            C.load_checkpoint(path)
+        text = str(info.value)
+        assert text.startswith(f"{path} is not a readable sspe checkpoint: {reason}"), text
+        assert "weights_only" not in text and "\n" not in text and "\x1b" not in text, text
+
+
+def test_a_full_disk_names_the_checkpoint(tmp_path, monkeypatch):
+    """Issue 26: torch's writer reported a full disk as ``RuntimeError: [enforce fail at inline_container.cc]``."""
+    import errno
+    import io
+
+    from sspe.errors import is_user_error
+
+    path = tmp_path / "last.pt"
+    C.save_checkpoint(path, _ckpt())
+    before = path.read_bytes()
+
+    class Full(io.FileIO):
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    import builtins
+
+    real_open = builtins.open
+    monkeypatch.setattr(builtins, "open", lambda f, mode="r", *a, **k: Full(f, "w") if "w" in mode and
+                        str(f).endswith(".tmp") else real_open(f, mode, *a, **k))
+    with pytest.raises(OSError) as info:
+        C.save_checkpoint(path, _ckpt(step=2))
+    monkeypatch.undo()
+    assert info.value.filename == str(path) and is_user_error(info.value)
+    assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["last.pt"]

@@ -89,3 +89,30 @@ def test_clean_temporaries_leaves_other_owners_and_real_files(tmp_path):
     assert sorted(p.name for p in removed) == sorted(names[:4] + [".a.json.1.tmp"])
     assert sorted(p.name for p in tmp_path.iterdir() if p.is_file()) == sorted(names[4:])
     assert (owned / ".last.pt.9.tmp").exists()  # its own run cleans it
+
+
+def test_an_output_that_is_an_input_or_in_anothers_folder_is_refused(tmp_path):
+    """Issue 26: ``sspe.evaluate --out RUN/last.pt`` replaced the checkpoint with a JSON file."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "last.pt").write_bytes(b"weights")
+    data = tmp_path / "data"
+    (data / "models").mkdir(parents=True)
+    (data / "models" / "models_info.json").write_text("{}")
+    loose = tmp_path / "loose"
+    loose.mkdir()
+    inputs = {"--checkpoint": run / "last.pt", "--data": loose}
+    with pytest.raises(ValueError, match="--out .*last.pt is the --checkpoint input"):
+        rundir.check_not_an_input(run / "last.pt", inputs)
+    link = tmp_path / "link.pt"
+    link.symlink_to(run / "last.pt")
+    with pytest.raises(ValueError, match="is the --checkpoint input"):
+        rundir.check_not_an_input(link, inputs)
+    with pytest.raises(ValueError, match="lies inside the --data folder"):
+        rundir.check_not_an_input(loose / "sub" / "r.json", inputs)
+    with pytest.raises(ValueError, match=r"lies inside .*run, a training run \(it holds last.pt\)"):
+        rundir.check_not_an_input(run / "eval" / "r.json", inputs)
+    with pytest.raises(ValueError, match="a BOP dataset"):
+        rundir.check_not_an_input(data / "r.json", {})
+    assert rundir.check_not_an_input(tmp_path / "results" / "r.json", {**inputs, "--other": None}) == \
+        tmp_path / "results" / "r.json"
