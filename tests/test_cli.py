@@ -141,3 +141,18 @@ def test_numeric_option_types_range_check_while_parsing(capsys):
         assert exit_.value.code == 2 and expected in capsys.readouterr().err
     with pytest.raises(ValueError, match="at most 1024, got 100000"):
         cli.set_threads(100000)
+
+
+def test_a_value_error_of_the_project_in_a_data_loader_worker_is_a_user_error(capsys):
+    class Broken(torch.utils.data.Dataset):
+        def __len__(self):
+            return 2
+
+        def __getitem__(self, i):
+            cli.set_threads(0)  # a check of the project raises in the worker
+
+    def load():
+        next(iter(torch.utils.data.DataLoader(Broken(), num_workers=1)))
+
+    assert cli.run("prog", load) == 2
+    assert "expected --threads a positive number" in capsys.readouterr().err

@@ -435,3 +435,20 @@ def test_the_kept_field_holds_the_voted_keypoints(synth_root, checkpoint, monkey
     assert len(seen) == 1 and np.array_equal(pred["field"]["kpts_2d_voted"], seen[0][3][0], equal_nan=True)
     R, t, valid = seen[0][:3]
     assert np.array_equal(pred["methods"]["voting"][0], R[0] if valid[0] else np.full((3, 3), np.nan), equal_nan=True)
+
+
+def test_an_out_that_is_an_input_or_in_a_run_folder_is_refused(synth_root, checkpoint, tmp_path, capsys, monkeypatch):
+    """Issue 26: ``--out RUN/last.pt`` exited 0 and replaced the checkpoint with a JSON file."""
+    monkeypatch.setattr(E, "evaluate", lambda *a, **k: pytest.fail("evaluated before checking --out"))
+    before = checkpoint.read_bytes()
+    for out, expected in ((checkpoint, "is the --checkpoint input"),
+                          (checkpoint.parent / "eval.json", "a training run (it holds"),
+                          (synth_root / "r.json", "lies inside the --data folder")):
+        argv = ["--checkpoint", str(checkpoint), "--data", str(synth_root), "--split", SPLIT, "--out", str(out)]
+        assert E.main(argv) == 2
+        assert expected in _error_line(capsys.readouterr().err)
+    assert checkpoint.read_bytes() == before and not (checkpoint.parent / "eval.json").exists()
+    with pytest.raises(SystemExit) as exit_:  # a seed out of range: argparse's one line, before anything runs
+        E.main(["--checkpoint", str(checkpoint), "--data", str(synth_root), "--split", SPLIT,
+                "--out", str(tmp_path / "r.json"), "--seed", "100000000000000000000"])
+    assert exit_.value.code == 2 and "argument --seed: expected an integer in [0, 4294967295]" in capsys.readouterr().err

@@ -96,7 +96,7 @@ class _Unreachable(DownloadError):
     """The host could not be reached (no network, refused, timed out, HTTP error)."""
 
 
-class BadArchive(DownloadError, ValueError):
+class BadArchive(DownloadError, UserError):
     """An archive is not a zip, fails a member's CRC-32, or has another size or sha256 than known
     (a bad file: exit 2 on the command line)."""
 

@@ -391,3 +391,23 @@ def test_the_documentation_says_what_is_checked(capsys):
     assert "where known" not in readme and "No sizes or" in readme and "CRC-32" in readme
     assert download.main(["lmo", "--list"]) == 0
     assert "size from the server, zip CRCs (no published sha256)" in capsys.readouterr().out
+
+
+def test_bad_numbers_and_a_missing_from_dir_are_exit_2_before_anything_is_written(tmp_path, capsys):
+    """Issue 26: --retries -5 / --timeout -1 were accepted; a missing --from-dir exited 1."""
+    out = tmp_path / "out"
+    for argv, expected in ((["--retries", "-5"], "argument --retries: expected an integer in [0, inf], got -5"),
+                           (["--timeout", "-1"], "argument --timeout: expected a number in (0, inf], got -1"),
+                           (["--timeout", "inf"], "argument --timeout")):
+        with pytest.raises(SystemExit) as exit_:
+            download.main(["lm", "--out", str(out), *argv])
+        assert exit_.value.code == 2 and expected in capsys.readouterr().err
+    assert download.main(["lm", "--out", str(out), "--from-dir", str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"download_bop.py: error: --from-dir {tmp_path / 'nowhere'}: no such folder (expected the folder " \
+                  "holding the downloaded archives)\n"
+    assert not out.exists()
+    with pytest.raises(ValueError, match="--retries an integer >= 0"):
+        download.fetch_dataset("lm", out, retries=-1, progress=False)
+    with pytest.raises(ValueError, match="--timeout a number of seconds > 0"):
+        download.fetch_dataset("lm", out, timeout=0, progress=False)

@@ -413,3 +413,18 @@ def test_a_second_generator_on_the_same_output_is_refused(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_an_existing_folder_it_did_not_create_is_refused(tiny_bop_root, tmp_path, capsys):
+    """Issue 26: --out pointed at any BOP folder (no .config.json) rewrote its models/ and camera.json."""
+    import shutil
+
+    other = Path(shutil.copytree(tiny_bop_root, tmp_path / "bop"))
+    before = file_hashes(other)
+    assert _make_synthetic(["--preset", "tiny", "--out", str(other), "--workers", "1", "--no-progress"]) == 2
+    line = _error_line(capsys.readouterr().err)
+    assert f"--out {other} already holds files that the generator did not write" in line and "models" in line
+    assert file_hashes(other) == before and not (other / ".config.json").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    generate(empty, SynthPreset("none", 0, 0, 0, 0), seed=0, progress=False, log=quiet)  # an empty folder is fine

@@ -52,7 +52,8 @@ from sspe.data.synthetic.custom import DISTRACTORS, REFERENCE_DIAMETER_MM, Bench
 from sspe.data.synthetic.objects import OBJECT_IDS, mesh_diameter
 from sspe.scale.data import SynthPreset, synth_preset
 from sspe.provenance import read_json, sha256_file
-from sspe.rundir import clean_temporaries, lock_folder
+from sspe.errors import UserError
+from sspe.rundir import LOCK_NAME, TEMPORARY, clean_temporaries, lock_folder
 
 SPLITS = ("train", "test_lm", "test_lmo")
 SPLIT_CODES = {"train": 1, "test_lm": 2, "test_lmo": 3}
@@ -232,6 +233,13 @@ def _check_config(out: Path, preset: SynthPreset, seed: int, custom: dict | None
             raise ValueError(f"{out} holds a synthetic benchmark made with {old}, not {config}; "
                              "choose another --out or delete it")
     else:
+        # The generator writes .config.json before anything else: a folder holding more than its
+        # lock and temporaries without it is not ours (another dataset, any BOP folder) and would lose
+        # its models/ and camera.json.
+        foreign = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME and not TEMPORARY.match(p.name))
+        if foreign:
+            raise UserError(f"--out {out} already holds files that the generator did not write ({', '.join(foreign[:5])}"
+                            f"{', ...' if len(foreign) > 5 else ''}; no .config.json): choose a new or empty folder")
         writer.atomic_write_json(path, config)
 
 
