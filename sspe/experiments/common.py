@@ -3,9 +3,12 @@
 A :class:`StudyContext` (picklable, handed to worker processes) names the dataset, the results
 folder, the work folder (caches that are not results: instance crops, trained heads, voting results;
 default ``runs/experiments``), the scale and the command that regenerates the results. Trained heads
-are cached under a hash of everything that determines them (config, options, simulator, seed and the
-training instances), so Studies C and D reuse Study A's heads instead of retraining identical ones.
-Every cache file is written atomically; a corrupt or mismatched one is recomputed.
+are cached under a hash of everything that determines them (config, options, simulator, seed, the
+object and the contents of the training instances: their poses, cameras and masks, through
+:func:`sspe.experiments.instances.instances_digest`), so Studies C and D reuse Study A's heads
+instead of retraining identical ones, and an edited annotation or mask trains again. The voting
+results are keyed the same way (the test instances' contents). Every cache file is written
+atomically; a corrupt, mismatched or wrongly shaped one is recomputed.
 """
 
 from __future__ import annotations
@@ -26,8 +29,8 @@ from sspe.provenance import atomic_write_json, provenance
 from sspe.results import load_results
 
 from sspe.experiments.head_training import HeadOptions, build_head, train_heads
-from sspe.experiments.instances import (Instances, ObjectModel, load_instances, load_object,
-                                        single_object_scenes)
+from sspe.experiments.instances import (Instances, ObjectModel, instances_digest, load_instances, load_object,
+                                        object_digest, single_object_scenes)
 from sspe.scale.studies import StudyScale
 
 __all__ = ["StudyContext", "ObjectData", "digest", "result_is_valid", "dataset_label"]
@@ -153,7 +156,7 @@ class StudyContext:
         """Cache file of a head: named by the variant and a hash of everything that determines it, so
         identical trainings of two studies (Study D's ``paper`` row and Study A's SSPE-ours) share it."""
         key = digest(config.to_dict(), options.to_dict(), self.scale.simulator.to_dict(), int(seed),
-                     data.model.obj_id, data.train.ids, data.train.boxes)
+                     data.model.obj_id, object_digest(data.model), instances_digest(data.train))
         name = f"{config.variant}_seed{seed}_{key}.pt"
         return self.work / "heads" / self.scale.name / data.model.name / name
 
@@ -200,15 +203,24 @@ class StudyContext:
         inst = data.tests[split]
         indices = self.test_indices(inst)
         sim = self.scale.simulator
-        key = digest(sim.to_dict(), int(seed), split, inst.ids[indices], inst.boxes[indices],
-                     data.model.kpts_3d)
+        key = digest(sim.to_dict(), int(seed), split, object_digest(data.model), instances_digest(inst, indices))
         path = self.work / "voting" / self.scale.name / f"{data.model.name}_{split}_seed{seed}_{key}.json"
         if path.is_file():
             try:
-                return json.loads(path.read_text(encoding="utf-8"))
+                cached = json.loads(path.read_text(encoding="utf-8"))
             except (OSError, ValueError):
-                pass
+                cached = None
+            if _is_method_result(cached, len(indices)):
+                return cached
         result = evaluate_voting(data.model, inst, seed, sim, indices)
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(path, result)
         return result
+
+
+def _is_method_result(payload, n_images: int) -> bool:
+    """Whether a cached voting result has the shape of :func:`sspe.experiments.evaluation.method_result`
+    for ``n_images`` images (valid JSON of another shape is recomputed, not a KeyError later)."""
+    return (isinstance(payload, dict) and isinstance(payload.get("summary"), dict)
+            and "add_recall" in payload["summary"] and isinstance(payload.get("per_image"), list)
+            and len(payload["per_image"]) == n_images and all(isinstance(r, dict) for r in payload["per_image"]))

@@ -3,8 +3,11 @@
 The simulated-correspondence studies need, per object and split, only each instance's visible mask,
 K, R, t and ids - no image. :func:`load_instances` reads them through :class:`sspe.data.bop.BopDataset`
 and keeps each mask as the crop of its bounding box; with a cache folder the result is also stored as
-one compressed ``.npz`` (keyed by the dataset's annotation files, so an edited dataset is re-read),
-which makes later runs skip the image decoding. :func:`load_object` gathers what the metrics and the
+one compressed ``.npz``, keyed by a content digest of every file the instances are read from (the
+scenes' ``scene_gt.json``, ``scene_camera.json`` and ``scene_gt_info.json``, the models, and each
+instance's ``mask_visib/`` and ``mask/`` png: :func:`instances_key`), so that an edited pose, camera
+or mask is read again; this makes later runs skip the image decoding. :func:`instances_digest` is
+the digest of what was read, for the caches built on the instances (heads, voting). :func:`load_object` gathers what the metrics and the
 pose loss need: keypoints, model points, diameter (``models_info``) and symmetry.
 """
 
@@ -24,12 +27,13 @@ from sspe.atomic import atomic_open
 from sspe.data.bop import BopDataset
 from sspe.data.linemod import object_id, object_name
 from sspe.nn.pose_head import estimate_size_prior
+from sspe.provenance import sha256_file
 from sspe.simulate import mask_box
 
 __all__ = ["ObjectModel", "Instances", "load_object", "load_instances", "single_object_scenes", "size_prior_of",
-           "keypoint_size_prior"]
+           "keypoint_size_prior", "instances_key", "instances_digest", "object_digest"]
 
-_FORMAT = 1
+_FORMAT = 2  # 2: keyed by the files' contents (1: by scene_gt*.json's sizes and times)
 
 
 @dataclass(frozen=True)
@@ -110,11 +114,39 @@ def load_object(root: str | os.PathLike, split: str, obj: int | str, n_keypoints
                        np.array(ds.model_points(oid)), ds.diameter(oid, "models_info"), ds.is_symmetric(oid))
 
 
-def _cache_key(root: Path, split: str, oid: int, scene_ids, min_visib_fract: float) -> str:
-    files = sorted((root / split).glob("*/scene_gt*.json"))
-    stamp = [(p.relative_to(root).as_posix(), p.stat().st_size, p.stat().st_mtime_ns) for p in files]
-    text = json.dumps([_FORMAT, str(root.resolve()), split, oid, scene_ids, min_visib_fract, stamp])
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
+def instances_key(ds: BopDataset, split: str, oid: int, scene_ids, min_visib_fract: float) -> str:
+    """Content digest of everything :func:`load_instances` reads for ``ds``'s samples: the scene
+    files and models (:meth:`BopDataset.annotation_digest`) and each sample's visible and full mask
+    files (their sha256; the images are read for their size only and are not part of it)."""
+    h = hashlib.sha256(json.dumps([_FORMAT, split, oid, scene_ids, min_visib_fract]).encode())
+    h.update(ds.annotation_digest().encode())
+    for sample in ds.samples:
+        scene_dir = ds.split_dir / f"{sample.scene_id:06d}"
+        for folder in ("mask_visib", "mask"):
+            path = scene_dir / folder / f"{sample.im_id:06d}_{sample.gt_id:06d}.png"
+            h.update(f"{folder}/{path.name}\0{sha256_file(path) if path.is_file() else '-'}\n".encode())
+    return h.hexdigest()[:16]
+
+
+def instances_digest(inst: Instances, indices=None) -> str:
+    """sha256 of the instances' contents (ids, visible fractions, K, R, t, boxes, masks, image size),
+    of all of them or of ``indices``: the key of a cache computed from them."""
+    idx = np.arange(len(inst)) if indices is None else np.asarray(indices, np.int64).reshape(-1)
+    h = hashlib.sha256(json.dumps([inst.split, int(inst.obj_id), list(inst.image_hw)]).encode())
+    for array in (inst.ids[idx], inst.visib_fract[idx], inst.K[idx], inst.R[idx], inst.t[idx], inst.boxes[idx]):
+        h.update(np.ascontiguousarray(array).tobytes())
+    for i in idx:
+        mask = inst.masks[int(i)]
+        h.update(np.array(mask.shape, np.int64).tobytes() + np.packbits(mask.reshape(-1)).tobytes())
+    return h.hexdigest()
+
+
+def object_digest(obj: ObjectModel) -> str:
+    """sha256 of what the metrics and pose loss read of an object (keypoints, points, diameter, symmetry)."""
+    h = hashlib.sha256(json.dumps([int(obj.obj_id), float(obj.diameter), bool(obj.symmetric)]).encode())
+    for array in (obj.kpts_3d, obj.points):
+        h.update(np.ascontiguousarray(np.asarray(array, np.float64)).tobytes())
+    return h.hexdigest()
 
 
 def _pack(inst: Instances) -> dict:
@@ -156,8 +188,10 @@ def load_instances(root: str | os.PathLike, split: str, obj: int | str, *, scene
     oid = object_id(obj)
     scene_list = None if scene_ids is None else sorted(int(s) for s in scene_ids)
     cache = None
+    ds = BopDataset(root, split, obj_id=oid, scene_ids=scene_list, min_visib_fract=min_visib_fract,
+                    cache_keypoints=False)
     if cache_dir is not None:
-        key = _cache_key(root, split, oid, scene_list, float(min_visib_fract))
+        key = instances_key(ds, split, oid, scene_list, float(min_visib_fract))
         cache = Path(cache_dir) / f"{object_name(oid)}_{split}_{key}.npz"
         if cache.is_file():
             try:
@@ -165,8 +199,6 @@ def load_instances(root: str | os.PathLike, split: str, obj: int | str, *, scene
                     return _unpack(data)
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error):
                 pass  # a truncated or corrupt cache: read the dataset again and rewrite it
-    ds = BopDataset(root, split, obj_id=oid, scene_ids=scene_list, min_visib_fract=min_visib_fract,
-                    cache_keypoints=False)
     ids, visib, Ks, Rs, ts, boxes, masks = [], [], [], [], [], [], []
     image_hw = None
     indices = range(len(ds))

@@ -1,12 +1,14 @@
 """Tests of sspe.experiments.instances: crops equal the dataset's masks, the cache round-trips."""
 
+import json
 import os
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from sspe.data.bop import BopDataset
-from sspe.experiments.instances import load_instances, load_object, single_object_scenes
+from sspe.experiments.instances import instances_digest, load_instances, load_object, single_object_scenes
 from sspe.simulate import mask_box
 
 
@@ -58,9 +60,50 @@ def test_cache_follows_the_annotations(tiny_bop_copy, tmp_path):
     assert len(list(tmp_path.glob("*.npz"))) == 2  # another selection, another file
     gt = tiny_bop_copy / "test" / "000001" / "scene_gt.json"
     stat = gt.stat()
-    os.utime(gt, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # an edited dataset
+    os.utime(gt, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # touched, not edited: the same contents
     load_instances(tiny_bop_copy, "test", "ape", cache_dir=tmp_path)
-    assert len(list(tmp_path.glob("*.npz"))) == 3
+    assert len(list(tmp_path.glob("*.npz"))) == 2
+
+
+def _edit_pose(root):
+    path = root / "test" / "000001" / "scene_gt.json"
+    gt = json.loads(path.read_text())
+    gt["0"][0]["cam_t_m2c"][2] += 5.0
+    path.write_text(json.dumps(gt))
+    return lambda inst: inst.t[0, 2]
+
+
+def _edit_camera(root):
+    path = root / "test" / "000001" / "scene_camera.json"
+    cams = json.loads(path.read_text())
+    cams["0"]["cam_K"][0] += 1.0
+    path.write_text(json.dumps(cams))
+    return lambda inst: inst.K[0, 0, 0]
+
+
+def _edit_mask(root):
+    path = root / "test" / "000001" / "mask_visib" / "000000_000000.png"
+    mask = np.array(Image.open(path))
+    ys, xs = np.nonzero(mask)
+    mask[ys[0], xs[0]] = 0  # one visible pixel less
+    Image.fromarray(mask).save(path)
+    return lambda inst: int(inst.masks[0].sum())
+
+
+@pytest.mark.parametrize("edit", [_edit_pose, _edit_camera, _edit_mask])
+def test_an_edited_input_is_read_again_with_its_edit(edit, tiny_bop_copy, tmp_path):
+    """Issue 26: the cache was keyed on scene_gt*.json's sizes and times; an edited scene_camera.json
+    or mask (or scene_gt.json of the same size and time) gave the old instances back."""
+    first = load_instances(tiny_bop_copy, "test", "ape", cache_dir=tmp_path)
+    gt = tiny_bop_copy / "test" / "000001" / "scene_gt.json"
+    times = gt.stat().st_atime_ns, gt.stat().st_mtime_ns
+    value = edit(tiny_bop_copy)
+    os.utime(gt, ns=times)  # no size or time of scene_gt.json tells the edit
+    again = load_instances(tiny_bop_copy, "test", "ape", cache_dir=tmp_path)
+    fresh = load_instances(tiny_bop_copy, "test", "ape")
+    assert value(again) == value(fresh) != value(first)
+    assert instances_digest(again) == instances_digest(fresh) != instances_digest(first)
+    assert len(list(tmp_path.glob("*.npz"))) == 2
 
 
 def test_scene_and_visibility_selection(tiny_bop_root):
