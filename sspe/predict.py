@@ -47,7 +47,7 @@ from tqdm.auto import tqdm
 
 from sspe import cli
 from sspe.atomic import atomic_write_bytes
-from sspe.data.bop_files import read_image, read_model_mesh
+from sspe.data.bop_files import camera_defects, read_image, read_model_mesh
 from sspe.distributed import resolve_device
 from sspe.evaluate import load_model, predict
 from sspe.geometry import BOX_EDGES, box_corners, project_points
@@ -118,16 +118,15 @@ def read_camera(path: str | Path, im_id: int | None = None, image: str | Path | 
 
 
 def check_K(K: np.ndarray, hw: tuple[int, int], source: str) -> np.ndarray:
-    """``K`` as float64 (3, 3) if it is a pinhole camera for an image of size ``hw`` (positive
-    finite focal lengths, the principal point inside the image, last row (0, 0, 1)); else
+    """``K`` as float64 (3, 3) if it is a pinhole camera for an image of size ``hw``
+    (:func:`sspe.data.bop_files.camera_defects`, and the principal point inside the image); else
     ValueError naming ``source``."""
     K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.isfinite(K).all():
-        raise ValueError(f"{source}: expected a finite 3 x 3 camera matrix, got {K.tolist()}")
-    (fx, fy), (cx, cy) = (K[0, 0], K[1, 1]), (K[0, 2], K[1, 2])
-    if not (fx > 0 and fy > 0) or not np.allclose(K[2], [0.0, 0.0, 1.0]):
-        raise ValueError(f"{source}: expected positive focal lengths and a last row (0, 0, 1), got fx={fx:g}, "
-                         f"fy={fy:g}, last row {K[2].tolist()}")
+    if K.shape != (3, 3):
+        raise ValueError(f"{source}: expected a 3 x 3 camera matrix, got {K.tolist()}")
+    for why in camera_defects(K).values():  # the one check of a camera matrix, as BopDataset reads them
+        raise ValueError(f"{source}: {why}")
+    cx, cy = K[0, 2], K[1, 2]
     if not (0 < cx < hw[1] and 0 < cy < hw[0]):
         raise ValueError(f"{source}: the principal point ({cx:g}, {cy:g}) is not inside the "
                          f"{hw[1]} x {hw[0]} image")

@@ -37,8 +37,10 @@ from typing import Any, Iterable, NamedTuple
 import numpy as np
 
 from sspe.data import linemod
-from sspe.data.bop_files import (int_key, numbers_of, object_names, read_dict, read_image, read_json_file, read_mask,
-                                read_model_mesh, resolve_object, select_keypoints, visib_from_masks)
+from sspe.data.bop_files import (camera_defects, int_key, numbers_of, object_names, read_dict, read_image, read_json_file,
+                                read_mask, read_model_mesh, resolve_object, rotation_defects, select_keypoints,
+                                visib_from_masks)
+from sspe.errors import UserError
 from sspe.provenance import atomic_write_json, sha256_file
 
 #: How to obtain a dataset; appended to the error raised for a missing root.
@@ -247,6 +249,24 @@ class BopDataset:
         self._t = table[:, 9:12]  # (N, 3) mm
         self._K = table[:, 12:21].reshape(-1, 3, 3)  # (N, 3, 3)
         self._depth_scale = table[:, 21]  # (N,) mm per depth unit
+        self._check_index()
+
+    def _check_index(self) -> None:
+        """Poses are rotations, cameras pinhole matrices, depth scales and visible fractions in range;
+        else UserError naming the file, the image and the instance (checked where they are read)."""
+        checks = [("scene_gt.json", "cam_R_m2c", rotation_defects(self._R)),
+                  ("scene_camera.json", "cam_K", camera_defects(self._K)),
+                  ("scene_camera.json", "depth_scale", {int(i): f"expected a positive number, got {self._depth_scale[i]}"
+                                                        for i in np.flatnonzero(~(self._depth_scale > 0))}),
+                  ("scene_gt_info.json", "visib_fract", {int(i): f"expected a fraction in [0, 1], got {s.visib_fract}"
+                                                         for i, s in enumerate(self.samples) if not 0 <= s.visib_fract <= 1
+                                                         and not math.isnan(s.visib_fract)})]
+        for name, key, bad in checks:
+            if bad:
+                i, why = min(bad.items())
+                s = self.samples[i]
+                where = f"image '{s.im_id}'" + ("" if name == "scene_camera.json" else f" instance {s.gt_id}")
+                raise UserError(f"{self.split_dir / f'{s.scene_id:06d}' / name}: {where}: key {key!r}: {why}")
 
     # ------------------------------------------------------------------ samples
     def __len__(self) -> int:
@@ -276,8 +296,9 @@ class BopDataset:
         image = read_image(self.image_path(s.scene_id, s.im_id), "RGB").astype(np.uint8, copy=False)  # (H, W, 3)
         mask = read_mask(scene_dir / "mask_visib" / f"{s.im_id:06d}_{s.gt_id:06d}.png")  # (H, W)
         if mask.shape != image.shape[:2]:
-            raise ValueError(f"mask of scene {s.scene_id} image {s.im_id} gt {s.gt_id} has shape "
-                             f"{mask.shape}, the image {image.shape[:2]}")
+            raise UserError(f"{scene_dir / 'mask_visib' / f'{s.im_id:06d}_{s.gt_id:06d}.png'} (split {self.split!r}): "
+                            f"expected the size of its image, {image.shape[1]} x {image.shape[0]}, got "
+                            f"{mask.shape[1]} x {mask.shape[0]}")
         visib = s.visib_fract
         if math.isnan(visib):  # no scene_gt_info.json: from the masks, NaN without mask/
             visib = visib_from_masks(scene_dir, s.im_id, s.gt_id)
@@ -367,8 +388,11 @@ class BopDataset:
         oid = self._parse_obj(obj_id)
         if source != "models_info":
             return linemod.reference_diameter_mm(oid, source)
-        return float(numbers_of(self.root / "models" / "models_info.json", f"object {oid}",
-                              self.models_info(oid), "diameter", 1)[0])
+        path = self.root / "models" / "models_info.json"
+        diameter = float(numbers_of(path, f"object {oid}", self.models_info(oid), "diameter", 1)[0])
+        if not diameter > 0:
+            raise UserError(f"{path}: object {oid}: key 'diameter': expected a positive length in mm, got {diameter:g}")
+        return diameter
 
     def is_symmetric(self, obj_id: int | str) -> bool:
         """Whether the object is scored with ADD-S: ``symmetric_ids`` if given, else models_info.json."""

@@ -15,8 +15,9 @@ from PIL import Image
 
 from sspe.provenance import read_json
 
-__all__ = ["DAMAGED_HINT", "NAMES_FILE", "object_names", "resolve_object", "read_image", "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key",
-           "read_mask", "visib_from_masks", "select_keypoints"]
+__all__ = ["DAMAGED_HINT", "NAMES_FILE", "ROTATION_TOLERANCE", "object_names", "resolve_object", "read_image",
+           "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key", "read_mask", "visib_from_masks",
+           "select_keypoints", "rotation_defects", "camera_defects"]
 
 
 #: Appended to the error about an unreadable image or model file.
@@ -135,6 +136,38 @@ def numbers_of(path: Path, where: str, entry: Any, key: str, length: int) -> lis
     if len(values) != length:
         raise ValueError(f"{path}: {where}: key {key!r} expected {length} numbers, got {len(values)}")
     return values
+
+
+#: How far a ground-truth rotation may be from one: the largest entry of |R^T R - I| and |det R - 1|
+#: (BOP files keep 6 to 8 digits; a rotation written with 4 decimals is still well inside).
+ROTATION_TOLERANCE = 1e-3
+
+
+def rotation_defects(R: np.ndarray, tol: float = ROTATION_TOLERANCE) -> dict[int, str]:
+    """The matrices of ``R`` (N, 3, 3) that are not rotations (orthonormal and det +1 to ``tol``):
+    ``{index: what is wrong}`` (the deviation found), for a message that names the file.
+
+    >>> rotation_defects(np.stack([np.eye(3), 2 * np.eye(3)]))
+    {1: 'not a rotation (expected R^T R = I and det R = +1 to 0.001; got max |R^T R - I| = 3, det R = 8)'}
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)  # (N, 3, 3)
+    if not len(R):
+        return {}
+    off = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))  # (N,)
+    det = np.linalg.det(R)  # (N,)
+    bad = np.flatnonzero(~((off <= tol) & (np.abs(det - 1.0) <= tol)))
+    return {int(i): f"not a rotation (expected R^T R = I and det R = +1 to {tol:g}; got max |R^T R - I| = "
+                    f"{off[i]:.3g}, det R = {det[i]:.4g})" for i in bad}
+
+
+def camera_defects(K: np.ndarray) -> dict[int, str]:
+    """The matrices of ``K`` (N, 3, 3) that are not pinhole camera matrices ``[[fx, s, cx], [0, fy, cy],
+    [0, 0, 1]]`` with positive finite focal lengths (so invertible): ``{index: what is wrong}``."""
+    K = np.asarray(K, dtype=np.float64).reshape(-1, 3, 3)  # (N, 3, 3)
+    ok = (np.isfinite(K).all(axis=(1, 2)) & (K[:, 0, 0] > 0) & (K[:, 1, 1] > 0) & (K[:, 1, 0] == 0)
+          & (K[:, 2] == np.array([0.0, 0.0, 1.0])).all(axis=1))  # (N,)
+    return {int(i): "not a camera matrix (expected [fx, s, cx, 0, fy, cy, 0, 0, 1] with positive focal lengths, "
+                    f"so invertible; got {[float(v) for v in K[i].reshape(-1)]})" for i in np.flatnonzero(~ok)}
 
 
 def int_key(path: Path, key: str) -> int:

@@ -7,13 +7,15 @@ import math
 import pickle
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 from PIL import Image
 
 import sspe.geometry
-from sspe.data import bop, linemod
+from sspe.data import bop, bop_files, linemod
 from sspe.data.bop import BopDataset
+from sspe.errors import UserError
 from tests.conftest import TINY_BOX_EXTENTS, TINY_DEPTH_SCALE, TINY_H, TINY_K, TINY_W
 
 
@@ -432,3 +434,80 @@ def test_digests_follow_annotations_and_models(tiny_bop_copy):
     ply.write_bytes(ply.read_bytes() + b"\n")
     assert BopDataset(copy, "test", obj_id=1).annotation_digest() != digest
     assert BopDataset(copy, "test", obj_id=1).model_sha256(1) != model
+
+
+# ------------------------------------------------------------------ inputs checked where they are read
+def _edit(root, scene_id, name, edit):
+    path = root / "test" / f"{scene_id:06d}" / f"{name}.json"
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _scaled(entry, key, factor):
+    entry[key] = [factor * v for v in entry[key]]
+
+
+@pytest.mark.parametrize(
+    "name, edit, pattern",
+    [  # issue 26: a pose that is not a rotation, a camera that is not invertible, were read silently
+        ("scene_gt", lambda d: _scaled(d["7"][1], "cam_R_m2c", 2.0),
+         r"scene_gt.json: image '7' instance 1: key 'cam_R_m2c': not a rotation .*to 0.001.*det R = 8"),
+        ("scene_gt", lambda d: _scaled(d["2"][0], "cam_R_m2c", -1.0),  # orthonormal, det -1: a reflection
+         r"scene_gt.json: image '2' instance 0: key 'cam_R_m2c': not a rotation .*, det R = -1\)"),
+        ("scene_camera", lambda d: d["7"].update(cam_K=[0.0] * 8 + [1.0]),
+         r"scene_camera.json: image '7': key 'cam_K': not a camera matrix .*positive focal lengths, so invertible"),
+        ("scene_camera", lambda d: d["2"].update(cam_K=[100.0, 0, 40, 0, -100.0, 30, 0, 0, 1]),
+         r"scene_camera.json: image '2': key 'cam_K': not a camera matrix"),
+        ("scene_camera", lambda d: d["2"].update(cam_K=[100.0, 0, 40, 0, 100.0, 30, 0, 1, 1]),
+         r"scene_camera.json: image '2': key 'cam_K': not a camera matrix"),
+        ("scene_camera", lambda d: d["7"].update(depth_scale=0.0),
+         r"scene_camera.json: image '7': key 'depth_scale': expected a positive number, got 0.0"),
+        ("scene_gt_info", lambda d: d["7"][2].update(visib_fract=1.5),
+         r"scene_gt_info.json: image '7' instance 2: key 'visib_fract': expected a fraction in \[0, 1\], got 1.5"),
+    ],
+)
+def test_poses_cameras_and_fractions_are_checked_naming_the_file(tiny_bop_copy, name, edit, pattern):
+    path = _edit(tiny_bop_copy, 2, name, edit)
+    with pytest.raises(UserError, match=pattern) as err:
+        BopDataset(tiny_bop_copy, "test")
+    assert str(err.value).startswith(str(path))
+    BopDataset(tiny_bop_copy, "test", scene_ids=[1])  # only what is read is checked
+
+
+def test_a_rotation_written_with_four_decimals_is_one():
+    """The tolerance is stated (ROTATION_TOLERANCE) and independent of how a rotation was made: a
+    Rodrigues rotation rounded to 4 decimals passes, one perturbed by 10 times the tolerance does not."""
+    rng = np.random.default_rng(0)
+    R = np.stack([cv2.Rodrigues(rng.normal(size=3))[0] for _ in range(50)])  # (50, 3, 3)
+    assert bop_files.rotation_defects(np.round(R, 4)) == {}
+    bent = R.copy()
+    bent[7, 0, 1] += 10 * bop_files.ROTATION_TOLERANCE
+    assert list(bop_files.rotation_defects(bent)) == [7]
+    K = np.stack([TINY_K, TINY_K, TINY_K * 0, TINY_K])
+    K[3, 0, 1] = 0.5  # a skew is a camera
+    assert list(bop_files.camera_defects(K)) == [2]
+
+
+@pytest.mark.parametrize("diameter", [-5.0, 0.0])
+def test_a_diameter_that_is_not_positive_names_the_file_and_object(tiny_bop_copy, diameter):
+    path = tiny_bop_copy / "models" / "models_info.json"
+    info = json.loads(path.read_text())
+    info["5"]["diameter"] = diameter
+    path.write_text(json.dumps(info))
+    ds = BopDataset(tiny_bop_copy, "test")
+    assert ds.diameter(1) > 0
+    with pytest.raises(UserError, match=f"^{path}: object 5: key 'diameter': expected a positive length in mm, "
+                                        f"got {diameter:g}$"):
+        ds.diameter(5)
+
+
+def test_a_mask_of_the_wrong_size_names_the_file_and_split(tiny_bop_copy):
+    mask = tiny_bop_copy / "test" / "000001" / "mask_visib" / "000001_000000.png"
+    Image.new("L", (10, 12)).save(mask)
+    ds = BopDataset(tiny_bop_copy, "test", obj_id=1)
+    index = next(i for i, s in enumerate(ds.samples) if (s.scene_id, s.im_id) == (1, 1))
+    with pytest.raises(UserError, match=f"^{mask} \\(split 'test'\\): expected the size of its image, "
+                                        f"{TINY_W} x {TINY_H}, got 10 x 12$"):
+        ds[index]
