@@ -12,7 +12,11 @@ missing file, a permission, a full disk: the file is named).
 :func:`run` turns such an error into one line on stderr, ``PROG: error: MESSAGE``, and exit status
 2 (:data:`EXIT_USER_ERROR`, argparse's own status for a bad argument). Every other exception keeps
 its traceback: it means a bug in the library. Ctrl-C (``KeyboardInterrupt``) ends a command with
-one line and status 130. PROG is the parser's ``prog``, so that a bad argument (argparse's error)
+one line and status 130, SIGTERM (:class:`Terminated`, raised in the main thread while :func:`run`
+runs, so that every ``finally`` clean-up runs as for Ctrl-C: temporaries removed, worker pools
+stopped, locks released) with one line and status 143. A command's worker processes call
+:func:`worker_signals` first: they leave Ctrl-C to their parent and end with it, quietly, however
+it ends. PROG is the parser's ``prog``, so that a bad argument (argparse's error)
 and a bad file (ours) start the same way. :func:`main` is the whole ``main()`` of a command: parse,
 run, and leave torch's thread count as it was (a command called in-process, from a notebook or a
 test, changes nothing for its caller).
@@ -28,20 +32,27 @@ Numeric options are range-checked while parsing, before anything is written: ``t
 from __future__ import annotations
 
 import argparse
+import ctypes
 import math
+import multiprocessing
+import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from sspe.errors import UserError, is_user_error
 
-__all__ = ["EXIT_USER_ERROR", "EXIT_INTERRUPTED", "MAX_THREADS", "is_user_error", "message", "run",
-           "main", "set_threads", "int_in", "float_in", "seed"]
+__all__ = ["EXIT_USER_ERROR", "EXIT_INTERRUPTED", "EXIT_TERMINATED", "MAX_THREADS", "Terminated", "is_user_error",
+           "message", "run", "main", "worker_signals", "set_threads", "int_in", "float_in", "seed"]
 
 #: Exit status of a user error (as argparse's for a bad argument).
 EXIT_USER_ERROR = 2
 #: Exit status of a command stopped by Ctrl-C (the shell's 128 + SIGINT).
 EXIT_INTERRUPTED = 130
+#: Exit status of a command stopped by SIGTERM (the shell's 128 + SIGTERM).
+EXIT_TERMINATED = 128 + signal.SIGTERM
 #: Most torch CPU threads a command may ask for (more than any machine this runs on has cores).
 MAX_THREADS = 1024
 
@@ -65,15 +76,32 @@ def message(err: BaseException) -> str:
     return " ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM while a command runs (:func:`run`): unwinds like Ctrl-C, so its clean-ups run."""
+
+
+def _terminate(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one is enough: the clean-up it starts is not cut short
+    raise Terminated()
+
+
 def run(prog: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> int:
     """Call ``fn(*args, **kwargs)`` and return its exit status (None counts as 0).
 
     A user error (:func:`is_user_error`) prints ``PROG: error: MESSAGE`` to stderr and returns
     :data:`EXIT_USER_ERROR`; Ctrl-C prints ``PROG: interrupted`` and returns
-    :data:`EXIT_INTERRUPTED`; any other exception propagates with its traceback.
+    :data:`EXIT_INTERRUPTED`; SIGTERM (in the main thread, where no other handler is set)
+    raises :class:`Terminated` in ``fn``, prints ``PROG: terminated (SIGTERM)`` and returns
+    :data:`EXIT_TERMINATED`; any other exception propagates with its traceback.
     """
+    old = None
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        old = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(fn(*args, **kwargs) or 0)
+    except Terminated:
+        print(f"{prog}: terminated (SIGTERM)", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -82,6 +110,34 @@ def run(prog: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> int:
             raise
         print(f"{prog}: error: {message(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+#: Linux's prctl option that sends a signal to a process when its parent ends.
+_PR_SET_PDEATHSIG = 1
+
+
+def worker_signals() -> None:
+    """Call first in a command's worker process (a pool's initializer).
+
+    Ctrl-C, which the terminal sends to the whole process group, is left to the parent (it stops
+    its workers: no ``KeyboardInterrupt`` traceback per worker); SIGTERM ends the worker at once and
+    quietly (``Pool.terminate``); and the worker ends when its parent ends, however that ends, even
+    by SIGKILL (Linux: ``PR_SET_PDEATHSIG``), so that none outlives its command to print a
+    ``BrokenPipeError`` traceback.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # no libc to call: the parent's pool shutdown still ends it
+            pass
+    parent = multiprocessing.parent_process()
+    if parent is not None and os.getppid() != parent.pid:
+        os._exit(0)  # the parent ended before the request above: end now, as it would have
 
 
 def main(parser: argparse.ArgumentParser, fn: Callable[..., Any], argv: Sequence[str] | None = None) -> int:

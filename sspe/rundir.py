@@ -35,7 +35,7 @@ from pathlib import Path
 from sspe.errors import UserError
 
 __all__ = ["LOCK_NAME", "TEMPORARY", "OWNED_MARKERS", "FolderBusy", "RunLock", "lock_folder", "lock_output",
-           "clean_temporaries", "check_output_file", "check_not_an_input"]
+           "lock_holder", "clean_temporaries", "check_output_file", "check_not_an_input"]
 
 LOCK_NAME = ".lock"
 #: Names of the temporaries this package writes: ``.NAME.XXXX.tmp`` (:mod:`sspe.atomic`); also
@@ -84,6 +84,35 @@ def _make_folder(folder: Path) -> None:
         raise ValueError(f"cannot create folder {folder}: {err.strerror or err}") from None
 
 
+_BUSY = (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES)
+
+
+def _holder(fd: int) -> str:
+    """``"process PID"`` of the lock file ``fd`` (its holder wrote its pid there)."""
+    holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+    return f"process {holder[0]}" if holder else "another process"
+
+
+def lock_holder(folder: str | os.PathLike) -> str | None:
+    """Who holds ``folder``'s lock now (``"process PID"``), or None (no lock file, or no holder).
+
+    A probe for a reader of the folder (a dataset that its generator or downloader may still be
+    writing): it takes a shared lock and drops it at once, and writes nothing (a read-only dataset
+    is fine).
+    """
+    try:
+        fd = os.open(Path(folder) / LOCK_NAME, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError as err:
+        return _holder(fd) if err.errno in _BUSY else None
+    finally:
+        os.close(fd)  # also drops the shared lock
+    return None
+
+
 def _lock(path: Path, what: str) -> RunLock:
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
@@ -93,12 +122,11 @@ def _lock(path: Path, what: str) -> RunLock:
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as err:
-        if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+        if err.errno not in _BUSY:
             os.close(fd)
             raise
-        holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+        pid = _holder(fd)
         os.close(fd)
-        pid = f"process {holder[0]}" if holder else "another process"
         raise FolderBusy(f"{what} is in use by {pid} (lock {path}); wait for it to finish or choose "
                          "another output") from None
     os.ftruncate(fd, 0)

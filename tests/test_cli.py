@@ -156,3 +156,59 @@ def test_a_value_error_of_the_project_in_a_data_loader_worker_is_a_user_error(ca
 
     assert cli.run("prog", load) == 2
     assert "expected --threads a positive number" in capsys.readouterr().err
+
+
+def test_sigterm_is_one_line_exit_143_after_the_clean_ups_and_the_handler_is_restored(capsys):
+    """Issue 26: SIGTERM killed a command at once (no clean-up, no line; evaluate's finished work and
+    the generator's workers were lost); under cli.run it unwinds like Ctrl-C, and a second SIGTERM
+    does not cut the clean-up short."""
+    import os
+    import signal
+    import time
+
+    cleaned = []
+
+    def work():
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the signal arrives here
+            cleaned.append("not reached")
+        finally:
+            os.kill(os.getpid(), signal.SIGTERM)  # ignored while cleaning up
+            cleaned.append("cleaned")
+
+    before = signal.getsignal(signal.SIGTERM)
+    assert cli.run("prog", work) == cli.EXIT_TERMINATED == 143
+    assert cleaned == ["cleaned"]
+    assert capsys.readouterr().err == "prog: terminated (SIGTERM)\n"
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_worker_ignores_ctrl_c_and_ends_with_its_parent(tmp_path):
+    """sspe.cli.worker_signals: a worker leaves SIGINT to its parent; a SIGKILLed parent takes it along."""
+    import subprocess
+    import sys
+    import time
+
+    code = ("import multiprocessing as mp, time\nfrom sspe import cli\n"
+            "def work():\n    cli.worker_signals()\n    import os, signal\n    os.kill(os.getpid(), signal.SIGINT)\n"
+            "    print('alive', os.getpid(), flush=True)\n    time.sleep(60)\n"
+            "if __name__ == '__main__':\n    p = mp.get_context('spawn').Process(target=work)\n    p.start()\n"
+            "    time.sleep(60)\n")
+    script = tmp_path / "parent.py"
+    script.write_text(code)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=Path(sspe.__file__).parents[1])
+    try:
+        line = proc.stdout.readline().split()
+        assert line[0] == "alive", proc.stderr.read()  # SIGINT did not end it
+        worker = int(line[1])
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{worker}").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not Path(f"/proc/{worker}").exists() or "Z" in Path(f"/proc/{worker}/stat").read_text().split()[2]
+    finally:
+        proc.kill()
+        proc.wait()

@@ -37,7 +37,7 @@ from typing import Any, Iterable, NamedTuple
 import numpy as np
 
 from sspe.data import linemod
-from sspe.data.bop_files import (camera_defects, int_key, numbers_of, object_names, read_dict, read_image, read_json_file,
+from sspe.data.bop_files import (camera_defects, check_finished, int_key, numbers_of, object_names, read_dict, read_image, read_json_file,
                                 read_mask, read_model_mesh, resolve_object, rotation_defects, select_keypoints,
                                 visib_from_masks)
 from sspe.errors import UserError
@@ -112,6 +112,7 @@ class BopDataset:
         self._symmetric_ids = None if symmetric_ids is None else frozenset(int(i) for i in symmetric_ids)
         if not self.root.is_dir():
             raise FileNotFoundError(f"BOP dataset root {self.root} does not exist; {GET_DATA_HINT}")
+        check_finished(self.root)  # not a benchmark still being generated or downloaded
         self.split_dir = self.root / self.split
         if not self.split_dir.is_dir():
             raise FileNotFoundError(

@@ -13,16 +13,46 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from sspe.errors import UserError
 from sspe.provenance import read_json
+from sspe.rundir import lock_holder
+from sspe.scale import COMPLETE_MARKER
 
 __all__ = ["DAMAGED_HINT", "NAMES_FILE", "ROTATION_TOLERANCE", "object_names", "resolve_object", "read_image",
            "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key", "read_mask", "visib_from_masks",
-           "select_keypoints", "rotation_defects", "camera_defects"]
+           "select_keypoints", "rotation_defects", "camera_defects", "check_finished"]
 
 
 #: Appended to the error about an unreadable image or model file.
 DAMAGED_HINT = ("restore the file; for the synthetic benchmark, rerun "
                  "`python data_scripts/make_synthetic.py` on it with --verify")
+
+
+def check_finished(root: str | os.PathLike) -> None:
+    """Refuse a dataset that is still being written: its lock is held (the synthetic generator, the
+    downloader, :func:`sspe.rundir.lock_holder`), or it is a synthetic benchmark whose generation
+    did not finish (``.config.json``, which the generator writes first, without ``.complete``,
+    which it writes last). Reading either would train or score on part of the data.
+
+    Raises:
+        UserError: naming the folder and the holder's pid, or the command that finishes it.
+    """
+    root = Path(root)
+    holder = lock_holder(root)
+    if holder is not None:
+        raise UserError(f"dataset {root} is still being written by {holder} (it holds {root / '.lock'}): "
+                        "wait for it to finish")
+    if (root / ".config.json").is_file() and not (root / COMPLETE_MARKER).is_file():
+        try:
+            config = read_json(root / ".config.json", "")
+            options = f" --preset {config['preset']['name']} --seed {int(config['seed'])}"
+            options += "".join(f" --{option} ..." for key, option in (("camera", "camera"), ("object", "mesh"))
+                               if config.get(key) is not None)
+        except (ValueError, KeyError, TypeError):
+            options = " ..."
+        raise UserError(f"dataset {root} is an unfinished synthetic benchmark (.config.json but no {COMPLETE_MARKER}: its "
+                        f"generation was interrupted); finish it with `python data_scripts/make_synthetic.py "
+                        f"--out {root}{options}`")
 
 
 def read_image(path: str | os.PathLike, mode: str | None = None) -> np.ndarray:

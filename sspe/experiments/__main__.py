@@ -23,6 +23,7 @@ from pathlib import Path
 from sspe import cli
 from sspe.errors import UserError
 from sspe.config import VARIANTS
+from sspe.data.bop_files import check_finished
 from sspe.data.linemod import object_name
 from sspe.experiments import STUDIES, STUDY_NAMES, study_key
 from sspe.experiments.common import StudyContext
@@ -104,6 +105,7 @@ def _main(args, argv: list[str]) -> int:
         raise FileNotFoundError(f"--data {data} does not exist; generate the synthetic benchmark with "
                                 f"`python data_scripts/make_synthetic.py --preset {'tiny' if args.quick else 'cpu'} "
                                 f"--out {data}`")
+    check_finished(data)  # also when every result is cached: a benchmark still being generated is refused
     studies = list(STUDIES) if args.study == "all" else [study_key(args.study)]
     selection = {"objects": _list(args.objects, object_name, "--objects"),
                  "seeds": _list(args.seeds, _seed, "--seeds"), "variants": _list(args.variants, str, "--variants")}

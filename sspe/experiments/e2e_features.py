@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 
 from sspe import cli
+from sspe.data.bop_files import check_finished
 from sspe.experiments import study_b, study_c
 from sspe.experiments.common import StudyContext
 from sspe.scale.studies import SCALES, study_scale
@@ -99,6 +100,7 @@ def _main(args, argv: list[str]) -> int:
     data = Path(args.data)
     if not data.is_dir():
         raise FileNotFoundError(f"--data {data} does not exist")
+    check_finished(data)
     command = shlex.join(["python", "-m", "sspe.experiments.e2e_features", *argv])
     ctx = StudyContext(data=data, out=Path(args.out), work=Path(args.work), scale=study_scale(args.scale),
                        command=command, started=provenance(command), progress=False)

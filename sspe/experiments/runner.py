@@ -17,6 +17,8 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+from sspe.cli import worker_signals
+
 __all__ = ["run_jobs"]
 
 _SLOT = {"position": 0}
@@ -25,6 +27,7 @@ _SLOT = {"position": 0}
 def _init_worker(slots) -> None:
     import torch
 
+    worker_signals()  # Ctrl-C and SIGTERM end the study's workers with it, quietly
     torch.set_num_threads(1)
     _SLOT["position"] = slots.get() + 1
 

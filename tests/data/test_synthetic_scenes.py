@@ -428,3 +428,59 @@ def test_an_existing_folder_it_did_not_create_is_refused(tiny_bop_root, tmp_path
     empty = tmp_path / "empty"
     empty.mkdir()
     generate(empty, SynthPreset("none", 0, 0, 0, 0), seed=0, progress=False, log=quiet)  # an empty folder is fine
+
+
+def _children(pid: int) -> list[int]:
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def _running(pid: int) -> bool:
+    stat = Path(f"/proc/{pid}/stat")
+    try:
+        return stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads a process's children from /proc")
+@pytest.mark.parametrize("how", ["SIGTERM", "ctrl-c", "SIGKILL"])
+def test_a_signal_ends_the_generator_and_its_workers_quietly(tmp_path, how):
+    """Issue 26: on SIGTERM make_synthetic.py died at once and its pool workers, left behind,
+    printed BrokenPipeError tracebacks; Ctrl-C (SIGINT to the whole process group) printed a
+    KeyboardInterrupt traceback per worker. Now: one line, exit 143 or 130, no worker left; after a
+    SIGKILL of the generator its workers end too, without a traceback."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, str(REPO / "data_scripts" / "make_synthetic.py"), "--preset", "tiny",
+                             "--out", str(out), "--workers", "2", "--no-progress"], cwd=REPO, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob("train/*/rgb/*.jpg")) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the workers are making images
+        workers = _children(proc.pid)
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)  # what the terminal does
+        else:
+            proc.send_signal(getattr(signal, how))
+        err = proc.communicate(timeout=120)[1]  # its end: every writer of stderr (the workers too) closed it
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert len(workers) >= 2
+    assert "Traceback" not in err and "Error" not in err, err
+    expected = {"SIGTERM": (143, "make_synthetic.py: terminated (SIGTERM)"), "ctrl-c": (130, "make_synthetic.py: interrupted"),
+                "SIGKILL": (-signal.SIGKILL, None)}[how]
+    assert proc.returncode == expected[0], err
+    if expected[1] is not None:
+        assert err.strip() == expected[1]
+    deadline = time.monotonic() + 10
+    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_running(pid) for pid in workers)

@@ -3,6 +3,7 @@ valid result files, resume, the table builders, the feature files, the worker po
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -236,6 +237,58 @@ def test_run_jobs_in_worker_processes():
     with pytest.raises(ValueError, match="workers"):
         run_jobs(jobs, workers=0)
 
+
+
+def _slow_job(value, position=0):
+    import time
+
+    print("job", flush=True)
+    time.sleep(60)
+    return []
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads a process's children from /proc")
+def test_a_signal_ends_a_study_and_its_workers_quietly(tmp_path, how="SIGTERM"):
+    """Issue 26, the class of the generator's defect: the studies' worker pool ends with the command,
+    one line, no traceback of a worker (Ctrl-C to the process group: the generator's test and
+    tests/test_cli.py's of sspe.cli.worker_signals)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "study.py"
+    script.write_text("import sys\nfrom sspe import cli\nfrom sspe.experiments.runner import run_jobs\n"
+                      "from tests.experiments.test_studies import _slow_job\n"
+                      "if __name__ == '__main__':\n"
+                      "    sys.exit(cli.run('study', run_jobs, [(_slow_job, (i,)) for i in range(4)], 2, False))\n")
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=repo, env={**os.environ, "PYTHONPATH": str(repo)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "job", proc.stderr.read()
+        assert proc.stdout.readline().strip() == "job"  # both workers are in a job
+        workers = [int(c) for c in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert (proc.returncode, err.strip()) == ((143, "study: terminated (SIGTERM)") if how == "SIGTERM"
+                                              else (130, "study: interrupted")), err
+    time.sleep(1)
+    def running(pid):
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    assert len(workers) >= 2 and not any(running(w) for w in workers)
 
 class NotAWeight:
     """A class that weights-only loading refuses to build (an arbitrary global in a pickle)."""

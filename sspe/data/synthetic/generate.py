@@ -56,6 +56,7 @@ from sspe.data.synthetic.custom import DISTRACTORS, REFERENCE_DIAMETER_MM, Bench
 from sspe.data.synthetic.objects import OBJECT_IDS, mesh_diameter
 from sspe.scale.data import SynthPreset, synth_preset
 from sspe.provenance import read_json, sha256_file
+from sspe.cli import worker_signals
 from sspe.errors import UserError
 from sspe.rundir import LOCK_NAME, TEMPORARY, clean_temporaries, lock_folder
 
@@ -103,8 +104,9 @@ def _init_worker(out: str, backend: str, single_thread: bool) -> None:
     """Load models, backgrounds and a renderer (its own GL context) into this process.
 
     A failure is kept and raised by the first job: a ``Pool`` would restart a failing initializer
-    forever.
+    forever. Signals: :func:`sspe.cli.worker_signals` (the worker ends with the generator, quietly).
     """
+    worker_signals()
     try:
         _load_state(out, backend, single_thread)
     except Exception as err:  # noqa: BLE001 - re-raised in _run_job
