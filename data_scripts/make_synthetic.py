@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="make_synthetic.py", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
     parser.add_argument("--out", required=True, help="output root, e.g. data/synth/cpu")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--workers", type=cli.workers, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--seed", type=cli.seed, default=0)
     parser.add_argument("--camera", default=None,
                         help="fx,fy,cx,cy,W,H (pixels) or a BOP camera.json (default: LINEMOD's, 640 x 480)")
@@ -50,15 +50,13 @@ def main(argv=None) -> int:
     own = parser.add_argument_group("your own object (a benchmark of one object from a mesh file)")
     own.add_argument("--mesh", default=None, help="mesh file of the object (PLY, OBJ, STL, OFF, GLB, ...)")
     own.add_argument("--name", default=None, help="its name on command lines (default: the file's stem)")
-    own.add_argument("--object-id", type=int, default=1, help="its BOP object id (default 1)")
+    own.add_argument("--object-id", type=cli.int_in(1, 999999), default=1, help="its BOP object id (default 1)")
     own.add_argument("--mesh-units", choices=sorted(UNITS), default="mm", help="units of the file (default mm)")
-    own.add_argument("--diameter-mm", type=float, default=None,
+    own.add_argument("--diameter-mm", type=cli.float_in(0, open_low=True), default=None,
                      help="scale the mesh to this diameter in mm instead of --mesh-units")
     own.add_argument("--symmetry", choices=SYMMETRIES, default="none",
                      help="declared symmetry, written to models_info.json as BOP does (default none)")
     args = parser.parse_args(argv)
-    if args.workers < 1:
-        parser.error(f"--workers: expected a positive integer, got {args.workers}")
     if args.mesh is None and (args.name is not None or args.diameter_mm is not None or args.symmetry != "none"
                               or args.object_id != 1 or args.mesh_units != "mm"):
         parser.error("--name, --object-id, --mesh-units, --diameter-mm and --symmetry describe --mesh; give --mesh")

@@ -22,6 +22,7 @@ import os
 import pickle
 import random
 import re
+import struct
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -118,7 +119,7 @@ def load_weights_only(path: str | os.PathLike, map_location: str | torch.device 
         reason = f"truncated or corrupt ({_first_line(err)})"  # torch's zip reader: [Errno 22] on a cut file
     except (RuntimeError, EOFError, zipfile.BadZipFile) as err:
         reason = f"truncated or corrupt ({_first_line(err)})"
-    except (KeyError, ValueError, TypeError, AttributeError, IndexError, UnicodeDecodeError) as err:
+    except (KeyError, ValueError, TypeError, AttributeError, IndexError, UnicodeDecodeError, struct.error) as err:
         reason = f"not a torch file ({type(err).__name__}: {_first_line(err)})"
     raise UserError(f"{path} is not a readable {what}: {reason}")
 

@@ -22,8 +22,9 @@ run, and leave torch's thread count as it was (a command called in-process, from
 test, changes nothing for its caller).
 
 Numeric options are range-checked while parsing, before anything is written: ``type=``
-:func:`int_in` / :func:`float_in` (``--seed``: :func:`seed`, the range of ``train.seed``), :func:`set_threads` (at most
-:data:`MAX_THREADS`).
+:func:`int_in` / :func:`float_in`, ``--seed``: :func:`seed` (the range of ``train.seed``), ``--threads``:
+:func:`threads`, ``--workers``: :func:`workers` (at most :data:`MAX_THREADS`); no command has a
+numeric option without a range (a test reads every parser).
 
 >>> message(PermissionError(13, "Permission denied", "runs/x/.lock"))
 'runs/x/.lock: Permission denied'
@@ -45,7 +46,7 @@ from typing import Any
 from sspe.errors import UserError, is_user_error
 
 __all__ = ["EXIT_USER_ERROR", "EXIT_INTERRUPTED", "EXIT_TERMINATED", "MAX_THREADS", "Terminated", "is_user_error",
-           "message", "run", "main", "worker_signals", "set_threads", "int_in", "float_in", "seed"]
+           "message", "run", "main", "worker_signals", "set_threads", "int_in", "float_in", "seed", "threads", "workers"]
 
 #: Exit status of a user error (as argparse's for a bad argument).
 EXIT_USER_ERROR = 2
@@ -53,7 +54,8 @@ EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
 #: Exit status of a command stopped by SIGTERM (the shell's 128 + SIGTERM).
 EXIT_TERMINATED = 128 + signal.SIGTERM
-#: Most torch CPU threads a command may ask for (more than any machine this runs on has cores).
+#: Most torch CPU threads, or worker processes, a command may ask for (more than any machine this
+#: runs on has cores).
 MAX_THREADS = 1024
 
 
@@ -180,6 +182,7 @@ def int_in(low: int | None = None, high: int | None = None) -> Callable[[str], i
         return value
 
     parse.__name__ = "integer"
+    parse.low, parse.high = low, high  # for the test that feeds every option a value out of range
     return parse
 
 
@@ -197,6 +200,7 @@ def float_in(low: float | None = None, high: float | None = None, *, open_low: b
         return value
 
     parse.__name__ = "number"
+    parse.low, parse.high = low, high
     return parse
 
 
@@ -209,3 +213,9 @@ def seed(text: str) -> int:
     from sspe.config.sections import MAX_SEED  # the config's own range (train.seed)
 
     return int_in(0, MAX_SEED)(text)
+
+
+#: The argparse ``type`` of every ``--threads``: torch CPU threads in [1, :data:`MAX_THREADS`].
+threads = int_in(1, MAX_THREADS)
+#: The argparse ``type`` of every ``--workers``: worker processes in [1, :data:`MAX_THREADS`].
+workers = int_in(1, MAX_THREADS)

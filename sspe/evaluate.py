@@ -48,14 +48,15 @@ learned (another mesh, another scale) and the evaluation is refused, unless
 ``--allow-other-model`` (recorded in the file: ``evaluation.model_check``).
 
 Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`; also
-an ``--out`` that cannot be written, found before the evaluation, one that another process
-is writing, or one that is an input or lies in a training run or dataset folder:
-:func:`sspe.rundir.check_not_an_input`).
+an ``--out`` or ``--bop-csv`` that cannot be written, found before the evaluation, one that another
+process is writing, or one that is an input or lies in a training run or dataset folder:
+:func:`sspe.rundir.claim_output`). The two files go in place together (:func:`sspe.atomic.staged_files`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -75,7 +76,8 @@ from sspe.data.windows import candidate_windows, letterbox, mask_window, object_
 from sspe.nn import build_model
 from sspe.provenance import provenance
 from sspe.results import SCHEMA, VOTING, Evaluation, from_json, write_bop_csv, write_results
-from sspe.rundir import check_not_an_input, lock_output
+from sspe.atomic import staged_files
+from sspe.rundir import check_not_an_input, claim_output
 from sspe.distributed import resolve_device
 from sspe.voting import voting_pnp
 
@@ -98,9 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", required=True, help="split to evaluate, e.g. test_lm, test_lmo, test")
     p.add_argument("--out", required=True, help="results JSON file to write")
     p.add_argument("--diameter-source", choices=linemod.DIAMETER_SOURCES, default="models_info")
-    p.add_argument("--max-images", type=int, default=None, help="evaluate N evenly spaced instances")
+    p.add_argument("--max-images", type=cli.int_in(1), default=None, help="evaluate N evenly spaced instances")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=cli.threads, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--dataset-name", default=None, help="label in the results (default: from the root)")
     p.add_argument("--seed", type=cli.seed, default=None, help="seed of pixel draws and RANSAC (default: the run's)")
     p.add_argument("--window", choices=WINDOWS, default="pred",
@@ -405,22 +407,26 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args, argv: list[str]) -> int:
     cli.set_threads(args.threads)
-    check_not_an_input(args.out, {"--checkpoint": args.checkpoint, "--data": args.data})
+    inputs, outputs = {"--checkpoint": args.checkpoint, "--data": args.data}, [Path(args.out)]
     if args.bop_csv is not None:
-        check_not_an_input(args.bop_csv, {"--checkpoint": args.checkpoint, "--data": args.data}, "--bop-csv")
-    if args.bop_csv is not None and not Path(args.bop_csv).resolve().parent.is_dir():
-        raise FileNotFoundError(f"--bop-csv {args.bop_csv}: folder {Path(args.bop_csv).parent} does not exist")
+        check_not_an_input(args.bop_csv, {**inputs, "--out": args.out}, "--bop-csv")
+        if not Path(args.bop_csv).resolve().parent.is_dir():
+            raise FileNotFoundError(f"--bop-csv {args.bop_csv}: folder {Path(args.bop_csv).parent} does not exist")
+        outputs.append(Path(args.bop_csv))
     if args.bop_method is not None:  # a misspelt method fails now, not after the evaluation
         known = (Config.from_dict(load_checkpoint(args.checkpoint)["config"]).variant, VOTING)
         if args.bop_method not in known:
             raise ValueError(f"--bop-method {args.bop_method!r}: expected one of {list(known)}")
-    with lock_output(args.out):  # an unwritable --out fails now, not after the evaluation
+    with contextlib.ExitStack() as owned:  # an unwritable or busy output fails now, not after the evaluation
+        for path, option in zip(outputs, ("--out", "--bop-csv")):
+            owned.enter_context(claim_output(path, inputs, option))
         result = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
                           allow_other_model=args.allow_other_model, window=args.window)
-        write_results(Path(args.out), result)
-        if args.bop_csv is not None:
-            write_bop_csv(args.bop_csv, result, args.bop_method)
+        with staged_files(*outputs) as staged:  # the results file and its BOP file go in place together
+            write_results(staged[0], result)
+            if args.bop_csv is not None:
+                write_bop_csv(staged[1], result, args.bop_method)
     ev = result.evaluation
     if not ev["model_check"]["matches"]:
         print("sspe.evaluate: note: evaluated with another object model than the checkpoint's "

@@ -248,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check-data", required=True, help="the tiny benchmark the tests measure the file on again")
     p.add_argument("--max-mb", type=cli.float_in(0, open_low=True), default=MAX_MB, help=f"refuse a larger file (default {MAX_MB:g})")
     p.add_argument("--allow-unfinished", action="store_true", help="export a run that has not finished")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=cli.threads, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help=f"change a test-time setting of the shipped config ({', '.join(TEST_TIME_SETTINGS)}), "
                         "e.g. train.first_pass_size=[256,256]")

@@ -30,12 +30,17 @@ Seeds: each image's pixel draws and RANSAC start from ``--seed`` (default the ru
 :func:`sspe.evaluate.evaluate` seeds its first image, so an image gets the same pose whatever else
 is in the folder, and the first instance of an evaluation gets the evaluation's pose.
 
+``--out`` and ``--overlay`` are claimed before the work (:mod:`sspe.rundir`): neither may be an input
+(an overlay folder is not the ``--image`` folder, whose images it would replace) or lie in a run or
+dataset folder, and one process at a time writes each.
+
 Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from pathlib import Path
@@ -52,6 +57,7 @@ from sspe.distributed import resolve_device
 from sspe.evaluate import load_model, predict
 from sspe.geometry import BOX_EDGES, box_corners, project_points
 from sspe.provenance import atomic_write_json, read_json
+from sspe.rundir import claim_folder, claim_output
 from sspe.results import VOTING
 
 __all__ = ["IMAGE_SUFFIXES", "parse_K", "read_camera", "check_K", "image_files", "check_object", "predict_image",
@@ -272,14 +278,14 @@ def build_parser() -> argparse.ArgumentParser:
     cam = p.add_mutually_exclusive_group(required=True)
     cam.add_argument("--K", default=None, help="the camera as fx,fy,cx,cy (pixels)")
     cam.add_argument("--camera", default=None, help="a BOP camera.json or scene_camera.json")
-    p.add_argument("--im-id", type=int, default=None, help="the entry of --camera scene_camera.json (default: the file stem)")
+    p.add_argument("--im-id", type=cli.int_in(0), default=None, help="the entry of --camera scene_camera.json (default: the file stem)")
     p.add_argument("--object", default=None, help="the object expected (name or BOP id); another is refused")
     p.add_argument("--out", default=None, help="JSON file of the poses (default: print them)")
     p.add_argument("--overlay", default=None, help="PNG of the drawn poses (a folder for a folder of images)")
     p.add_argument("--model-file", default=None, help="the object's mesh (PLY, mm) for the box (default: the keypoints')")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
-    p.add_argument("--seed", type=int, default=None, help="seed of pixel draws and RANSAC (default: the run's)")
+    p.add_argument("--threads", type=cli.threads, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--seed", type=cli.seed, default=None, help="seed of pixel draws and RANSAC (default: the run's)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -292,6 +298,18 @@ def _main(args, argv: list[str]) -> int:
     cli.set_threads(args.threads)
     if args.out is not None and not Path(args.out).resolve().parent.is_dir():
         raise FileNotFoundError(f"--out {args.out}: folder {Path(args.out).parent} does not exist")
+    with contextlib.ExitStack() as owned:  # outputs claimed first: not an input, one writer each
+        inputs = {"--checkpoint": args.checkpoint, "--image": args.image, "--camera": args.camera,
+                  "--model-file": args.model_file}
+        if args.out is not None:
+            owned.enter_context(claim_output(args.out, inputs))
+        if args.overlay is not None:  # a folder of overlays for a folder of images
+            claim = claim_folder if Path(args.image).is_dir() else claim_output
+            owned.enter_context(claim(args.overlay, {**inputs, "--out": args.out}, "--overlay"))
+        return _predict(args)
+
+
+def _predict(args) -> int:
     payload = predict_images(args.checkpoint, args.image, args.K, args.camera, args.im_id, args.object, args.overlay,
                              args.model_file, args.device, args.seed, progress=not args.no_progress)
     for entry in payload["images"]:

@@ -20,6 +20,10 @@ Not a section of the paper: the machinery that keeps two runs from mixing their 
   the command's inputs, lies inside an input folder, or lies inside a folder that another command
   owns (a training run, a dataset: :data:`OWNED_MARKERS`), so that ``sspe.evaluate --out RUN/last.pt``
   cannot replace a checkpoint with a JSON file.
+* **One discipline.** Every command claims each output before its work: :func:`claim_output` for
+  a file (checked against the inputs, then locked), :func:`claim_folder` for a folder (also
+  refused when it holds another command's files), so that every command refuses the same outputs
+  with the same one line.
 """
 
 from __future__ import annotations
@@ -29,13 +33,13 @@ import fcntl
 import os
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from pathlib import Path
 
 from sspe.errors import UserError
 
 __all__ = ["LOCK_NAME", "TEMPORARY", "OWNED_MARKERS", "FolderBusy", "RunLock", "lock_folder", "lock_output",
-           "lock_holder", "clean_temporaries", "check_output_file", "check_not_an_input"]
+           "lock_holder", "clean_temporaries", "check_output_file", "check_not_an_input", "claim_output", "claim_folder"]
 
 LOCK_NAME = ".lock"
 #: Names of the temporaries this package writes: ``.NAME.XXXX.tmp`` (:mod:`sspe.atomic`); also
@@ -237,3 +241,39 @@ def clean_temporaries(folder: str | os.PathLike) -> list[Path]:
                 path.unlink(missing_ok=True)
                 removed.append(path)
     return removed
+
+
+def claim_output(path: str | os.PathLike, inputs: Mapping[str, str | os.PathLike | None] | None = None,
+                 option: str = "--out", *companions: str | os.PathLike) -> RunLock:
+    """A command's output file, claimed before its work: refused when it would destroy an input or
+    another command's folder (:func:`check_not_an_input`), then locked (:func:`lock_output`, which
+    also fails at once on an unwritable path).
+
+    Returns:
+        The held :class:`RunLock`.
+
+    Raises:
+        UserError: the output is an input or lies in another's folder. FolderBusy: another process
+            holds it. ValueError: it cannot be written.
+    """
+    check_not_an_input(path, inputs or {}, option)
+    return lock_output(path, *companions)
+
+
+def claim_folder(folder: str | os.PathLike, inputs: Mapping[str, str | os.PathLike | None] | None = None,
+                 option: str = "--out", own: Collection[str] = ()) -> RunLock:
+    """A command's output folder, claimed before its work: refused when it would destroy an input or
+    lies in another command's folder (:func:`check_not_an_input`) or itself holds another command's
+    files (a marker of :data:`OWNED_MARKERS` not in ``own``, the markers this command writes: a
+    training run's ``--out`` may hold ``run.json``, not a dataset's ``models/models_info.json``);
+    then locked (:func:`lock_folder`).
+
+    Raises:
+        UserError, FolderBusy, ValueError: as :func:`claim_output`.
+    """
+    folder = check_not_an_input(folder, inputs or {}, option)
+    for marker, what in OWNED_MARKERS.items():
+        if marker not in own and (folder / marker).is_file():
+            raise UserError(f"{option} {folder} is {what} (it holds {marker}); writing there could replace its "
+                            "files: choose another folder")
+    return lock_folder(folder)

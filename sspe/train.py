@@ -36,9 +36,10 @@ a CPU an interrupted and resumed run ends with exactly the weights of an uninter
 because every random draw depends only on (seed, step) or (seed, epoch, sample) and all states
 are restored.
 
-One run owns ``OUT`` (:func:`sspe.rundir.lock_folder`): a second process started on it exits with
-status 2, naming the first one's pid, and touches nothing; the owner first removes the
-temporaries that a killed run left. ``--resume`` refuses settings that differ from the
+One run owns ``OUT`` (:func:`sspe.rundir.claim_folder`): a second process started on it exits with
+status 2, naming the first one's pid, and touches nothing, as does one whose ``OUT`` is ``--data``,
+lies inside it or inside another run or dataset; the owner first removes the temporaries that a
+killed run left. ``--resume`` refuses settings that differ from the
 checkpoint's (every config field but ``train.log_every``, ``train.num_workers`` and
 ``train.ckpt_every``, and the data: :meth:`BopDataset.annotation_digest`), listing them;
 ``--new-settings`` continues with the new ones (the learning rate and schedule included) and
@@ -64,7 +65,7 @@ from sspe import cli, distributed
 from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_overrides  # noqa: F401 (re-exported)
 from sspe.data.bop_files import resolve_object
 from sspe.distributed import resolve_device
-from sspe.rundir import lock_folder
+from sspe.rundir import claim_folder
 from sspe.trainer import (UNTRACKED_SETTINGS, NonFiniteLoss, RunSummary, SignalStop, Trainer, flat_config,
                           setting_changes, size_prior)
 
@@ -89,8 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. train.batch_size=16 (JSON, parsed against the field's type)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
-    p.add_argument("--stop-after-steps", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--threads", type=cli.threads, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--stop-after-steps", type=cli.int_in(1), default=None, help=argparse.SUPPRESS)
     return p
 
 
@@ -162,7 +163,8 @@ def train(config: Config, data: str | os.PathLike, object: str | int, out: str |
         if info.active:  # python -m sspe.train ... -> torchrun --nproc_per_node N -m sspe.train ...
             command = ["torchrun", "--nproc_per_node", str(info.local_world_size), *command[1:]]
         run = Trainer(config, obj_id, obj_name, data, Path(out), dev, info, resume)  # touches no file of out
-        lock = lock_folder(out) if info.is_main else None  # one owner; a second process stops here
+        # one owner; a second process stops here, as does an --out that is the data or lies in it
+        lock = claim_folder(out, {"--data": data}, own=("run.json", "last.pt")) if info.is_main else None
         try:
             run.start(resume, new_settings, command)
             return _loop(run, stop, stop_after_steps)

@@ -13,7 +13,7 @@ def test_quick_run_writes_complete_json(tmp_path, capsys):
     out = tmp_path / "sub" / "model.json"
     assert bench_main(["model", "--quick", "--out", str(out)]) == 0
     assert "voting pixels m" in capsys.readouterr().out
-    assert sorted(p.name for p in out.parent.iterdir()) == ["model.json"]  # no temporary left
+    assert sorted(p.name for p in out.parent.iterdir()) == [".model.json.lock", "model.json"]  # no temporary left
     result = json.loads(out.read_text())
     assert {"benchmark", "quick", "provenance", "settings", "pvnet_forward", "pose_head",
             "voting_pnp"} <= set(result)

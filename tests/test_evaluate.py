@@ -165,8 +165,9 @@ def test_bad_input_messages(synth_root, checkpoint, tmp_path, capsys):
     assert "make_synthetic.py" in capsys.readouterr().err
     assert E.main(["--checkpoint", str(checkpoint), *base[:3], "test_nope", *base[4:]]) == 2
     assert "splits present" in capsys.readouterr().err
-    assert E.main(["--checkpoint", str(checkpoint), *base, "--max-images", "0"]) == 2
-    assert "--max-images" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # range-checked while parsing
+        E.main(["--checkpoint", str(checkpoint), *base, "--max-images", "0"])
+    assert exit_.value.code == 2 and "--max-images" in capsys.readouterr().err
     assert not (tmp_path / "r.json").exists()
 
 

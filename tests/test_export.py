@@ -113,9 +113,10 @@ def test_export_refuses_bad_runs(run, synth_root, tmp_path):
 
 
 def test_bad_arguments_are_one_line_exit_2(run, synth_root, tmp_path, capsys):
-    code = export.main(["--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "m.pt"), "--data",
-                        str(synth_root), "--check-data", str(synth_root), "--threads", "0"])
-    assert code == 2 and "--threads" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # range-checked while parsing: argparse's one line
+        export.main(["--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "m.pt"), "--data",
+                     str(synth_root), "--check-data", str(synth_root), "--threads", "0"])
+    assert exit_.value.code == 2 and "--threads" in capsys.readouterr().err
 
 
 def test_read_record_checks_the_file_against_its_record(run, synth_root, tmp_path):

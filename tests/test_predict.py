@@ -70,7 +70,7 @@ def test_a_folder_gives_each_image_its_own_pose(synth_root, first, tmp_path, cap
     assert code == 0, io.err
     entries = json.loads((tmp_path / "all.json").read_text())["images"]
     assert [Path(e["image"]).name for e in entries] == ["a.png", "b.png"]
-    assert sorted(p.name for p in (tmp_path / "drawn").iterdir()) == ["a.png", "b.png"]
+    assert sorted(p.name for p in (tmp_path / "drawn").iterdir()) == [".lock", "a.png", "b.png"]  # its owner's lock
     code, _ = _run(["--checkpoint", MODEL, "--image", folder / "b.png", "--K", K, "--out", tmp_path / "b.json"], capsys)
     alone = json.loads((tmp_path / "b.json").read_text())["images"][0]
     assert alone["methods"]["SSPE-ours"]["R"] == entries[1]["methods"]["SSPE-ours"]["R"]  # independent of the folder

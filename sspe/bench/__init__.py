@@ -4,6 +4,16 @@ Speed and memory targets live here, not in timed tests. Each sub-benchmark is a 
 package exposing ``main(argv) -> int``; it prints a table and writes JSON.
 """
 
+def claim_result(path, inputs: dict | None = None):
+    """The benchmark's ``--out`` claimed before it runs (:func:`sspe.rundir.claim_output`: not an
+    input, one writer, writable); a context manager, doing nothing for None."""
+    import contextlib
+
+    from sspe.rundir import claim_output
+
+    return contextlib.nullcontext() if path is None else claim_output(path, inputs)
+
+
 def write_result(path, result: dict) -> None:
     """Write a benchmark's result JSON to ``path`` (atomically, its folder made) and say so."""
     from pathlib import Path

@@ -16,8 +16,8 @@ import tempfile
 from sspe.data.synthetic.generate import generate
 from sspe.scale.data import PRESETS, synth_preset
 from sspe import cli
-from sspe.provenance import atomic_write_json, provenance
-from sspe.rundir import check_output_file
+from sspe.bench import claim_result, write_result
+from sspe.provenance import provenance
 
 #: Minimal images per second on 2 cores, per phase of the generator.
 TARGETS = {"train/single": 25.0, "train/composite": 10.0, "test_lmo/lmo": 10.0}
@@ -48,21 +48,21 @@ def run(preset: str = "tiny", scale: float = 5.0, workers: int = 2, backend: str
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sspe.bench data", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
-    parser.add_argument("--scale", type=float, default=5.0, help="multiply the preset's image counts")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--scale", type=cli.float_in(0, open_low=True), default=5.0, help="multiply the preset's image counts")
+    parser.add_argument("--workers", type=cli.workers, default=2)
     parser.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto")
     parser.add_argument("--seed", type=cli.seed, default=0)
     parser.add_argument("--out", help="write the result as JSON to this file")
     args = parser.parse_args(argv)
-    if args.workers < 1 or not args.scale > 0:
-        parser.error("--workers must be a positive integer and --scale a positive number")
     return cli.run(parser.prog, _main, args)
 
 
 def _main(args) -> int:
-    if args.out:
-        check_output_file(args.out)  # before the benchmark, not after it
-    result = run(args.preset, args.scale, args.workers, args.backend, args.seed)
+    with claim_result(args.out):  # before the benchmark, not after it
+        return _report(args, run(args.preset, args.scale, args.workers, args.backend, args.seed))
+
+
+def _report(args, result: dict) -> int:
     result["provenance"] = provenance()
     print(f"synthetic data: preset {result['preset']}, {args.workers} worker(s), backend "
           f"{','.join(result['backend'])}, start-up {result['startup_seconds']:.1f} s")
@@ -72,6 +72,5 @@ def _main(args) -> int:
         ok = {None: "-", True: "yes", False: "NO"}[ph["meets_target"]]
         print(f"{name:18s} {ph['images']:7d} {ph['seconds']:8.2f} {ph['images_per_second']:7.1f} {target:>7s}  {ok}")
     if args.out:
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
+        write_result(args.out, result)
     return 0

@@ -35,9 +35,8 @@ from sspe.data.linemod import LINEMOD_K
 from sspe.geometry import project_points
 from sspe.metrics import rotation_error_deg, translation_error
 from sspe import cli
-from sspe.bench import write_result
+from sspe.bench import claim_result, write_result
 from sspe.provenance import provenance
-from sspe.rundir import check_output_file
 from sspe.geometry import PnPFailure, solve_pnp
 from sspe.voting import ransac_voting
 
@@ -265,22 +264,17 @@ def main(argv=None) -> int:
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, help="write the result JSON here (atomically)")
     parser.add_argument("--quick", action="store_true", help="320 x 240 only, 1 repeat (seconds)")
-    parser.add_argument("--repeats", type=int, help="timed calls per row (default 5, quick 1)")
+    parser.add_argument("--repeats", type=cli.int_in(1), help="timed calls per row (default 5, quick 1)")
     parser.add_argument("--device", help="torch device (default cuda if available, else cpu)")
-    parser.add_argument("--threads", type=int, help="torch CPU threads (default torch's)")
+    parser.add_argument("--threads", type=cli.threads, help="torch CPU threads (default torch's)")
     args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error(f"expected --repeats >= 1, got {args.repeats}")
-    if args.threads is not None and args.threads < 1:
-        parser.error(f"expected --threads >= 1, got {args.threads}")
     return cli.run(parser.prog, _main, args, argv)
 
 
 def _main(args, argv) -> int:
-    if args.out is not None:
-        check_output_file(args.out)  # before the benchmark, not after it
-    result = run(args.quick, args.repeats, args.device, args.threads, argv)
-    print(format_table(result))
-    if args.out is not None:
-        write_result(args.out, result)
+    with claim_result(args.out):  # before the benchmark, not after it
+        result = run(args.quick, args.repeats, args.device, args.threads, argv)
+        print(format_table(result))
+        if args.out is not None:
+            write_result(args.out, result)
     return 0

@@ -36,7 +36,7 @@ import torch
 from sspe import cli
 from sspe.data.linemod import LINEMOD_K
 from sspe.geometry import project_points
-from sspe.bench import write_result
+from sspe.bench import claim_result, write_result
 from sspe.provenance import provenance
 
 BATCH = 32
@@ -157,16 +157,15 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sspe.bench sampler", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, help="write the result JSON here (atomically)")
     parser.add_argument("--quick", action="store_true", help="fewer batches and repeats (seconds)")
-    parser.add_argument("--repeats", type=int, help="timed runs per sampler (default 7, quick 2)")
+    parser.add_argument("--repeats", type=cli.int_in(1), help="timed runs per sampler (default 7, quick 2)")
     args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error(f"expected --repeats >= 1, got {args.repeats}")
     return cli.run(parser.prog, _main, args, argv)
 
 
 def _main(args, argv: list[str]) -> int:
-    result = run(args.quick, args.repeats, argv)
-    print(format_table(result))
-    if args.out is not None:
-        write_result(args.out, result)
+    with claim_result(args.out):  # before the benchmark, not after it
+        result = run(args.quick, args.repeats, argv)
+        print(format_table(result))
+        if args.out is not None:
+            write_result(args.out, result)
     return 0

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sspe.bench import write_result
+from sspe.bench import claim_result, write_result
+from sspe.errors import UserError
 from sspe.provenance import provenance
 
 OBJECT = "holepuncher"
@@ -169,21 +170,22 @@ def main(argv=None) -> int:
     parser.add_argument("--data", required=True, help="BOP dataset root, e.g. data/synth/cpu")
     parser.add_argument("--presets", default="cpu,cpu-e2e", help="comma-separated presets (default cpu,cpu-e2e)")
     parser.add_argument("--threads", default="1,2", help="comma-separated torch thread counts (default 1,2)")
-    parser.add_argument("--steps", type=int, default=None, help="timed steps per row (default 20, quick 4)")
+    parser.add_argument("--steps", type=cli.int_in(1), default=None, help="timed steps per row (default 20, quick 4)")
     parser.add_argument("--out", type=Path, help="write the result JSON here (atomically)")
     parser.add_argument("--quick", action="store_true", help="4 timed steps (seconds per row)")
     args = parser.parse_args(argv)
 
     def go() -> int:
         try:
-            threads = tuple(int(t) for t in args.threads.split(","))
-        except ValueError:
-            raise ValueError(f"expected --threads comma-separated integers, got {args.threads!r}") from None
+            threads = tuple(cli.threads(t) for t in args.threads.split(","))
+        except argparse.ArgumentTypeError as err:
+            raise UserError(f"--threads: expected comma-separated thread counts: {err}") from None
         steps = args.steps if args.steps is not None else (4 if args.quick else 20)
-        result = run(args.data, tuple(p.strip() for p in args.presets.split(",")), threads, steps, args.quick, argv)
-        print(format_table(result))
-        if args.out is not None:
-            write_result(args.out, result)
+        with claim_result(args.out, {"--data": args.data}):  # before the benchmark, not after it
+            result = run(args.data, tuple(p.strip() for p in args.presets.split(",")), threads, steps, args.quick, argv)
+            print(format_table(result))
+            if args.out is not None:
+                write_result(args.out, result)
         return 0
 
     return cli.run(parser.prog, go)

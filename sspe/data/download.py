@@ -21,8 +21,9 @@ added there is checked). Instead, a download must have the size the server annou
 member's CRC-32 (zip's own checksum) as it is read. An archive that fails the CRC check, or is no
 zip at all, is a :class:`BadArchive`: a downloaded one is deleted (so a rerun downloads it again,
 also from another ``--mirror``), one of ``--from-dir`` is left to its owner, and the half-written
-member is removed. One process at a time writes ``<out>/<dataset>`` (:func:`sspe.rundir.lock_folder`);
-it first removes what an interrupted extraction left (``.NAME.XXXX.tmp``).
+member is removed. One process at a time downloads an archive (:func:`sspe.rundir.claim_output`) and
+writes ``<out>/<dataset>`` (:func:`sspe.rundir.claim_folder`: not inside a training run or another
+dataset); it first removes what an interrupted extraction left (``.NAME.XXXX.tmp``).
 
 Exit status of the command line: 0 done, 1 the host could not be reached or the transfer stayed
 incomplete (the message says what to fetch by hand), 2 a bad argument, file or archive (one line).
@@ -50,7 +51,7 @@ from sspe import cli
 from sspe.atomic import atomic_open, atomic_write_text
 from sspe.errors import UserError
 from sspe.provenance import sha256_file
-from sspe.rundir import clean_temporaries, lock_folder
+from sspe.rundir import claim_folder, claim_output, clean_temporaries
 
 #: BOP's hosting on the Hugging Face hub; ``{dataset}`` is replaced by ``lm`` or ``lmo``.
 DEFAULT_BASE_URL = "https://huggingface.co/datasets/bop-benchmark/{dataset}/resolve/main"
@@ -368,14 +369,15 @@ def fetch_dataset(
     else:
         for a in archives:
             try:
-                paths.append(download_file(archive_url(dataset, a.name, mirror), archives_dir / a.name,
-                                           size=a.size, sha256=a.sha256, timeout=timeout, retries=retries,
-                                           progress=progress))
+                with claim_output(archives_dir / a.name, option="--archives-dir"):  # one download of it at a time
+                    paths.append(download_file(archive_url(dataset, a.name, mirror), archives_dir / a.name,
+                                               size=a.size, sha256=a.sha256, timeout=timeout, retries=retries,
+                                               progress=progress))
             except _Unreachable as err:
                 help_text = manual_instructions(dataset, archives, out, archives_dir, mirror)
                 raise DownloadError(f"{err}\n{help_text}") from None
     root = out / dataset
-    with lock_folder(root):
+    with claim_folder(root, option="--out", own=("models/models_info.json",)):  # not in a run or another dataset
         clean_temporaries(root)  # what an interrupted extraction left
         for a, path in zip(archives, paths):
             marker = root / f".{a.name}.extracted"

@@ -6,15 +6,15 @@ STUDY is ``heads``, ``end-to-end``, ``features``, ``paper-vs-code``, ``head-desi
 (instance crops, trained heads, voting results) go under ``--work``. Every study resumes: rerun the
 same command after an interruption. ``all`` runs A, B, C and D in that order (C and D reuse A's trained heads).
 
-One run at a time owns ``--out`` and ``--work`` (:func:`sspe.rundir.lock_folder`; a second one exits
-with status 2 naming the first one's pid) and first removes the temporaries a killed run left there.
+One run at a time owns ``--out`` and ``--work`` (:func:`sspe.experiments.common.claim_study_folders`; a
+second one exits with status 2 naming the first one's pid; neither may be ``--data`` or lie in it) and
+first removes the temporaries a killed run left there.
 Exit status 2 on a bad argument or file, with one line naming it (:mod:`sspe.cli`).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import shlex
 import sys
 import time
@@ -26,10 +26,9 @@ from sspe.config import VARIANTS
 from sspe.data.bop_files import check_finished
 from sspe.data.linemod import object_name
 from sspe.experiments import STUDIES, STUDY_NAMES, study_key
-from sspe.experiments.common import StudyContext
+from sspe.experiments.common import StudyContext, claim_study_folders
 from sspe.scale.studies import SCALES, study_scale
 from sspe.provenance import provenance
-from sspe.rundir import clean_temporaries, lock_folder
 
 
 def _list(text: str | None, cast=str, option: str = "") -> tuple | None:
@@ -75,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--work", default="runs/experiments", help="cache root (default runs/experiments)")
     parser.add_argument("--quick", action="store_true", help="the 'tiny' scale: seconds (CI)")
     parser.add_argument("--scale", choices=sorted(SCALES), default=None, help="scale (default cpu; tiny with --quick)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--workers", type=cli.workers, default=1, help="worker processes (default 1)")
     parser.add_argument("--objects", help="comma-separated objects (default: the scale's)")
     parser.add_argument("--seeds", help="comma-separated seeds (default: the scale's)")
     parser.add_argument("--variants", help="comma-separated variants for Studies A and B, option rows for D and design "
@@ -94,8 +93,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.quick and args.scale not in (None, "tiny"):
         parser.error(f"--quick contradicts --scale {args.scale}")
-    if args.workers < 1:
-        parser.error(f"--workers: expected a positive integer, got {args.workers}")
     return cli.run(parser.prog, _main, args, argv)
 
 
@@ -120,10 +117,7 @@ def _main(args, argv: list[str]) -> int:
                                 f"{sorted(p.name for p in data.iterdir() if p.is_dir())}")
     scale = study_scale("tiny" if args.quick else (args.scale or "cpu"))
     command = shlex.join(["python", "-m", "sspe.experiments", *argv])
-    with contextlib.ExitStack() as owned:
-        for folder in dict.fromkeys(Path(f).resolve() for f in (args.out, args.work)):
-            owned.enter_context(lock_folder(folder))
-            clean_temporaries(folder)
+    with claim_study_folders(args.out, args.work, data):
         ctx = StudyContext(data=data, out=Path(args.out), work=Path(args.work), scale=scale,
                            command=command, started=provenance(command),
                            train_split=args.train_split, train_scenes=args.train_scenes,

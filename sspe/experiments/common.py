@@ -13,6 +13,7 @@ atomically; a corrupt, mismatched or wrongly shaped one is recomputed.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -27,13 +28,14 @@ from sspe.atomic import atomic_open
 from sspe.config import Config, make_config
 from sspe.provenance import atomic_write_json, provenance
 from sspe.results import load_results
+from sspe.rundir import claim_folder, clean_temporaries
 
 from sspe.experiments.head_training import HeadOptions, build_head, train_heads
 from sspe.experiments.instances import (Instances, ObjectModel, instances_digest, load_instances, load_object,
                                         object_digest, single_object_scenes)
 from sspe.scale.studies import StudyScale
 
-__all__ = ["StudyContext", "ObjectData", "digest", "result_is_valid", "dataset_label"]
+__all__ = ["StudyContext", "ObjectData", "digest", "result_is_valid", "dataset_label", "claim_study_folders"]
 
 
 def digest(*parts) -> str:
@@ -45,6 +47,21 @@ def digest(*parts) -> str:
         else:
             h.update(json.dumps(p, sort_keys=True, default=str).encode())
     return h.hexdigest()[:12]
+
+
+def claim_study_folders(out: str | os.PathLike, work: str | os.PathLike, data: str | os.PathLike) -> contextlib.ExitStack:
+    """Claim a study command's ``--out`` and ``--work`` (:func:`sspe.rundir.claim_folder`: neither is
+    ``--data`` nor lies in it or in a run or dataset; one owner each) and remove the temporaries a
+    killed run left there; leaving the returned stack releases them."""
+    claimed = set()
+    with contextlib.ExitStack() as stack:
+        for option, given in (("--out", out), ("--work", work)):
+            folder = Path(given).resolve()
+            if folder not in claimed:
+                claimed.add(folder)
+                stack.enter_context(claim_folder(folder, {"--data": data}, option))
+                clean_temporaries(folder)
+        return stack.pop_all()  # an error above releases what was claimed
 
 
 def dataset_label(root: str | os.PathLike) -> str:

@@ -25,7 +25,7 @@ import torch
 from sspe import cli
 from sspe.data.bop_files import check_finished
 from sspe.experiments import study_b, study_c
-from sspe.experiments.common import StudyContext
+from sspe.experiments.common import StudyContext, claim_study_folders
 from sspe.scale.studies import SCALES, study_scale
 from sspe.provenance import provenance
 
@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--work", default="runs/experiments", help="cache root (default runs/experiments)")
     p.add_argument("--scale", choices=sorted(SCALES), default="cpu-e2e", help="the study scale (default cpu-e2e)")
     p.add_argument("--seed", type=cli.seed, default=0, help="the models' seed (default 0)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--threads", type=cli.threads, default=None, help="torch CPU threads")
     return p
 
 
@@ -102,10 +102,11 @@ def _main(args, argv: list[str]) -> int:
         raise FileNotFoundError(f"--data {data} does not exist")
     check_finished(data)
     command = shlex.join(["python", "-m", "sspe.experiments.e2e_features", *argv])
-    ctx = StudyContext(data=data, out=Path(args.out), work=Path(args.work), scale=study_scale(args.scale),
-                       command=command, started=provenance(command), progress=False)
-    for path in run(ctx, models, args.seed):
-        print(f"wrote {path}")
+    with claim_study_folders(args.out, args.work, data):
+        ctx = StudyContext(data=data, out=Path(args.out), work=Path(args.work), scale=study_scale(args.scale),
+                           command=command, started=provenance(command), progress=False)
+        for path in run(ctx, models, args.seed):
+            print(f"wrote {path}")
     return 0
 
 

@@ -54,6 +54,7 @@ from sspe.export import TEST_TIME_SETTINGS
 from sspe.geometry import PnPFailure, project_points, solve_pnp
 from sspe.learning_curve import mask_iou
 from sspe.provenance import atomic_write_json, provenance
+from sspe.rundir import claim_output
 from sspe.simulate import angular_errors_deg
 from sspe.voting import voting_pnp
 
@@ -194,8 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="BOP dataset root holding the model's object")
     p.add_argument("--split", default="test_lm")
     p.add_argument("--out", required=True, help="JSON file to write")
-    p.add_argument("--max-images", type=int, default=None, help="evenly spaced instances (default all)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--max-images", type=cli.int_in(1), default=None, help="evenly spaced instances (default all)")
+    p.add_argument("--threads", type=cli.threads, default=None, help="torch CPU threads")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help=f"change a test-time setting ({', '.join(SETTINGS)}), e.g. train.input_size=[96,96]")
     return p
@@ -206,11 +207,18 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args, argv: list[str]) -> int:
-    from sspe.config import apply_overrides, parse_overrides
-    from sspe.evaluate import load_model
+    from sspe.config import parse_overrides
 
     cli.set_threads(args.threads)
     settings = parse_overrides(args.set, SETTINGS)
+    with claim_output(args.out, {"--model": args.model, "--data": args.data}):  # not an input; one writer
+        return _limits_command(args, argv, settings)
+
+
+def _limits_command(args, argv: list[str], settings: dict) -> int:
+    from sspe.config import apply_overrides
+    from sspe.evaluate import load_model
+
     model, cfg, ckpt = load_model(args.model, torch.device("cpu"))
     cfg = apply_overrides(cfg, settings) if settings else cfg
     if cfg.train.crop != "object":
@@ -223,7 +231,6 @@ def _main(args, argv: list[str]) -> int:
                "crop_margin": float(cfg.train.crop_margin),
                "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}, **result,
                "provenance": provenance(["python", "-m", "sspe.experiments.e2e_limits", *argv])}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out, payload, indent=1)
     print(f"{'row':20s} {'ADD %':>6s} {'rot deg':>8s} {'kpt px':>7s} {'kpt %':>6s} {'angle':>6s} {'IoU':>5s}")
     for name, r in result["rows"].items():

@@ -31,6 +31,7 @@ import numpy as np
 
 from sspe import cli
 from sspe.provenance import provenance
+from sspe.rundir import claim_output
 from sspe.results import SCHEMA, Table, as_results, load_results, write_results
 
 __all__ = ["EDGES", "COARSE_EDGES", "by_visibility", "payload", "table", "main"]
@@ -179,11 +180,9 @@ def _run(args, argv) -> int:
     out = Path(args.out)
     if out.suffix != ".json":
         raise ValueError(f"--out: expected a .json file, got {args.out}")
-    if out.resolve().is_relative_to(Path(args.results).resolve()):
-        raise ValueError(f"--out: {args.out} is inside --results (it would be read as an input next time)")
     command = "python -m sspe.experiments.visibility " + " ".join(argv)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_results(out, payload(args.results, args.split, edges, command))
+    with claim_output(out, {"--results": args.results}):  # not in --results (read as an input next time)
+        write_results(out, payload(args.results, args.split, edges, command))
     print(f"wrote {out}")
     return 0
 

@@ -125,7 +125,8 @@ def test_good_archives_are_downloaded_checked_and_extracted(server, monkeypatch,
     assert (root / "models" / "obj_000001.ply").read_bytes() == b"ply"  # the others land inside lm/
     assert (root / "test" / "000001" / "scene_gt.json").is_file()
     archives = tmp_path / "data" / "archives"
-    assert sorted(p.name for p in archives.iterdir()) == sorted(GOOD)  # no .part left
+    assert sorted(p.name for p in archives.iterdir() if p.suffix != ".lock") == sorted(GOOD)  # no .part left
+    assert sorted(p.name for p in archives.glob(".*.lock")) == sorted(f".{name}.lock" for name in GOOD)  # one lock each
     assert not list(root.rglob(".*.tmp"))
     # a second run finds everything in place: no request, no re-extraction
     n_requests = len(handler.log)

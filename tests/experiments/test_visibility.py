@@ -136,6 +136,6 @@ def test_the_command_writes_a_study_file_that_loads_and_tabulates(files, tmp_pat
     for argv, message in ((["--results", str(folder), "--edges", "a,b", "--out", str(out)], "--edges"),
                           (["--results", str(tmp_path / "none"), "--out", str(out)], "does not exist"),
                           (["--results", str(folder), "--out", str(tmp_path / "v.txt")], ".json"),
-                          (["--results", str(folder), "--out", str(folder / "v.json")], "inside --results")):
+                          (["--results", str(folder), "--out", str(folder / "v.json")], "inside the --results folder")):
         assert V.main(argv) == 2
         assert message in capsys.readouterr().err

@@ -35,7 +35,7 @@ very last step. The models are rebuilt on every resume and rewritten where the f
 Integrity: ``.complete`` lists every file written with its size and sha256 (``files``). A complete
 output is left untouched, unless ``verify``: then every file is checked against that list and those
 that differ or are missing are made again (an image's files with its image, a scene file with its
-scene). One process at a time writes an output (:func:`sspe.rundir.lock_folder`).
+scene). One process at a time writes an output (:func:`sspe.rundir.claim_folder`).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ from sspe.scale.data import SynthPreset, synth_preset
 from sspe.provenance import read_json, sha256_file
 from sspe.cli import worker_signals
 from sspe.errors import UserError
-from sspe.rundir import LOCK_NAME, TEMPORARY, clean_temporaries, lock_folder
+from sspe.rundir import LOCK_NAME, TEMPORARY, claim_folder, clean_temporaries
 
 SPLITS = ("train", "test_lm", "test_lmo")
 SPLIT_CODES = {"train": 1, "test_lm": 2, "test_lmo": 3}
@@ -316,7 +316,7 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     out = Path(out)
-    with lock_folder(out):
+    with claim_folder(out, own=(".config.json", ".complete", "models/models_info.json")):  # not in a run or dataset
         return _generate(out, preset, seed, workers, backend, progress, log, verify, custom, camera)
 
 
