@@ -39,6 +39,7 @@ import torch
 
 from sspe.data.bop import BopDataset
 from sspe.config import make_config
+from sspe.data.linemod import object_id
 from sspe.evaluate import dataset_of, evaluate, load_model, predict
 from sspe.experiments.common import StudyContext, digest, result_is_valid
 from sspe.experiments.runner import run_jobs
@@ -46,7 +47,7 @@ from sspe.experiments import study_c
 from sspe.results import SCHEMA, Provenance, write_results
 from sspe.runlog import LOG_FILE, read_log
 
-__all__ = ["STUDY", "run_dir", "result_path", "train_model", "run_model", "feature_source", "features",
+__all__ = ["STUDY", "run_dir", "training_data_digest", "result_path", "train_model", "run_model", "feature_source", "features",
            "field_path", "field_sample", "curve_path", "training_curve", "jobs", "run"]
 
 STUDY = "study_b"
@@ -57,9 +58,26 @@ def _config(ctx: StudyContext, variant: str, seed: int):
 
 
 def run_dir(ctx: StudyContext, obj: str, variant: str, seed: int) -> Path:
-    """The training run's folder: named by the variant, the seed and a hash of its config and data."""
-    key = digest(_config(ctx, variant, seed).to_dict(), str(Path(ctx.data).resolve()), obj)
+    """The training run's folder: named by the variant, the seed and a hash of its config and of the
+    contents of its training data (a cache of ``--work``: another dataset at the same path, or an
+    edited pose, camera or model, trains a new network), :func:`training_data_digest`."""
+    cfg = _config(ctx, variant, seed)
+    key = digest(cfg.to_dict(), training_data_digest(ctx.data, cfg, obj), obj)
     return ctx.work / STUDY / ctx.scale.name / obj / f"{variant}_seed{seed}_{key}"
+
+
+def training_data_digest(root: str | os.PathLike, cfg, obj: str) -> str:
+    """What a run's training data is made of: the annotation digest that ``sspe.train`` records
+    (:meth:`BopDataset.annotation_digest` of its split: scene files and models) and, for a
+    generated benchmark, the digest of the files its ``.complete`` lists (sizes and sha256 of every
+    image and mask; a real dataset's images and masks are not read for this)."""
+    ds = BopDataset(root, cfg.train.split, obj_id=object_id(obj), min_visib_fract=cfg.train.min_visib_fract,
+                    cache_keypoints=False)
+    try:
+        files = json.loads((Path(root) / ".complete").read_text(encoding="utf-8")).get("files")
+    except (OSError, ValueError, AttributeError):
+        files = None
+    return digest(ds.annotation_digest(), files)
 
 
 def result_path(ctx: StudyContext, variant: str, obj: str, split: str, seed: int, window: str = "pred") -> Path:

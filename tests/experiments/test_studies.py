@@ -372,13 +372,13 @@ def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, c
 
 
 @pytest.mark.parametrize("name", ["tiny", "cpu", "cpu-e2e", "gpu"])
-def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
+def test_study_b_configs_of_every_scale_are_valid(name, synth_root, tmp_path):
     from sspe.experiments.common import StudyContext
     from sspe.scale.studies import study_scale
     from sspe.experiments.study_b import _config, run_dir
 
     scale = study_scale(name)
-    ctx = StudyContext(data=tmp_path, out=tmp_path, work=tmp_path, scale=scale, command="test")
+    ctx = StudyContext(data=synth_root, out=tmp_path, work=tmp_path, scale=scale, command="test")
     for variant in scale.b_variants:
         cfg = _config(ctx, variant, 0)
         assert cfg.variant == variant and cfg.preset == scale.preset and cfg.train.seed == 0
@@ -387,6 +387,34 @@ def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
             assert getattr(getattr(cfg, section), field) == value
     dirs = {run_dir(ctx, o, v, s) for o in scale.b_objects for v in scale.b_variants for s in (0, 1)}
     assert len(dirs) == 2 * len(scale.b_objects) * len(scale.b_variants)  # one folder per model
+
+
+
+def test_study_b_trains_again_when_its_training_data_changed(synth_root, tmp_path):
+    """Issue 26, item 5's class: Study B's trained networks (a --work cache) were keyed by the data's
+    path, so a rerun after an edited pose, or on another benchmark at the same path, reused a
+    network trained on the old data. Now the key holds the data's contents."""
+    import shutil
+
+    from sspe.experiments.common import StudyContext
+    from sspe.experiments.study_b import run_dir
+    from sspe.scale.studies import study_scale
+
+    data = Path(shutil.copytree(synth_root, tmp_path / "data", ignore=shutil.ignore_patterns(".lock")))
+    ctx = StudyContext(data=data, out=tmp_path / "out", work=tmp_path / "work", scale=study_scale("tiny"), command="t")
+    first = run_dir(ctx, "holepuncher", "SSPE-ours", 0)
+    assert run_dir(ctx, "holepuncher", "SSPE-ours", 0) == first
+    gt = data / "train" / "000012" / "scene_gt.json"
+    poses = json.loads(gt.read_text())
+    poses["0"][0]["cam_t_m2c"][2] += 1.0  # mm
+    gt.write_text(json.dumps(poses))
+    edited = run_dir(ctx, "holepuncher", "SSPE-ours", 0)
+    assert edited != first
+    complete = data / ".complete"
+    summary = json.loads(complete.read_text())
+    summary["files"]["train/000012/rgb/000000.jpg"][1] = "0" * 64  # another benchmark's image
+    complete.write_text(json.dumps(summary))
+    assert run_dir(ctx, "holepuncher", "SSPE-ours", 0) not in (first, edited)
 
 
 def test_check_reproduces_a_committed_cell_and_catches_an_edited_number(quick, tmp_path):
