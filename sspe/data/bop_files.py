@@ -13,15 +13,46 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from sspe.errors import UserError
 from sspe.provenance import read_json
+from sspe.rundir import lock_holder
+from sspe.scale import COMPLETE_MARKER
 
-__all__ = ["DAMAGED_HINT", "NAMES_FILE", "object_names", "resolve_object", "read_image", "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key",
-           "read_mask", "visib_from_masks", "select_keypoints"]
+__all__ = ["DAMAGED_HINT", "NAMES_FILE", "ROTATION_TOLERANCE", "object_names", "resolve_object", "read_image",
+           "read_model_mesh", "read_json_file", "read_dict", "numbers_of", "int_key", "read_mask", "visib_from_masks",
+           "select_keypoints", "rotation_defects", "camera_defects", "check_finished"]
 
 
 #: Appended to the error about an unreadable image or model file.
 DAMAGED_HINT = ("restore the file; for the synthetic benchmark, rerun "
                  "`python data_scripts/make_synthetic.py` on it with --verify")
+
+
+def check_finished(root: str | os.PathLike) -> None:
+    """Refuse a dataset that is still being written: its lock is held (the synthetic generator, the
+    downloader, :func:`sspe.rundir.lock_holder`), or it is a synthetic benchmark whose generation
+    did not finish (``.config.json``, which the generator writes first, without ``.complete``,
+    which it writes last). Reading either would train or score on part of the data.
+
+    Raises:
+        UserError: naming the folder and the holder's pid, or the command that finishes it.
+    """
+    root = Path(root)
+    holder = lock_holder(root)
+    if holder is not None:
+        raise UserError(f"dataset {root} is still being written by {holder} (it holds {root / '.lock'}): "
+                        "wait for it to finish")
+    if (root / ".config.json").is_file() and not (root / COMPLETE_MARKER).is_file():
+        try:
+            config = read_json(root / ".config.json", "")
+            options = f" --preset {config['preset']['name']} --seed {int(config['seed'])}"
+            options += "".join(f" --{option} ..." for key, option in (("camera", "camera"), ("object", "mesh"))
+                               if config.get(key) is not None)
+        except (ValueError, KeyError, TypeError):
+            options = " ..."
+        raise UserError(f"dataset {root} is an unfinished synthetic benchmark (.config.json but no {COMPLETE_MARKER}: its "
+                        f"generation was interrupted); finish it with `python data_scripts/make_synthetic.py "
+                        f"--out {root}{options}`")
 
 
 def read_image(path: str | os.PathLike, mode: str | None = None) -> np.ndarray:
@@ -135,6 +166,38 @@ def numbers_of(path: Path, where: str, entry: Any, key: str, length: int) -> lis
     if len(values) != length:
         raise ValueError(f"{path}: {where}: key {key!r} expected {length} numbers, got {len(values)}")
     return values
+
+
+#: How far a ground-truth rotation may be from one: the largest entry of |R^T R - I| and |det R - 1|
+#: (BOP files keep 6 to 8 digits; a rotation written with 4 decimals is still well inside).
+ROTATION_TOLERANCE = 1e-3
+
+
+def rotation_defects(R: np.ndarray, tol: float = ROTATION_TOLERANCE) -> dict[int, str]:
+    """The matrices of ``R`` (N, 3, 3) that are not rotations (orthonormal and det +1 to ``tol``):
+    ``{index: what is wrong}`` (the deviation found), for a message that names the file.
+
+    >>> rotation_defects(np.stack([np.eye(3), 2 * np.eye(3)]))
+    {1: 'not a rotation (expected R^T R = I and det R = +1 to 0.001; got max |R^T R - I| = 3, det R = 8)'}
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)  # (N, 3, 3)
+    if not len(R):
+        return {}
+    off = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))  # (N,)
+    det = np.linalg.det(R)  # (N,)
+    bad = np.flatnonzero(~((off <= tol) & (np.abs(det - 1.0) <= tol)))
+    return {int(i): f"not a rotation (expected R^T R = I and det R = +1 to {tol:g}; got max |R^T R - I| = "
+                    f"{off[i]:.3g}, det R = {det[i]:.4g})" for i in bad}
+
+
+def camera_defects(K: np.ndarray) -> dict[int, str]:
+    """The matrices of ``K`` (N, 3, 3) that are not pinhole camera matrices ``[[fx, s, cx], [0, fy, cy],
+    [0, 0, 1]]`` with positive finite focal lengths (so invertible): ``{index: what is wrong}``."""
+    K = np.asarray(K, dtype=np.float64).reshape(-1, 3, 3)  # (N, 3, 3)
+    ok = (np.isfinite(K).all(axis=(1, 2)) & (K[:, 0, 0] > 0) & (K[:, 1, 1] > 0) & (K[:, 1, 0] == 0)
+          & (K[:, 2] == np.array([0.0, 0.0, 1.0])).all(axis=1))  # (N,)
+    return {int(i): "not a camera matrix (expected [fx, s, cx, 0, fy, cy, 0, 0, 1] with positive focal lengths, "
+                    f"so invertible; got {[float(v) for v in K[i].reshape(-1)]})" for i in np.flatnonzero(~ok)}
 
 
 def int_key(path: Path, key: str) -> int:

@@ -21,8 +21,9 @@ added there is checked). Instead, a download must have the size the server annou
 member's CRC-32 (zip's own checksum) as it is read. An archive that fails the CRC check, or is no
 zip at all, is a :class:`BadArchive`: a downloaded one is deleted (so a rerun downloads it again,
 also from another ``--mirror``), one of ``--from-dir`` is left to its owner, and the half-written
-member is removed. One process at a time writes ``<out>/<dataset>`` (:func:`sspe.rundir.lock_folder`);
-it first removes what an interrupted extraction left (``.NAME.XXXX.tmp``).
+member is removed. One process at a time downloads an archive (:func:`sspe.rundir.claim_output`) and
+writes ``<out>/<dataset>`` (:func:`sspe.rundir.claim_folder`: not inside a training run or another
+dataset); it first removes what an interrupted extraction left (``.NAME.XXXX.tmp``).
 
 Exit status of the command line: 0 done, 1 the host could not be reached or the transfer stayed
 incomplete (the message says what to fetch by hand), 2 a bad argument, file or archive (one line).
@@ -33,6 +34,7 @@ from __future__ import annotations
 import argparse
 import http.client
 import json
+import math
 import os
 import re
 import shutil
@@ -47,8 +49,9 @@ from pathlib import Path, PurePosixPath
 
 from sspe import cli
 from sspe.atomic import atomic_open, atomic_write_text
+from sspe.errors import UserError
 from sspe.provenance import sha256_file
-from sspe.rundir import clean_temporaries, lock_folder
+from sspe.rundir import claim_folder, claim_output, clean_temporaries
 
 #: BOP's hosting on the Hugging Face hub; ``{dataset}`` is replaced by ``lm`` or ``lmo``.
 DEFAULT_BASE_URL = "https://huggingface.co/datasets/bop-benchmark/{dataset}/resolve/main"
@@ -94,7 +97,7 @@ class _Unreachable(DownloadError):
     """The host could not be reached (no network, refused, timed out, HTTP error)."""
 
 
-class BadArchive(DownloadError, ValueError):
+class BadArchive(DownloadError, UserError):
     """An archive is not a zip, fails a member's CRC-32, or has another size or sha256 than known
     (a bad file: exit 2 on the command line)."""
 
@@ -338,7 +341,18 @@ def fetch_dataset(
         mirror: base URL replacing :data:`DEFAULT_BASE_URL`.
         from_dir: folder of already-downloaded archives; nothing is downloaded.
         archives_dir: where downloads are kept (default ``<out>/archives``).
+        timeout: seconds (> 0) to wait on connect and on each read. retries: >= 0.
+
+    Raises:
+        UserError: a bad ``timeout``, ``retries`` or ``parts``, or ``from_dir`` is not a folder.
+        DownloadError: the host, a download, or an archive of ``from_dir`` (missing, corrupt).
     """
+    if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
+        raise UserError(f"expected --timeout a number of seconds > 0, got {timeout!r}")
+    if not (isinstance(retries, int) and not isinstance(retries, bool) and retries >= 0):
+        raise UserError(f"expected --retries an integer >= 0, got {retries!r}")
+    if from_dir is not None and not Path(from_dir).is_dir():
+        raise UserError(f"--from-dir {from_dir}: no such folder (expected the folder holding the downloaded archives)")
     archives = select_archives(dataset, parts)
     out = Path(out)
     archives_dir = Path(archives_dir) if archives_dir is not None else out / "archives"
@@ -355,14 +369,15 @@ def fetch_dataset(
     else:
         for a in archives:
             try:
-                paths.append(download_file(archive_url(dataset, a.name, mirror), archives_dir / a.name,
-                                           size=a.size, sha256=a.sha256, timeout=timeout, retries=retries,
-                                           progress=progress))
+                with claim_output(archives_dir / a.name, option="--archives-dir"):  # one download of it at a time
+                    paths.append(download_file(archive_url(dataset, a.name, mirror), archives_dir / a.name,
+                                               size=a.size, sha256=a.sha256, timeout=timeout, retries=retries,
+                                               progress=progress))
             except _Unreachable as err:
                 help_text = manual_instructions(dataset, archives, out, archives_dir, mirror)
                 raise DownloadError(f"{err}\n{help_text}") from None
     root = out / dataset
-    with lock_folder(root):
+    with claim_folder(root, option="--out", own=("models/models_info.json",)):  # not in a run or another dataset
         clean_temporaries(root)  # what an interrupted extraction left
         for a, path in zip(archives, paths):
             marker = root / f".{a.name}.extracted"
@@ -397,8 +412,9 @@ def main(argv: list[str] | None = None) -> int:
                                                    "(default: the required ones; --list shows them)")
     parser.add_argument("--from-dir", help="extract archives already downloaded to this folder")
     parser.add_argument("--archives-dir", help="where to keep downloads (default: <out>/archives)")
-    parser.add_argument("--timeout", type=float, default=30.0, help="connection timeout, s (default: 30)")
-    parser.add_argument("--retries", type=int, default=3, help="resumed attempts after a broken transfer")
+    parser.add_argument("--timeout", type=cli.float_in(0, open_low=True), default=30.0,
+                        help="connection timeout, s (default: 30)")
+    parser.add_argument("--retries", type=cli.int_in(0), default=3, help="resumed attempts after a broken transfer")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--list", action="store_true", help="list the archives and exit")
     args = parser.parse_args(argv)

@@ -125,7 +125,8 @@ def test_good_archives_are_downloaded_checked_and_extracted(server, monkeypatch,
     assert (root / "models" / "obj_000001.ply").read_bytes() == b"ply"  # the others land inside lm/
     assert (root / "test" / "000001" / "scene_gt.json").is_file()
     archives = tmp_path / "data" / "archives"
-    assert sorted(p.name for p in archives.iterdir()) == sorted(GOOD)  # no .part left
+    assert sorted(p.name for p in archives.iterdir() if p.suffix != ".lock") == sorted(GOOD)  # no .part left
+    assert sorted(p.name for p in archives.glob(".*.lock")) == sorted(f".{name}.lock" for name in GOOD)  # one lock each
     assert not list(root.rglob(".*.tmp"))
     # a second run finds everything in place: no request, no re-extraction
     n_requests = len(handler.log)
@@ -391,3 +392,23 @@ def test_the_documentation_says_what_is_checked(capsys):
     assert "where known" not in readme and "No sizes or" in readme and "CRC-32" in readme
     assert download.main(["lmo", "--list"]) == 0
     assert "size from the server, zip CRCs (no published sha256)" in capsys.readouterr().out
+
+
+def test_bad_numbers_and_a_missing_from_dir_are_exit_2_before_anything_is_written(tmp_path, capsys):
+    """Issue 26: --retries -5 / --timeout -1 were accepted; a missing --from-dir exited 1."""
+    out = tmp_path / "out"
+    for argv, expected in ((["--retries", "-5"], "argument --retries: expected an integer in [0, inf], got -5"),
+                           (["--timeout", "-1"], "argument --timeout: expected a number in (0, inf], got -1"),
+                           (["--timeout", "inf"], "argument --timeout")):
+        with pytest.raises(SystemExit) as exit_:
+            download.main(["lm", "--out", str(out), *argv])
+        assert exit_.value.code == 2 and expected in capsys.readouterr().err
+    assert download.main(["lm", "--out", str(out), "--from-dir", str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"download_bop.py: error: --from-dir {tmp_path / 'nowhere'}: no such folder (expected the folder " \
+                  "holding the downloaded archives)\n"
+    assert not out.exists()
+    with pytest.raises(ValueError, match="--retries an integer >= 0"):
+        download.fetch_dataset("lm", out, retries=-1, progress=False)
+    with pytest.raises(ValueError, match="--timeout a number of seconds > 0"):
+        download.fetch_dataset("lm", out, timeout=0, progress=False)

@@ -3,6 +3,7 @@ valid result files, resume, the table builders, the feature files, the worker po
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -237,6 +238,58 @@ def test_run_jobs_in_worker_processes():
         run_jobs(jobs, workers=0)
 
 
+
+def _slow_job(value, position=0):
+    import time
+
+    print("job", flush=True)
+    time.sleep(60)
+    return []
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads a process's children from /proc")
+def test_a_signal_ends_a_study_and_its_workers_quietly(tmp_path, how="SIGTERM"):
+    """Issue 26, the class of the generator's defect: the studies' worker pool ends with the command,
+    one line, no traceback of a worker (Ctrl-C to the process group: the generator's test and
+    tests/test_cli.py's of sspe.cli.worker_signals)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "study.py"
+    script.write_text("import sys\nfrom sspe import cli\nfrom sspe.experiments.runner import run_jobs\n"
+                      "from tests.experiments.test_studies import _slow_job\n"
+                      "if __name__ == '__main__':\n"
+                      "    sys.exit(cli.run('study', run_jobs, [(_slow_job, (i,)) for i in range(4)], 2, False))\n")
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=repo, env={**os.environ, "PYTHONPATH": str(repo)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "job", proc.stderr.read()
+        assert proc.stdout.readline().strip() == "job"  # both workers are in a job
+        workers = [int(c) for c in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert (proc.returncode, err.strip()) == ((143, "study: terminated (SIGTERM)") if how == "SIGTERM"
+                                              else (130, "study: interrupted")), err
+    time.sleep(1)
+    def running(pid):
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    assert len(workers) >= 2 and not any(running(w) for w in workers)
+
 class NotAWeight:
     """A class that weights-only loading refuses to build (an arbitrary global in a pickle)."""
 
@@ -319,13 +372,13 @@ def test_a_cached_head_refused_by_weights_only_loading_is_trained_again(quick, c
 
 
 @pytest.mark.parametrize("name", ["tiny", "cpu", "cpu-e2e", "gpu"])
-def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
+def test_study_b_configs_of_every_scale_are_valid(name, synth_root, tmp_path):
     from sspe.experiments.common import StudyContext
     from sspe.scale.studies import study_scale
     from sspe.experiments.study_b import _config, run_dir
 
     scale = study_scale(name)
-    ctx = StudyContext(data=tmp_path, out=tmp_path, work=tmp_path, scale=scale, command="test")
+    ctx = StudyContext(data=synth_root, out=tmp_path, work=tmp_path, scale=scale, command="test")
     for variant in scale.b_variants:
         cfg = _config(ctx, variant, 0)
         assert cfg.variant == variant and cfg.preset == scale.preset and cfg.train.seed == 0
@@ -334,6 +387,34 @@ def test_study_b_configs_of_every_scale_are_valid(name, tmp_path):
             assert getattr(getattr(cfg, section), field) == value
     dirs = {run_dir(ctx, o, v, s) for o in scale.b_objects for v in scale.b_variants for s in (0, 1)}
     assert len(dirs) == 2 * len(scale.b_objects) * len(scale.b_variants)  # one folder per model
+
+
+
+def test_study_b_trains_again_when_its_training_data_changed(synth_root, tmp_path):
+    """Issue 26, item 5's class: Study B's trained networks (a --work cache) were keyed by the data's
+    path, so a rerun after an edited pose, or on another benchmark at the same path, reused a
+    network trained on the old data. Now the key holds the data's contents."""
+    import shutil
+
+    from sspe.experiments.common import StudyContext
+    from sspe.experiments.study_b import run_dir
+    from sspe.scale.studies import study_scale
+
+    data = Path(shutil.copytree(synth_root, tmp_path / "data", ignore=shutil.ignore_patterns(".lock")))
+    ctx = StudyContext(data=data, out=tmp_path / "out", work=tmp_path / "work", scale=study_scale("tiny"), command="t")
+    first = run_dir(ctx, "holepuncher", "SSPE-ours", 0)
+    assert run_dir(ctx, "holepuncher", "SSPE-ours", 0) == first
+    gt = data / "train" / "000012" / "scene_gt.json"
+    poses = json.loads(gt.read_text())
+    poses["0"][0]["cam_t_m2c"][2] += 1.0  # mm
+    gt.write_text(json.dumps(poses))
+    edited = run_dir(ctx, "holepuncher", "SSPE-ours", 0)
+    assert edited != first
+    complete = data / ".complete"
+    summary = json.loads(complete.read_text())
+    summary["files"]["train/000012/rgb/000000.jpg"][1] = "0" * 64  # another benchmark's image
+    complete.write_text(json.dumps(summary))
+    assert run_dir(ctx, "holepuncher", "SSPE-ours", 0) not in (first, edited)
 
 
 def test_check_reproduces_a_committed_cell_and_catches_an_edited_number(quick, tmp_path):

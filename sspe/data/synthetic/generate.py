@@ -35,7 +35,7 @@ very last step. The models are rebuilt on every resume and rewritten where the f
 Integrity: ``.complete`` lists every file written with its size and sha256 (``files``). A complete
 output is left untouched, unless ``verify``: then every file is checked against that list and those
 that differ or are missing are made again (an image's files with its image, a scene file with its
-scene). One process at a time writes an output (:func:`sspe.rundir.lock_folder`).
+scene). One process at a time writes an output (:func:`sspe.rundir.claim_folder`).
 """
 
 from __future__ import annotations
@@ -56,7 +56,9 @@ from sspe.data.synthetic.custom import DISTRACTORS, REFERENCE_DIAMETER_MM, Bench
 from sspe.data.synthetic.objects import OBJECT_IDS, mesh_diameter
 from sspe.scale.data import SynthPreset, synth_preset
 from sspe.provenance import read_json, sha256_file
-from sspe.rundir import clean_temporaries, lock_folder
+from sspe.cli import worker_signals
+from sspe.errors import UserError
+from sspe.rundir import LOCK_NAME, TEMPORARY, claim_folder, clean_temporaries
 
 SPLITS = ("train", "test_lm", "test_lmo")
 SPLIT_CODES = {"train": 1, "test_lm": 2, "test_lmo": 3}
@@ -102,8 +104,9 @@ def _init_worker(out: str, backend: str, single_thread: bool) -> None:
     """Load models, backgrounds and a renderer (its own GL context) into this process.
 
     A failure is kept and raised by the first job: a ``Pool`` would restart a failing initializer
-    forever.
+    forever. Signals: :func:`sspe.cli.worker_signals` (the worker ends with the generator, quietly).
     """
+    worker_signals()
     try:
         _load_state(out, backend, single_thread)
     except Exception as err:  # noqa: BLE001 - re-raised in _run_job
@@ -241,6 +244,13 @@ def _check_config(out: Path, preset: SynthPreset, seed: int, custom: dict | None
             raise ValueError(f"{out} holds a synthetic benchmark made with {old}, not {config}; "
                              "choose another --out or delete it")
     else:
+        # The generator writes .config.json before anything else: a folder holding more than its
+        # lock and temporaries without it is not ours (another dataset, any BOP folder) and would lose
+        # its models/ and camera.json.
+        foreign = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME and not TEMPORARY.match(p.name))
+        if foreign:
+            raise UserError(f"--out {out} already holds files that the generator did not write ({', '.join(foreign[:5])}"
+                            f"{', ...' if len(foreign) > 5 else ''}; no .config.json): choose a new or empty folder")
         writer.atomic_write_json(path, config)
 
 
@@ -306,7 +316,7 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     out = Path(out)
-    with lock_folder(out):
+    with claim_folder(out, own=(".config.json", ".complete", "models/models_info.json")):  # not in a run or dataset
         return _generate(out, preset, seed, workers, backend, progress, log, verify, custom, camera)
 
 
