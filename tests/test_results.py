@@ -97,12 +97,16 @@ def evaluation(variant, obj, seed, recalls, dataset="synthetic-cpu", split="test
             "methods": {m: _method(r) for m, r in recalls.items()}}
 
 
-def study(obj, seed, sil_ours, sil_r, preset="cpu"):
+def study(obj, seed, sil_ours, sil_r, preset="cpu", purity=None, dataset="synthetic-cpu"):
+    """A feature-clustering study payload; ``purity`` is (SSPE-ours, SSPE-r) k-NN purities, if any."""
+    payload = {"silhouette": {"SSPE-ours": sil_ours, "SSPE-r": sil_r}}
+    if purity is not None:
+        payload["knn_purity"] = dict(zip(("SSPE-ours", "SSPE-r"), purity))
     return {"schema": res.SCHEMA, "kind": "study", "study": "feature_clustering", "object": obj, "seed": seed,
-            "dataset": "synthetic-cpu", "split": "test_lmo", "config": {"preset": preset},
+            "dataset": dataset, "split": "test_lmo", "config": {"preset": preset},
             "provenance": {"command": "python -m sspe.experiments", "date": "2026-01-01T00:00:00+00:00",
                            "wall_time_s": 1.0},
-            "payload": {"silhouette": {"SSPE-ours": sil_ours, "SSPE-r": sil_r}}}
+            "payload": payload}
 
 
 def test_version_1_files_load_with_the_voting_method_renamed(tmp_path):
@@ -352,8 +356,8 @@ def test_claims_verdicts():
     assert rows["stronger masking helps"]["paper effect"] == 5.8
     assert rows["ours beats SSPE-r on LINEMOD"]["verdict"] == "no data"
     assert rows["ours beats two-stage PVNet on the occluded set"]["verdict"] == "reproduced"
-    cluster = rows["pairwise features cluster better"]
-    assert cluster["verdict"] == "reproduced" and cluster["our effect"].mean == pytest.approx(0.21)
+    cluster = rows["pairwise features cluster better"]  # silhouettes only: one metric decides
+    assert cluster["verdict"] == "reproduced (one metric)" and cluster["our effect"].startswith("silhouette 0.210 ±")
     assert rows["SSPE-ours improves on the previous best (DPVR) on Occlusion LINEMOD"]["verdict"] == "no data"
     assert "not reproduced" in t.to_markdown() and "0.210 ± 0.010" in t.to_markdown()
 

@@ -17,11 +17,12 @@ from collections import defaultdict
 import numpy as np
 
 from sspe.config.variants import ABLATION_VARIANTS
+from sspe.scale.studies import SCALES
 
-from sspe.results import (CLAIMS, VOTING, Estimate, Evaluation, Method, Table, as_results, is_occluded,
-                          preset_label, seed_differences, verdict)
+from sspe.results import (CLAIMS, EVIDENCE, VOTING, Estimate, Evaluation, Method, Table, as_results, combine_verdicts,
+                          is_occluded, preset_label, seed_differences, tally, verdict)
 
-__all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average", "reading",
+__all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average",
            "claim_readings", "bottom_line", "E2E_VOTING_TARGET"]
 
 
@@ -108,10 +109,11 @@ def error_claims(results) -> Table:
     res = as_results(results, "evaluation")
     rows = []
     column = {"PVNet": VOTING}  # the paper's two-stage PVNet is our voting + PnP on the same fields
-    for name, better, worse, part, _ in CLAIMS:
+    for claim in CLAIMS:
+        name, better, worse = claim.name, claim.better, claim.worse
         found = False
         b, w = column.get(better, better), column.get(worse, worse)
-        for setting, cols in sorted(_values(res, part).items()):
+        for setting, cols in sorted(_values(res, claim.part).items()):
             if b not in cols or w not in cols:
                 continue
             diffs, n_objects = seed_differences(cols[b], cols[w], lambda a, b: b - a)
@@ -121,7 +123,7 @@ def error_claims(results) -> Table:
                 rows.append([name, f"{worse} − {better}", "/".join(setting), est, f"{est.n} x {n_objects}",
                              verdict(est)])
         if not found:
-            rows.append([name, f"{worse} − {better}", part, None, "0", "no data"])
+            rows.append([name, f"{worse} − {better}", claim.part, None, "0", "no data"])
     notes = ["Effect: the paired difference of the median ADD(-S) error (% of diameter), worse − better, "
              "averaged over the objects of each seed, then mean over seeds ± sample std [95 % t-interval "
              "over the seeds]; pairs with an infinite median are left out; 'reproduced' needs the interval "
@@ -130,34 +132,20 @@ def error_claims(results) -> Table:
                                                          "seeds x objects", "verdict"], rows, notes, show_ci=True)
 
 
-def reading(recall: str, error: str) -> str:
-    """One reading of a claim from its two verdicts (:func:`sspe.results.verdict` on the recall and on
-    the median error), so that a reader is not left with two answers."""
-    pair = {recall, error}
-    if recall == error:
-        return recall
-    if pair == {"reproduced", "not reproduced"}:
-        return "contradictory: the two metrics disagree"
-    silent = {v for v in pair if v == "no data" or v.startswith("both at the floor")}  # no verdict from it
-    if silent:
-        other = pair - silent
-        return f"{next(iter(other))} (one metric)" if other else "no data"
-    decided = next(v for v in pair if v != "inconclusive")
-    return f"weakly {decided}: one metric {decided}, the other inconclusive"
-
-
 def claim_readings(recall_claims: Table, error_claims_table: Table) -> Table:
-    """The ablation claims with both verdicts side by side and one :func:`reading` per claim and setting.
+    """The ablation claims with both verdicts side by side and one reading per claim and setting
+    (:func:`sspe.results.combine_verdicts`, the rule that combines any two measures of one claim).
 
     Args:
         recall_claims: :func:`sspe.results.claims` (verdict in the last column).
         error_claims_table: :func:`error_claims` of the same files.
     """
-    recall = {(r[0], r[2]): r[-1] for r in recall_claims.rows}
+    said = recall_claims.columns.index("verdict")
+    recall = {(r[0], r[2]): r[said] for r in recall_claims.rows}
     rows = []
     for r in error_claims_table.rows:  # the claims the median error can test, in the paper's order
         on_recall = recall.get((r[0], r[2]), "no data")
-        rows.append([r[0], r[2], on_recall, r[-1], reading(on_recall, r[-1])])
+        rows.append([r[0], r[2], on_recall, r[-1], combine_verdicts(on_recall, r[-1])])
     return Table("The ablation claims: one reading from the recall and the median error",
                  ["claim", "setting", "recall", "median error", "reading"], rows,
                  ["The recall counts poses within 0.1 d; the median error moves with every pose, also those far "
@@ -220,7 +208,8 @@ def gap_table(results, split: str = "test_lm", rows: tuple = GAP_ROWS) -> Table:
 #: The ADD(-S) recall (%) of voting on the shipped end-to-end model's own fields that the ``cpu-e2e``
 #: recipe aims at; below it the end-to-end question stays open.
 E2E_VOTING_TARGET = 20.0
-_ABLATION = ("pairs beat single vectors", "the triplet term helps", "stronger masking helps")
+_ABLATION = ("pairs beat single vectors", "pairs beat SSPE-r's max-pooled single vectors", "the triplet term helps",
+             "stronger masking helps")
 _HEADLINE = "ours beats two-stage PVNet on the occluded set"
 
 
@@ -278,8 +267,9 @@ def _variants_row(records) -> list:
 
 def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, model_metrics: dict | None = None,
                 variant_records=None) -> Table:
-    """Five rows (six with ``variant_records``): what the result files say about the paper's method in this
-    setting.
+    """What the result files say about the paper's method in this setting: five rows, one more with
+    ``variant_records``, and one more counting the claims' verdicts per kind of evidence
+    (:func:`sspe.results.tally`) when ``claims_table`` is a :func:`sspe.results.claims` table.
 
     Args:
         study_a: Study A's evaluation files at the ``cpu`` scale (heads on simulated fields).
@@ -291,20 +281,32 @@ def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, mod
     """
     rows = []
     for label, res in (("Do the pose heads learn? (Study A, cpu: simulated fields)", study_a),
-                       ("With a longer budget? (Study A's long subset: m = 64, 4x the steps)", study_a_long)):
+                       (f"With a longer budget? (Study A's long subset: {SCALES['cpu-long'].label})", study_a_long)):
         row = _heads_row(label, res)
         rows.append(row or [label, "not measured", "open"])
-    verdicts = {}
+    verdicts, labelled = {}, {}
     if claims_table is not None:
+        said = claims_table.columns.index("verdict")
+        kind = claims_table.columns.index("evidence") if "evidence" in claims_table.columns else None
         for r in claims_table.rows:
-            verdicts.setdefault(r[0], []).append(r[-1])
-    ablation = [f"{name}: {', '.join(verdicts.get(name, ['no data']))}" for name in _ABLATION]
+            verdicts.setdefault(r[0], []).append(r[said])
+            on = f" ({r[kind]})" if kind is not None and r[kind] in EVIDENCE else ""
+            labelled.setdefault(r[0], []).append(r[said] + on)
+    ablation = [f"{name}: {', '.join(labelled.get(name, ['no data']))}" for name in _ABLATION]
     n_rep = sum("reproduced" in verdicts.get(name, []) for name in _ABLATION)
     rows.append(["Table 2's ablation (test_lmo)", "; ".join(ablation), f"{n_rep} of {len(_ABLATION)} reproduced"])
-    headline = ", ".join(verdicts.get(_HEADLINE, ["no data"]))
-    rows.append(["Table 1's headline: the learned head beats two-stage voting", headline,
-                 "reproduced" if headline == "reproduced" else "not reproduced" if "not reproduced" in headline
+    headline = verdicts.get(_HEADLINE, ["no data"])
+    rows.append(["Table 1's headline: the learned head beats two-stage voting",
+                 ", ".join(labelled.get(_HEADLINE, ["no data"])),
+                 "reproduced" if set(headline) == {"reproduced"} else "not reproduced" if "not reproduced" in headline
                  else "open"])
+    if claims_table is not None and "evidence" in claims_table.columns:
+        counts = tally(claims_table)
+        total = sum(c.total() for c in counts.values())
+        rows.append(["The paper's claims, by the kind of evidence they rest on",
+                     "; ".join(f"{k}: " + ", ".join(f"{n} {v}" for v, n in sorted(c.items()))
+                               for k, c in counts.items()),
+                     f"{sum(c['reproduced'] for c in counts.values())} of {total} rows reproduced"])
     if model_metrics:
         m = model_metrics
         rows.append(["End to end on a CPU (the shipped model, holepuncher)",

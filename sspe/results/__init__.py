@@ -34,18 +34,22 @@ study), validated by :func:`validate_results` on write and on load:
 Readers get typed results (:class:`Evaluation`, :class:`StudyResult`; ``r.methods[name].summary.add_recall``)
 with ``to_json`` / ``from_json`` round trips. The package: :mod:`sspe.results.schema` (this schema,
 the typed results, reading and writing), :mod:`sspe.results.paper`
-(the paper's numbers and claims, :data:`PAPER`) and :mod:`sspe.results.tables` (:class:`Estimate`,
-:class:`Table`, Tables 1 and 2 and the claims table). Everything is importable from here.
+(the paper's numbers and claims, :data:`PAPER`, :data:`CLAIMS`), :mod:`sspe.results.tables` (:class:`Estimate`,
+:class:`Table`, Tables 1 and 2) and :mod:`sspe.results.verdicts` (the claims table: evidence, budget,
+verdicts, what the seeds resolve). Everything is importable from here.
 """
 
-from sspe.results.paper import CLAIMS, PAPER, SYMMETRIC
+from sspe.results.verdicts import (AT_THE_FLOOR, EVIDENCE, FLOOR_RECALL, POWER, budget, claims, combine_verdicts,
+                                 detectable_effect, evidence_kind, seed_differences, seeds_needed, tally, verdict)
+from sspe.results.paper import CLAIMS, PAPER, SYMMETRIC, Claim
 from sspe.results.schema import (KINDS, SCHEMA, VOTING, Evaluation, ImageRecord, Method, Provenance, Result,
                                  StudyResult, Summary, as_results, from_json, load_results, load_results_dir, upgrade,
                                  validate_results, write_results)
-from sspe.results.tables import (AT_THE_FLOOR, FLOOR_RECALL, Estimate, Table, claims, evaluation_window, is_occluded,
-                                 preset_label, seed_differences, table1, table2, verdict)
+from sspe.results.tables import (Estimate, Table, evaluation_window, is_occluded, preset_label, table1, table2)
 
 __all__ = ["SCHEMA", "KINDS", "VOTING", "upgrade", "Evaluation", "StudyResult", "Result", "Method", "Summary",
-           "ImageRecord", "Provenance", "from_json", "as_results", "PAPER", "SYMMETRIC", "CLAIMS", "validate_results", "write_results",
-           "load_results", "load_results_dir", "Estimate", "Table", "is_occluded", "evaluation_window", "preset_label",
-           "seed_differences", "table1", "table2", "verdict", "claims", "FLOOR_RECALL", "AT_THE_FLOOR"]
+           "ImageRecord", "Provenance", "from_json", "as_results", "PAPER", "SYMMETRIC", "Claim", "CLAIMS",
+           "validate_results", "write_results", "load_results", "load_results_dir", "Estimate", "Table",
+           "is_occluded", "evaluation_window", "preset_label", "seed_differences", "table1", "table2", "verdict",
+           "combine_verdicts", "claims", "tally", "EVIDENCE", "evidence_kind", "budget", "detectable_effect",
+           "seeds_needed", "POWER", "FLOOR_RECALL", "AT_THE_FLOOR"]

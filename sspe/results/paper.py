@@ -4,9 +4,9 @@ tests against them. The only place in the library where the paper's numbers are 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
-__all__ = ["PAPER", "SYMMETRIC", "CLAIMS", "OBJECTS_TABLE1", "OBJECTS_TABLE2"]
+__all__ = ["PAPER", "SYMMETRIC", "Claim", "CLAIMS", "OBJECTS_TABLE1", "OBJECTS_TABLE2"]
 
 OBJECTS_TABLE1 = ("ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher")
 OBJECTS_TABLE2 = ("can", "driller", "duck", "glue", "holepuncher")
@@ -64,21 +64,33 @@ PAPER: dict[str, Any] = {
 }
 
 
+class Claim(NamedTuple):
+    """One comparison the paper's text makes: ``better`` beats ``worse`` on ``part`` (``"occluded"``
+    or ``"linemod"``) by ``paper_effect`` recall points in the paper's tables; ``cost_part`` names
+    the other part on which the claims table also reports the difference (what the change costs there)."""
+
+    name: str
+    better: str
+    worse: str
+    part: str
+    paper_effect: float | None
+    cost_part: str | None = None
+
+
 _T2 = PAPER["table2"]["average"]
 _T1 = PAPER["table1"]
-#: (claim, better, worse, part, paper effect in recall points or None)
+#: The comparisons of the paper's Section 3.3 (Tables 1 and 2 and the text about them).
 CLAIMS = (
-    ("pairs beat single vectors", "SSPE-lc", "SSPE-rp", "occluded",
-     round(_T2["SSPE-lc"] - _T2["SSPE-rp"], 1)),
-    ("the triplet term helps", "SSPE-ours", "SSPE-lc", "occluded",
-     round(_T2["SSPE-ours"] - _T2["SSPE-lc"], 1)),
-    ("stronger masking helps", "SSPE-r", "SSPE-m", "occluded", PAPER["claims"]["masking_gain_points"]),
-    ("ours beats SSPE-r on the occluded set", "SSPE-ours", "SSPE-r", "occluded",
-     round(_T1["occluded"]["average"]["SSPE-ours"] - _T1["occluded"]["average"]["SSPE-r"], 1)),
-    ("ours beats SSPE-r on LINEMOD", "SSPE-ours", "SSPE-r", "linemod",
-     round(_T1["linemod"]["average"]["SSPE-ours"] - _T1["linemod"]["average"]["SSPE-r"], 1)),
-    ("ours beats two-stage PVNet on the occluded set", "SSPE-ours", "PVNet", "occluded",
-     round(_T1["occluded"]["average"]["SSPE-ours"] - _T1["occluded"]["average"]["PVNet"], 1)),
+    Claim("pairs beat single vectors", "SSPE-lc", "SSPE-rp", "occluded", round(_T2["SSPE-lc"] - _T2["SSPE-rp"], 1)),
+    Claim("pairs beat SSPE-r's max-pooled single vectors", "SSPE-lc", "SSPE-r", "occluded",
+          round(_T2["SSPE-lc"] - _T2["SSPE-r"], 1)),
+    Claim("the triplet term helps", "SSPE-ours", "SSPE-lc", "occluded", round(_T2["SSPE-ours"] - _T2["SSPE-lc"], 1)),
+    Claim("stronger masking helps", "SSPE-r", "SSPE-m", "occluded", PAPER["claims"]["masking_gain_points"],
+          cost_part="linemod"),
+    Claim("ours beats SSPE-r on the occluded set", "SSPE-ours", "SSPE-r", "occluded",
+          round(_T1["occluded"]["average"]["SSPE-ours"] - _T1["occluded"]["average"]["SSPE-r"], 1)),
+    Claim("ours beats SSPE-r on LINEMOD", "SSPE-ours", "SSPE-r", "linemod",
+          round(_T1["linemod"]["average"]["SSPE-ours"] - _T1["linemod"]["average"]["SSPE-r"], 1)),
+    Claim("ours beats two-stage PVNet on the occluded set", "SSPE-ours", "PVNet", "occluded",
+          round(_T1["occluded"]["average"]["SSPE-ours"] - _T1["occluded"]["average"]["PVNet"], 1)),
 )
-
-

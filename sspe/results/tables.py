@@ -1,5 +1,6 @@
 """Statistics and the book's tables: :class:`Estimate` (mean, std, t-interval over seeds),
-:class:`Table`, and the paper's Tables 1 and 2 and the claims, ours beside the paper's numbers.
+:class:`Table`, and the paper's Tables 1 and 2, ours beside the paper's numbers (the claims are
+:mod:`sspe.results.verdicts`).
 
 A row is a "setting" (dataset, split, preset) x object; our cells are :class:`Estimate` beside the
 paper's published numbers (:data:`sspe.results.paper.PAPER`).
@@ -16,11 +17,10 @@ from typing import Any
 
 from scipy import stats
 
-from sspe.results.paper import CLAIMS, OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
+from sspe.results.paper import OBJECTS_TABLE1, OBJECTS_TABLE2, PAPER, SYMMETRIC
 from sspe.results.schema import VOTING, Result, as_results
 
-__all__ = ["Estimate", "Table", "is_occluded", "evaluation_window", "preset_label", "table1", "table2", "verdict",
-           "claims", "seed_differences", "FLOOR_RECALL", "AT_THE_FLOOR"]
+__all__ = ["Estimate", "Table", "is_occluded", "evaluation_window", "preset_label", "table1", "table2"]
 
 # --------------------------------------------------------------------------- statistics and tables
 @dataclass(frozen=True)
@@ -271,116 +271,3 @@ def table2(results, part: str | None = "occluded") -> list[Table]:
                               _values(as_results(results), part), tuple(PAPER["table2"]["values"]),
                               [_STAR, "Ours: mean ± sample std over seeds [95 % t-interval of the mean]."],
                               show_ci=True)
-
-
-#: Recall (%) below which both sides of a comparison are "at the floor": their difference is noise
-#: about nothing learned, so the claims table says so instead of giving a verdict.
-FLOOR_RECALL = 5.0
-AT_THE_FLOOR = f"both at the floor (< {FLOOR_RECALL:g} %)"
-
-
-def verdict(est: Estimate | None) -> str:
-    """``reproduced`` if the interval excludes 0 on the positive side (the paper's direction), ``not
-    reproduced`` if it excludes 0 on the negative side, ``inconclusive`` otherwise; ``no data``."""
-    if est is None:
-        return "no data"
-    if est.ci_low is None:
-        return "inconclusive"
-    if est.ci_low > 0:
-        return "reproduced"
-    if est.ci_high < 0:
-        return "not reproduced"
-    return "inconclusive"
-
-
-def _level(a: Mapping, b: Mapping) -> float:
-    """Mean of ``a``'s values over the (object, seed) pairs it shares with ``b``."""
-    values = [a[o][s] for o in sorted(set(a) & set(b)) for s in sorted(set(a[o]) & set(b[o]))]
-    return sum(values) / len(values)
-
-
-def seed_differences(a: Mapping, b: Mapping, diff=lambda x, y: x - y) -> tuple[list[float], int]:
-    """Paired differences at the level of seeds: for each seed, the mean over the objects that both
-    sides have at that seed of ``diff(a[o][s], b[o][s])`` (pairs where ``diff`` is not finite are left
-    out); returns ([one value per seed], number of objects used).
-
-    The objects are the benchmark's fixed set and the seed is what is drawn at random, so an interval
-    over these values (one per seed) treats the seeds, not the objects x seeds, as the independent
-    replicates.
-    """
-    per_seed, objects = [], set()
-    for s in sorted({s for o in set(a) & set(b) for s in set(a[o]) & set(b[o])}):
-        values = []
-        for o in sorted(set(a) & set(b)):
-            if s in a[o] and s in b[o] and math.isfinite(d := diff(a[o][s], b[o][s])):
-                values.append(d)
-                objects.add(o)
-        if values:
-            per_seed.append(sum(values) / len(values))
-    return per_seed, len(objects)
-
-
-def _silhouettes(results: list[dict]) -> dict:
-    """{setting: [silhouette(SSPE-ours) - silhouette(SSPE-r)]} from feature-clustering studies."""
-    out: dict = defaultdict(list)
-    for r in results:
-        if r.kind == "study" and r.study == "feature_clustering":
-            sil = r.payload.get("silhouette", {})
-            if isinstance(sil, dict) and {"SSPE-ours", "SSPE-r"} <= set(sil):
-                setting = (r.dataset or "?", r.split or "?", preset_label(r))
-                out[setting].append(float(sil["SSPE-ours"]) - float(sil["SSPE-r"]))
-    return out
-
-
-_CLUSTER, _SIL = "pairwise features cluster better", "silhouette SSPE-ours − SSPE-r"
-
-
-def claims(results) -> Table:
-    """Each claim of the paper with our effect size, its 95 % interval and a verdict.
-
-    The effect is the paired difference (better - worse) of ADD(-S) recall, averaged over the
-    objects of each seed and then over the seeds of one setting, with a t-interval over the seeds
-    (:func:`seed_differences`); the clustering claim uses the silhouette difference of the
-    feature-clustering studies. One row per claim and setting.
-
-    Args:
-        results: typed results (:func:`sspe.results.load_results_dir`) or a folder of result files.
-    """
-    res = as_results(results)
-    rows = []
-    for name, better, worse, part, paper_effect in CLAIMS:
-        found = False
-        for setting, cols in sorted(_values(res, part).items()):
-            a, b = _source(cols, better), _source(cols, worse)
-            diffs, n_objects = seed_differences(cols[a], cols[b]) if a and b else ([], 0)
-            if diffs:
-                found = True
-                est = Estimate.of(diffs)
-                la, lb = _level(cols[a], cols[b]), _level(cols[b], cols[a])
-                rows.append([name, f"{better} − {worse}", "/".join(setting), paper_effect, est,
-                             f"{est.n} x {n_objects}", f"{la:.1f} / {lb:.1f}",
-                             AT_THE_FLOOR if max(la, lb) < FLOOR_RECALL else verdict(est)])
-        if not found:
-            rows.append([name, f"{better} − {worse}", part, paper_effect, None, "0", "–", "no data"])
-    sil = _silhouettes(res)
-    for setting, diffs in sorted(sil.items()):
-        est = Estimate.of(diffs, digits=3)
-        studies = f"{est.n} stud{'y' if est.n == 1 else 'ies'}"
-        rows.append([_CLUSTER, _SIL, "/".join(setting), "t-SNE (qualitative)", est, studies, "–", verdict(est)])
-    if not sil:
-        rows.append([_CLUSTER, _SIL, "-", "t-SNE (qualitative)", None, "0", "–", "no data"])
-    rows.append(["SSPE-ours improves on the previous best (DPVR) on Occlusion LINEMOD",
-                 "100 (SSPE-ours / DPVR − 1), %", "-",
-                 float(PAPER["claims"]["lmo_gain_over_previous_best_percent"]), None, "0", "–", "no data"])
-    notes = ["Effect (recall points): per seed, the mean over objects of the paired difference; then the "
-             "mean over seeds ± sample std [95 % t-interval over the seeds] (seed-level statistics: the "
-             "objects are a fixed set, the seeds the replicates). 'reproduced' needs the interval above 0; "
-             "one seed gives no interval.",
-             "Clustering: one silhouette difference per feature-clustering study (object and seed).",
-             f"Levels: the mean recall of each side over the same pairs (better / worse); where both are "
-             f"below {FLOOR_RECALL:g} % the row says '{AT_THE_FLOOR}' instead of a verdict: neither side "
-             "has learned the task, so their difference says nothing about the claim.",
-             "Our PVNet is voting + PnP on the same network's vectors, not PVNet's published model.",
-             "DPVR is not part of this companion, so its claim has no data."]
-    return Table("Claims of the paper", ["claim", "comparison", "setting", "paper effect", "our effect",
-                                        "seeds x objects", "levels (%)", "verdict"], rows, notes, show_ci=True)

@@ -43,8 +43,8 @@ CLAIM = "pairwise features cluster better"
 #: The metrics of the result files: payload key -> name in tables and figures.
 METRICS = {"silhouette": "silhouette", "knn_purity": "k-NN purity"}
 _FEATURES = {"SSPE-r": r"local $\Phi_s(u_{ik})$", "SSPE-ours": r"pairwise $\Phi_s([u_{ik}, u_{il}])$"}
-_VERDICTS = ("reproduced", "not reproduced", "inconclusive", "no data")
-_DROPPED = ("claim", "comparison", "levels (%)")  # columns of sspe.results.claims that claim_rows leaves out
+_VERDICTS = ("reproduced", "not reproduced", "inconclusive", "contradictory", "no data")
+_DROPPED = ("claim", "comparison", "levels (%)", "evidence")  # claims columns that claim_rows leaves out
 
 
 @dataclass(frozen=True)
@@ -231,8 +231,9 @@ def claim_rows(claims: Table, dataset: str | None = None) -> Table:
     c, s = claims.columns.index("claim"), claims.columns.index("setting")
     rows = [[r[i] for i in keep] for r in claims.rows
             if r[c] == CLAIM and (dataset is None or dataset in (r[s], r[s].split("/")[0]))]
-    note = ("our effect: mean over seeds of silhouette(SSPE-ours) − silhouette(SSPE-r), ± sample std, "
-            "[95 % t-interval]; 'reproduced' needs the interval above 0")
+    note = ("our effect: mean over seeds of the silhouette and the k-NN purity differences SSPE-ours − "
+            "SSPE-r, ± sample std, [95 % t-interval]; each is 'reproduced' with its interval above 0, and the "
+            "verdict combines the two (sspe.results.combine_verdicts)")
     return Table(f"Claim: {CLAIM}", [claims.columns[i] for i in keep], rows, [note], show_ci=True)
 
 
@@ -244,9 +245,12 @@ def verdict_of(claims: Table, dataset: str) -> str:
 
 
 def reading(study: FeatureStudy, verdict: str) -> str:
-    """A sentence that states what the study's numbers and the claim's ``verdict`` say."""
-    if verdict not in _VERDICTS:
-        raise ValueError(f"expected verdict in {_VERDICTS}, got {verdict!r}")
+    """A sentence that states what the study's numbers and the claim's ``verdict`` say (the verdict of
+    :func:`sspe.results.claims`: the silhouette's and the purity's combined by
+    :func:`sspe.results.combine_verdicts`)."""
+    base = verdict.removeprefix("weakly ").split(":")[0].removesuffix(" (one metric)")
+    if base not in _VERDICTS:
+        raise ValueError(f"expected a verdict of {_VERDICTS} (or their combination), got {verdict!r}")
     n = len(study.seeds)
     parts = []
     for m, name in METRICS.items():
@@ -254,17 +258,22 @@ def reading(study: FeatureStudy, verdict: str) -> str:
         parts.append(f"{name} SSPE-ours − SSPE-r {Estimate.of(d, digits=3).format(ci=False)} "
                      f"(positive in {int((d > 0).sum())} of {n} seed{'s' if n > 1 else ''})")
     text = (f"{study.dataset}, {study.object}, {n} seed{'s' if n > 1 else ''}: " + "; ".join(parts)
-            + f". Verdict on the silhouette: {verdict}. ")
+            + f". Verdict, silhouette and purity combined: {verdict}. ")
+    if verdict.startswith("weakly"):
+        text += "One score decides and the other is inconclusive: "
     return text + {
         "reproduced": "Here the pairwise features cluster by keypoint better than the local ones, as the "
                       "paper reads its Figure 2.",
         "not reproduced": "The local features of SSPE-r cluster by keypoint better than the pairwise ones: the "
                           "paper's reading of its Figure 2 is not reproduced here.",
         "inconclusive": ("One seed gives no interval: the sign of the difference is one draw, not a finding."
-                         if n < 2 else "The 95 % interval includes zero: the seeds do not agree on a difference, "
+                         if n < 2 else "The 95 % intervals include zero: the seeds do not agree on a difference, "
                          "so the paper's reading is neither reproduced nor contradicted here."),
+        "contradictory": "The two scores point in opposite directions: by one the pairwise features cluster "
+                         "better, by the other worse, so the paper's reading of its Figure 2 is not established "
+                         "here in either direction.",
         "no data": "The claims table has no row for these files.",
-    }[verdict]
+    }[base]
 
 
 # --------------------------------------------------------------------------- figures

@@ -159,7 +159,7 @@ def test_bottom_line_rows_from_the_files():
     heads = t.rows[0]
     assert "best head SSPE-ours 55.5 %" in heads[1] and "voting 80.0 %" in heads[1] and heads[2].startswith("learned")
     assert t.rows[1][1:] == ["not measured", "open"]
-    assert t.rows[2][2] == "1 of 3 reproduced" and t.rows[3][2] == "not reproduced"
+    assert t.rows[2][2] == "1 of 4 reproduced" and t.rows[3][2] == "not reproduced"
     assert t.rows[4][2] == "open: voting below 20 %" and "head 6.0 %" in t.rows[4][1]
     # the variants' export records: the heads and voting on test_lm through the pipeline
     records = [{"variant": v, "object": "holepuncher", "metrics": {"all_test_lm": {"head_add_recall": h,
@@ -175,8 +175,9 @@ def test_bottom_line_rows_from_the_files():
 
 
 def test_one_reading_per_claim_from_the_two_verdicts():
-    from sspe.experiments.summary import claim_readings, reading
+    from sspe.experiments.summary import claim_readings
     from sspe.results import AT_THE_FLOOR, Table
+    from sspe.results import combine_verdicts as reading
 
     assert reading("reproduced", "reproduced") == "reproduced"
     assert reading("not reproduced", "not reproduced") == "not reproduced"

@@ -190,8 +190,10 @@ def test_reading(studies):
     assert "cluster by keypoint better" in text
     assert "One seed" in vf.reading(e2e, "inconclusive") and "positive in 0 of 1" in vf.reading(e2e, "inconclusive")
     assert "not reproduced here" in vf.reading(e2e, "not reproduced")
-    assert "interval includes zero" in vf.reading(head, "inconclusive")
-    with pytest.raises(ValueError, match="expected verdict"):
+    assert "intervals include zero" in vf.reading(head, "inconclusive")
+    assert "opposite directions" in vf.reading(head, "contradictory: the two metrics disagree")
+    assert vf.reading(head, "weakly reproduced: one metric reproduced, the other inconclusive").count("One score decides")
+    with pytest.raises(ValueError, match="expected a verdict"):
         vf.reading(head, "maybe")
 
 
