@@ -19,7 +19,7 @@ help:
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
 	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long, -visibility: one study)"
-	@echo "make check-results - rerun one committed cell of each study and compare it exactly"
+	@echo "make check-results - audit every result and model record, re-measure the shipped model, rerun one cell of each study"
 	@echo "make model  - retrain the small end-to-end model the chapters load (cpu-e2e recipe, about an hour)"
 
 $(STAMP): environment.txt pyproject.toml
@@ -66,9 +66,13 @@ results-a-long: $(STAMP) data
 results-visibility: $(STAMP)
 	$(PY) -m sspe.experiments.visibility --results book/results/study_a/cpu --split test_lmo --out book/results/visibility/study_a_cpu_test_lmo.json
 
-# Rerun one committed cell of each study from its recorded command and compare it exactly.
-check-results: $(STAMP) data
-	$(PY) -m sspe.experiments.check --results book/results
+# Audit what every file under book/results and book/models records (commands, commits, flags; the
+# listed exceptions say why), measure the shipped models again on the benchmarks their records name,
+# and rerun one committed cell of each study from its recorded command; each compared exactly.
+check-results: $(STAMP)
+	$(MAKE) data SSPE_QUICK=0
+	$(MAKE) data SSPE_QUICK=1
+	$(PY) -m sspe.experiments.check --results book/results --repo .
 
 # The small end-to-end model of the chapters: SSPE-ours on holepuncher with the cpu-e2e recipe
 # (sspe.config), trained on the cpu-scale benchmark whatever SSPE_QUICK says; resumable.

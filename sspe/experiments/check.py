@@ -1,4 +1,12 @@
-"""Do the committed result files come from the committed code? Rerun one cell per study and compare.
+"""Do the committed result files come from the committed code? Audit every record, re-measure the
+shipped models, and rerun one cell per study and compare.
+
+First, the records: :func:`sspe.experiments.records.audit` reads what every file under
+``book/results`` and ``book/models`` records (commands, commits, flags; bench files, model records and
+exported networks included) and fails on a problem that :data:`sspe.experiments.records.EXCEPTIONS`
+does not list with its reason. Then each shipped model under ``book/models`` is measured again from
+its file on the data its record names (``all_*`` and ``check_*`` metrics, where that data is present),
+with the thread count of its export, and compared exactly with its record.
 
 For each study folder under ``--results`` and each commit its files record, this picks one committed
 file of that commit (the first in sorted order), reruns its cell with the code checked out now - the command recorded in its provenance, restricted to that file's object, seed and
@@ -9,7 +17,7 @@ It also reports the commits and dirty flags the study's files record. A study wh
 several commits (cells that a later change did not touch are not rerun) is thus checked at every one
 of them against today's code. Exit status 1 on any difference, 2 on bad input.
 
-    python -m sspe.experiments.check --results book/results [--studies study_a,study_c]
+    python -m sspe.experiments.check --results book/results [--studies study_a,study_c] [--no-models]
 
 The rerun runs on this machine's CPU with one torch thread per job, as the studies do; results from
 another CPU or library build may differ in the last bits (then the per-image errors differ slightly
@@ -29,9 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from sspe import cli
+from sspe.experiments.records import EXCEPTIONS, audit, read_records
 from sspe.results import Evaluation, Result, load_results
 
-__all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "main"]
+__all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "check_records", "check_models",
+           "main"]
 
 #: study folder -> the experiments CLI's study name.
 STUDIES = {"study_a": "a", "study_c": "c", "study_d": "d", "head_design": "design", "triplet": "triplet"}
@@ -155,10 +165,69 @@ def _check_cell(results: Path, study: str, cell: Path, log) -> bool:
     return not diffs
 
 
+def check_records(repo: Path, log=print) -> bool:
+    """The audit of every record under ``repo`` (:mod:`sspe.experiments.records`); True if each
+    problem is a listed exception and each exception still applies."""
+    found = audit(repo)
+    ok = True
+    for path, listed in sorted(found.items()):
+        if path in EXCEPTIONS:
+            log(f"  known: {path}: {EXCEPTIONS[path]}")
+        else:
+            ok = False
+            log(f"  PROBLEM: {path}: " + "; ".join(listed))
+    for path in sorted(set(EXCEPTIONS) - set(found)):
+        ok = False
+        log(f"  STALE EXCEPTION: {path} " + ("regenerates now" if (repo / path).exists() else "does not exist")
+            + ": remove it from sspe.experiments.records.EXCEPTIONS")
+    log(f"records: {len(read_records(repo))} files, {len(found)} that do not regenerate from their record, "
+        f"{sum(p not in EXCEPTIONS for p in found)} of them unlisted")
+    return ok
+
+
+def _export_threads(record: dict) -> int | None:
+    argv = shlex.split(record["provenance"].get("command", ""))
+    return int(argv[argv.index("--threads") + 1]) if "--threads" in argv else None
+
+
+def check_models(repo: Path, log=print) -> bool:
+    """Measure each shipped model under ``repo/book/models`` again on the data its record names and
+    compare every recorded metric exactly; True if all agree (data that is absent is skipped, said)."""
+    import torch
+
+    from sspe.export import measure, read_record
+
+    ok = True
+    for model in sorted((repo / "book" / "models").glob("*.pt")):
+        record = read_record(model)  # the file is the one its record describes (sha256, size)
+        threads, before = _export_threads(record), torch.get_num_threads()
+        if threads:
+            torch.set_num_threads(threads)
+        try:
+            for key, recorded in record["metrics"].items():
+                if not key.startswith(("all_", "check_")):
+                    continue
+                data = repo / recorded["data"]
+                if not (data / ".complete").is_file():
+                    log(f"  {model.name} {key}: {recorded['data']} is not here; not checked")
+                    continue
+                again = measure(model, data, recorded["split"])
+                diffs = [k for k in recorded if k not in ("data", "eval_s") and again.get(k) != recorded[k]]
+                ok &= not diffs
+                log(f"  {model.name} {key} ({recorded['n_images']} images of {recorded['data']}): "
+                    + ("identical" if not diffs else "DIFFERENT: " + ", ".join(diffs)))
+        finally:
+            torch.set_num_threads(before)
+    return ok
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sspe.experiments.check", description=__doc__.splitlines()[0])
     parser.add_argument("--results", default="book/results", help="results root (default book/results)")
-    parser.add_argument("--studies", default=",".join(STUDIES), help=f"comma-separated, of {list(STUDIES)}")
+    parser.add_argument("--studies", default=",".join(STUDIES),
+                        help=f"comma-separated, of {list(STUDIES)} ('' for none)")
+    parser.add_argument("--repo", default=".", help="the repository root whose records are audited (default .)")
+    parser.add_argument("--no-models", action="store_true", help="do not measure the shipped models again")
     return cli.main(parser, _main, argv)
 
 
@@ -167,13 +236,19 @@ def _main(args, argv: list[str]) -> int:
     bad = [s for s in studies if s not in STUDIES]
     if bad:
         raise ValueError(f"--studies: unknown {bad}; expected some of {list(STUDIES)}")
-    results = Path(args.results)
+    results, repo = Path(args.results), Path(args.repo)
     missing = [s for s in studies if not (results / s).is_dir()]
     if missing:
         raise FileNotFoundError(f"--results {results}: no folder for {missing}")
+    if not (repo / "book").is_dir():
+        raise FileNotFoundError(f"--repo {repo}: no book/ folder (expected the repository root)")
+    records = check_records(repo)
+    models = True if args.no_models else check_models(repo)
     ok = [check_study(results, s) for s in studies]
-    print(f"{sum(ok)} of {len(ok)} studies reproduced exactly")
-    return 0 if all(ok) else 1
+    print(f"records {'consistent' if records else 'NOT consistent'}; shipped models "
+          f"{'not measured' if args.no_models else 'reproduced' if models else 'NOT reproduced'}; "
+          f"{sum(ok)} of {len(ok)} studies reproduced exactly")
+    return 0 if records and models and all(ok) else 1
 
 
 if __name__ == "__main__":
