@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from sspe import cli
-from sspe.experiments.records import EXCEPTIONS, audit, read_records
+from sspe.experiments.records import EXCEPTIONS, audit, read_records, unrecorded
 from sspe.results import Evaluation, Result, load_results
 
 __all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "check_records", "check_models",
@@ -167,7 +167,7 @@ def _check_cell(results: Path, study: str, cell: Path, log) -> bool:
 
 def check_records(repo: Path, log=print) -> bool:
     """The audit of every record under ``repo`` (:mod:`sspe.experiments.records`); True if each
-    problem is a listed exception and each exception still applies."""
+    problem is a listed exception, each exception still applies and every file has a record."""
     found = audit(repo)
     ok = True
     for path, listed in sorted(found.items()):
@@ -180,6 +180,9 @@ def check_records(repo: Path, log=print) -> bool:
         ok = False
         log(f"  STALE EXCEPTION: {path} " + ("regenerates now" if (repo / path).exists() else "does not exist")
             + ": remove it from sspe.experiments.records.EXCEPTIONS")
+    for path in unrecorded(repo):
+        ok = False
+        log(f"  NO RECORD: {path}: no record under book/ names it")
     log(f"records: {len(read_records(repo))} files, {len(found)} that do not regenerate from their record, "
         f"{sum(p not in EXCEPTIONS for p in found)} of them unlisted")
     return ok

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from sspe.provenance import sha256_file
 
-__all__ = ["BYPASS_FLAGS", "EXCEPTIONS", "Command", "Record", "read_records", "problems", "audit"]
+__all__ = ["BYPASS_FLAGS", "EXCEPTIONS", "Command", "Record", "read_records", "problems", "unrecorded", "audit"]
 
 #: Command-line flags that skip a check of the program they are given to.
 BYPASS_FLAGS = ("--allow-unfinished", "--allow-other-model")
@@ -248,6 +248,22 @@ def problems(record: Record, repo: Path) -> list[str]:
     if d.get("experiment", {}).get("study") == "study_b" and (drift := _study_b_drift(d)):
         out.append("today's Study B command builds another config: " + ", ".join(drift))
     return out
+
+
+def unrecorded(repo: Path) -> list[str]:
+    """The files under ``book/results`` and ``book/models`` that no record accounts for: not a JSON
+    record itself, not a study's features file (``payload.features_files``) or an exported network's
+    weights (``model_file``), and not a file of a kept training run (beside its ``run.json``)."""
+    named = set()
+    for r in read_records(repo):
+        d = r.payload
+        names = list((d.get("payload", {}) or {}).get("features_files", {}).values()) if "payload" in d else []
+        names += [d["model_file"]] if d.get("model_file") else []
+        named |= {(r.path.parent / n).resolve() for n in names}
+        if r.kind == "training run":
+            named |= {p.resolve() for p in r.path.parent.iterdir()}
+    files = (p for folder in ("book/results", "book/models") for p in (repo / folder).rglob("*") if p.is_file())
+    return sorted(p.relative_to(repo).as_posix() for p in files if p.suffix != ".json" and p.resolve() not in named)
 
 
 def audit(repo: Path) -> dict[str, list[str]]:

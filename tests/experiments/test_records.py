@@ -31,6 +31,21 @@ def test_every_committed_record_regenerates_or_is_a_listed_exception():
     assert all(len(reason) > 40 for reason in rec.EXCEPTIONS.values())  # each says why, and what would fix it
 
 
+def test_every_committed_file_has_a_record():
+    assert rec.unrecorded(REPO) == []
+
+
+@needs_git
+def test_a_file_that_no_record_names_is_found(repo):
+    root, first, _ = repo
+    features = {"features_files": {"SSPE-r": "f_r.npz"}}
+    _write(root, "book/results/c/study.json", {**_result("python -m sspe.experiments c", first),
+                                               "kind": "study", "payload": features})
+    for name in ("f_r.npz", "stray.npz"):
+        (root / "book" / "results" / "c" / name).write_bytes(b"x")
+    assert rec.unrecorded(root) == ["book/results/c/stray.npz"]
+
+
 def test_the_committed_records_are_all_read():
     records = rec.read_records(REPO)
     kinds = {r.kind for r in records}
