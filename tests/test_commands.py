@@ -210,12 +210,17 @@ def test_no_command_writes_over_its_input(synth_root, model, image, archives, tm
     images = tmp_path / "images"
     images.mkdir()
     shutil.copy(img, images / "000000.png")
-    inputs = [synth_root, model, images, run]
+    bop = tmp_path / "bop"  # a dataset that no command of ours made
+    (bop / "models").mkdir(parents=True)
+    (bop / "models" / "models_info.json").write_text("{}")
+    inputs = [synth_root, model, images, run, bop]
     before = {p: _state(p) for p in inputs}
     cases = [
         ("sspe.train", _train(synth_root, synth_root), ["--out", "--data"]),
         ("sspe.train", _train(synth_root, synth_root / "runs" / "x"), ["inside the --data folder"]),
         ("sspe.train", _train(synth_root, run / "inner"), ["a training run"]),
+        ("sspe.train", _train(synth_root, bop), ["--out", "is a BOP dataset"]),
+        ("make_synthetic.py", ["--out", bop, "--no-progress"], ["--out", "files that the generator did not write"]),
         ("sspe.evaluate", _evaluate(model, synth_root, tmp_path / "r.json", "--bop-csv", tmp_path / "r.json"),
          ["--bop-csv", "--out input"]),
         ("sspe.predict", _predict(model, img, camera, "--out", model), ["--out", "--checkpoint input"]),

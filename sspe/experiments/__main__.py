@@ -48,10 +48,14 @@ def _list(text: str | None, cast=str, option: str = "") -> tuple | None:
 
 
 def _seed(text: str) -> int:
+    """One seed of ``--seeds``, in the range of ``--seed`` (:func:`sspe.cli.seed`)."""
     try:
         return cli.seed(text)
-    except argparse.ArgumentTypeError as err:
-        raise UserError(str(err)) from None
+    except argparse.ArgumentTypeError:
+        from sspe.config.sections import MAX_SEED
+
+        bound = f"<= {MAX_SEED}" if text.strip().isdigit() else ">= 0"
+        raise UserError(f"expected seeds as integers {bound}, got {text!r}") from None
 
 
 def _variant_names(studies: list[str]) -> list[str]:

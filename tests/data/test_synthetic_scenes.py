@@ -380,7 +380,8 @@ def test_bad_outputs_and_damaged_bookkeeping_are_one_line_exit_2(tiny, tmp_path,
         unwritable.mkdir()
         unwritable.chmod(0o555)
     assert _make_synthetic([*argv, str(unwritable)]) == 2
-    assert f"cannot write in {unwritable}" in _error_line(capsys.readouterr().err)
+    line = _error_line(capsys.readouterr().err)  # /sys holds files: refused as not the generator's, before the lock
+    assert (f"cannot write in {unwritable}" if os.geteuid() != 0 else "files that the generator did not write") in line
     out = Path(shutil.copytree(tiny, tmp_path / "copy"))
     (out / ".complete").write_text('{"preset": ')
     assert _make_synthetic([*argv, str(out)]) == 2

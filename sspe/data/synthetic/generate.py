@@ -101,11 +101,9 @@ def image_rng(seed: int, split: str, scene_id: int, im_id: int) -> np.random.Gen
 
 # --------------------------------------------------------------------------- workers
 def _init_worker(out: str, backend: str, single_thread: bool) -> None:
-    """Load models, backgrounds and a renderer (its own GL context) into this process.
-
-    A failure is kept and raised by the first job: a ``Pool`` would restart a failing initializer
-    forever. Signals: :func:`sspe.cli.worker_signals` (the worker ends with the generator, quietly).
-    """
+    """Load models, backgrounds and a renderer (its own GL context) into this process, which ends with
+    the generator (:func:`sspe.cli.worker_signals`). A failure is kept and raised by the first job: a
+    ``Pool`` would restart a failing initializer forever."""
     worker_signals()
     try:
         _load_state(out, backend, single_thread)
@@ -244,14 +242,19 @@ def _check_config(out: Path, preset: SynthPreset, seed: int, custom: dict | None
             raise ValueError(f"{out} holds a synthetic benchmark made with {old}, not {config}; "
                              "choose another --out or delete it")
     else:
-        # The generator writes .config.json before anything else: a folder holding more than its
-        # lock and temporaries without it is not ours (another dataset, any BOP folder) and would lose
-        # its models/ and camera.json.
-        foreign = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME and not TEMPORARY.match(p.name))
-        if foreign:
-            raise UserError(f"--out {out} already holds files that the generator did not write ({', '.join(foreign[:5])}"
-                            f"{', ...' if len(foreign) > 5 else ''}; no .config.json): choose a new or empty folder")
+        _check_ours(out)
         writer.atomic_write_json(path, config)
+
+
+def _check_ours(out: Path) -> None:
+    """Refuse a folder with more than a lock and temporaries but no ``.config.json`` (written first):
+    not ours (another dataset, any BOP folder), it would lose its ``models/`` and ``camera.json``."""
+    foreign = [] if not out.is_dir() or (out / ".config.json").is_file() else sorted(
+        p.name for p in out.iterdir() if p.name != LOCK_NAME and not TEMPORARY.match(p.name))
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+        raise UserError(f"--out {out} already holds files that the generator did not write ({shown}; no .config.json): "
+                        "choose a new or empty folder")
 
 
 def summarize(out: str | os.PathLike, preset: SynthPreset, objects: BenchmarkObjects | None = None) -> dict:
@@ -316,6 +319,7 @@ def generate(out: str | os.PathLike, preset: str | SynthPreset = "tiny", seed: i
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     out = Path(out)
+    _check_ours(out)  # before the lock: a folder that the generator did not make gets no .lock
     with claim_folder(out, own=(".config.json", ".complete", "models/models_info.json")):  # not in a run or dataset
         return _generate(out, preset, seed, workers, backend, progress, log, verify, custom, camera)
 
