@@ -255,7 +255,9 @@ def total_loss(outputs: dict, batch: dict, config: LossConfig, generator: torch.
 
     Returns:
         (total, terms): the scalar loss and a dict with each computed term (``seg``, ``vector``,
-        ``pose``, ``triplet``; unweighted, detached) and ``total``.
+        ``pose``, ``triplet``; unweighted, detached) and ``total``. With ``config.pose_split``, ``pose``
+        is L_p(R_hat, t) + L_p(sg(R_hat), t_hat) (:class:`sspe.config.LossConfig`): the rotation's
+        gradient is that of its own error, the translation's that of Eq. (6) with R_hat held.
     """
     if not isinstance(config, LossConfig):
         raise ValueError(f"expected a LossConfig, got {type(config).__name__}")
@@ -278,8 +280,14 @@ def total_loss(outputs: dict, batch: dict, config: LossConfig, generator: torch.
             if "kpts_3d" not in batch:
                 raise ValueError("pose_points='keypoints' needs batch['kpts_3d'] ((n, 3) or (B, n, 3) mm)")
             points = batch["kpts_3d"]
-        terms["pose"] = pose_loss(outputs["R"], outputs["translation"], batch["R"], batch["t"], points,
-                                  valid=outputs["valid"], unit_mm=config.pose_unit_mm)
+        if config.pose_split:  # the rotation's error with the true t, plus the translation's with R held
+            terms["pose"] = (pose_loss(outputs["R"], batch["t"].to(outputs["R"].dtype), batch["R"], batch["t"], points,
+                                       valid=outputs["valid"], unit_mm=config.pose_unit_mm)
+                             + pose_loss(outputs["R"].detach(), outputs["translation"], batch["R"], batch["t"], points,
+                                         valid=outputs["valid"], unit_mm=config.pose_unit_mm))
+        else:
+            terms["pose"] = pose_loss(outputs["R"], outputs["translation"], batch["R"], batch["t"], points,
+                                      valid=outputs["valid"], unit_mm=config.pose_unit_mm)
         weighted.append(config.lambda_p * terms["pose"])
     if config.lambda_t > 0:
         terms["triplet"] = triplet_regularization(outputs["features"], config.margin, config.mining,

@@ -373,3 +373,43 @@ def test_cosine_of_eq3_against_a_loop_and_its_gradient():
     b = torch.randn(3, 4, generator=g, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(cosine_similarity, (a, b))
     assert torch.autograd.gradcheck(cosine_matrix, (a,))
+
+
+def test_split_pose_loss_gives_the_rotation_its_own_error():
+    """loss.pose_split: L_p(R_hat, t) + L_p(sg(R_hat), t_hat); R_hat's gradient is that of its error with
+    the true t, t_hat's that of Eq. (6) with R_hat held, the value their sum."""
+    import dataclasses
+
+    from sspe.config import LossConfig
+    from sspe.geometry import quaternion_to_rotation_matrix
+    from sspe.losses import pose_loss, total_loss
+
+    g = torch.Generator().manual_seed(0)
+    R = quaternion_to_rotation_matrix(torch.randn(3, 4, generator=g, dtype=torch.float64))
+    t = torch.randn(3, 3, generator=g, dtype=torch.float64) * 50 + torch.tensor([0, 0, 800.0], dtype=torch.float64)
+    P = torch.randn(9, 3, generator=g, dtype=torch.float64) * 40
+    q = torch.randn(3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    t_hat = (t + 30 * torch.randn(3, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+    base = dataclasses.replace(LossConfig(), lambda_s=0.0, lambda_k=0.0, lambda_t=0.0, lambda_p=1.0)
+    split = dataclasses.replace(base, pose_split=True)
+    valid = torch.ones(3, dtype=torch.bool)
+
+    def grads(config):
+        R_hat = quaternion_to_rotation_matrix(q)
+        out = {"R": R_hat, "translation": t_hat, "features": torch.zeros(3, 2, 2, 1), "valid": valid}
+        loss, terms = total_loss(out, {"R": R, "t": t, "kpts_3d": P}, config)
+        gq, gt = torch.autograd.grad(loss, (q, t_hat))
+        return loss, terms, gq, gt
+
+    loss, terms, gq, gt = grads(split)
+    R_hat = quaternion_to_rotation_matrix(q)
+    want_q, = torch.autograd.grad(pose_loss(R_hat, t, R, t, P), (q,))
+    want_t, = torch.autograd.grad(pose_loss(R_hat.detach(), t_hat, R, t, P), (t_hat,))
+    torch.testing.assert_close(gq, want_q)
+    torch.testing.assert_close(gt, want_t)
+    value = pose_loss(R_hat, t, R, t, P) + pose_loss(R_hat, t_hat, R, t, P)
+    torch.testing.assert_close(terms["pose"], value.detach())
+    _, _, gq_joint, _ = grads(base)
+    assert not torch.allclose(gq_joint, gq)  # the joint loss's rotation gradient carries t's error
+    with pytest.raises(ValueError, match="loss.pose_split"):
+        LossConfig(pose_split=1)

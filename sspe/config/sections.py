@@ -170,6 +170,11 @@ class LossConfig:
         pose_unit_mm: length unit of the pose loss in mm: 1 (mm, default) or e.g. 1000 (metres, the
             unit of the poses in clean-pvnet and its fork); it sets lambda_p L_p against the other
             terms (see :func:`sspe.losses.pose_loss`).
+        pose_split: Eq. (6) split in two (beyond the paper): L_p(R_hat, t) + L_p(sg(R_hat), t_hat), with t
+            the true translation and sg no gradient, so that the rotation learns from its own error and
+            not from the translation's. Meant for ``model.translation = "keypoints"``, whose t is solved
+            from R_hat: there a poor early t swamps the rotation's gradient (see
+            :func:`sspe.losses.total_loss`).
     """
 
     lambda_s: float = 1.0
@@ -181,6 +186,7 @@ class LossConfig:
     vector_loss: str = "l1"
     pose_points: str = "keypoints"
     pose_unit_mm: float = 1.0
+    pose_split: bool = False
 
     def __post_init__(self) -> None:
         for name in ("lambda_s", "lambda_k", "lambda_p", "lambda_t", "margin"):
@@ -192,6 +198,8 @@ class LossConfig:
         _check_choice("loss.pose_points", self.pose_points, ("keypoints", "cube"))
         if not self.pose_unit_mm > 0:
             raise ValueError(f"expected loss.pose_unit_mm > 0, got {self.pose_unit_mm!r}")
+        if not isinstance(self.pose_split, bool):
+            raise ValueError(f"expected loss.pose_split a bool, got {self.pose_split!r}")
 
 
 @dataclass(frozen=True)

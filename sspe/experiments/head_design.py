@@ -68,6 +68,11 @@ CHANGES = {
         "also as Phi_g's inputs (beyond the paper)",
         {"model.translation": "keypoints", "model.keypoint_inputs": True, "model.vote_vectors": 64},
         ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "translation=keypoints+keypoint_inputs+pose_split": (
+        "t solved from the voted keypoints, the voted keypoints as Phi_g's inputs, and the pose loss split so "
+        "that R learns from its own error with the true t (beyond the paper)",
+        {"model.translation": "keypoints", "model.keypoint_inputs": True, "loss.pose_split": True},
+        ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "previous": ("every change undone: raw inputs, centre + log-depth, camera-frame quaternion, pose "
                  "loss in m (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "pose_unit=m": ("pose loss in m instead of mm (lambda_p L_p 1000x smaller against lambda_t L_t)",
