@@ -11,14 +11,14 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long results-visibility check-results bench model
+.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long results-visibility results-fields check-results bench model
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
 	@echo "make book-student - the book without the exercises' solutions (for a course)"
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
-	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long, -visibility: one study)"
+	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long, -visibility, -fields: one study)"
 	@echo "make check-results - audit every result and model record, re-measure the shipped model, rerun one cell of each study"
 	@echo "make model  - retrain the small end-to-end model the chapters load (cpu-e2e recipe, about an hour)"
 
@@ -54,6 +54,7 @@ results: $(STAMP) data
 	$(PY) -m sspe.experiments all --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
 	$(if $(RESULTS_FLAGS),,$(MAKE) results-a-long)
 	$(if $(RESULTS_FLAGS),,$(MAKE) results-visibility)
+	$(if $(RESULTS_FLAGS),,$(MAKE) results-fields)
 
 results-a results-b results-c results-d results-design results-triplet: results-%: $(STAMP) data
 	$(PY) -m sspe.experiments $* --data $(SYNTH_DIR) --out book/results $(RESULTS_FLAGS) --workers 2
@@ -65,6 +66,12 @@ results-a-long: $(STAMP) data
 # Every method's errors by visible fraction, from the committed Study A files (seconds).
 results-visibility: $(STAMP)
 	$(PY) -m sspe.experiments.visibility --results book/results/study_a/cpu --split test_lmo --out book/results/visibility/study_a_cpu_test_lmo.json
+
+# The shipped model's direction vectors against the simulator's, and the simulator fitted to them (minutes).
+results-fields: $(STAMP)
+	$(MAKE) data SSPE_QUICK=0
+	$(PY) -m sspe.experiments.field_stats --model $(MODEL) --data $(SYNTH)/cpu --splits test_lm,test_lmo --threads 1 \
+		--out book/results/field_stats/holepuncher_SSPE-ours.json
 
 # Audit what every file under book/results and book/models records (commands, commits, flags; the
 # listed exceptions say why), measure the shipped models again on the benchmarks their records name,

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["SimulatorConfig", "ImageNoise", "draw_image_noise", "simulate_crop", "simulate_field",
-           "simulate_at", "mask_box", "angular_errors_deg"]
+           "simulate_at", "mask_box", "angular_errors_deg", "signed_angular_errors_deg", "offset_basis"]
 
 
 def _as_range(name: str, value, low: float, high: float) -> tuple[float, float]:
@@ -193,6 +193,22 @@ def _offsets(grid: np.ndarray, box: tuple, xs: np.ndarray, ys: np.ndarray) -> np
     return top * (1 - fy) + bottom * fy
 
 
+def offset_basis(box: tuple, xs: np.ndarray, ys: np.ndarray, cells: int) -> np.ndarray:
+    """The correlated offset as a linear map: (P, (cells + 1)^2) weights B with ``c(p) = B @ grid.ravel()``.
+
+    The bilinear interpolation of step 3 at pixels (xs, ys), each (P,), over the box's node grid
+    (row-major nodes), so that an offset field can be fitted to measured errors by least squares.
+    """
+    xs, ys = np.asarray(xs, np.float64).reshape(1, -1), np.asarray(ys, np.float64).reshape(1, -1)
+    if xs.shape != ys.shape:
+        raise ValueError(f"expected xs and ys of one length, got {xs.shape[1]} and {ys.shape[1]}")
+    if isinstance(cells, bool) or not isinstance(cells, int) or cells < 1:
+        raise ValueError(f"expected cells a positive int, got {cells!r}")
+    nodes = (cells + 1) ** 2
+    unit = np.eye(nodes).reshape(nodes, cells + 1, cells + 1)  # one grid per node
+    return _offsets(unit, box, np.repeat(xs, nodes, 0), np.repeat(ys, nodes, 0)).T  # (P, nodes)
+
+
 def _perturb(kpts: np.ndarray, xs: np.ndarray, ys: np.ndarray, angle: np.ndarray, outlier: np.ndarray,
              outlier_angle: np.ndarray) -> np.ndarray:
     """The simulated vectors at pixels (xs, ys), each (n, P): (n, P, 2) float64 (see module docstring).
@@ -319,6 +335,13 @@ def angular_errors_deg(vectors: np.ndarray, mask: np.ndarray, kpts_2d: np.ndarra
         (n, P) angles in degrees in [0, 180] for the P mask pixels in row-major order (NaN where a
         vector or the ground-truth direction is zero).
     """
+    return np.abs(signed_angular_errors_deg(vectors, mask, kpts_2d))
+
+
+def signed_angular_errors_deg(vectors: np.ndarray, mask: np.ndarray, kpts_2d: np.ndarray) -> np.ndarray:
+    """:func:`angular_errors_deg` with its sign: the angle in (-180, 180] that rotates the true
+    direction onto the vector, positive as the simulator's error angle (step 2: +eps turns d from x
+    towards y), so that a simulated inlier's value is exactly its eps + c_i(p)."""
     mask = np.asarray(mask, dtype=bool)
     kpts = np.asarray(kpts_2d, dtype=np.float64)
     vectors = np.asarray(vectors, dtype=np.float64)
@@ -330,6 +353,6 @@ def angular_errors_deg(vectors: np.ndarray, mask: np.ndarray, kpts_2d: np.ndarra
     vx, vy = vectors[:, 0, ys, xs], vectors[:, 1, ys, xs]
     cross, dot = dx * vy - dy * vx, dx * vx + dy * vy
     with np.errstate(invalid="ignore"):
-        angle = np.degrees(np.abs(np.arctan2(cross, dot)))
+        angle = np.degrees(np.arctan2(cross, dot))
     zero = (np.hypot(dx, dy) == 0) | (np.hypot(vx, vy) == 0)
     return np.where(zero, np.nan, angle)

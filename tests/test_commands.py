@@ -52,6 +52,7 @@ COMMANDS = {
     "sspe.experiments": _main("sspe.experiments.__main__"),
     "sspe.experiments.e2e_limits": _main("sspe.experiments.e2e_limits"),
     "sspe.experiments.e2e_features": _main("sspe.experiments.e2e_features"),
+    "sspe.experiments.field_stats": _main("sspe.experiments.field_stats"),
     "sspe.experiments.visibility": _main("sspe.experiments.visibility"),
     "sspe.experiments.check": _main("sspe.experiments.check"),
     "sspe.bench data": _main("sspe.bench.data"),
@@ -234,6 +235,8 @@ def test_no_command_writes_over_its_input(synth_root, model, image, archives, tm
         ("sspe.experiments.e2e_features", ["--model", f"SSPE-r={model}", "--model", f"SSPE-ours={model}",
                                            "--data", synth_root, "--out", tmp_path / "res", "--work", run / "w"],
          ["--work", "a training run"]),
+        ("sspe.experiments.field_stats", ["--model", model, "--data", synth_root, "--out", model, "--threads", "1"],
+         ["--out", "--model input"]),
         ("sspe.bench train", ["--data", synth_root, "--out", synth_root / "bench.json", "--quick"], ["inside the --data"]),
         ("sspe.bench sampler", ["--quick", "--out", run / "bench.json"], ["a training run"]),
         ("make_synthetic.py", ["--out", run / "synth", "--no-progress"], ["a training run"]),
@@ -269,6 +272,8 @@ def test_no_command_writes_an_output_that_another_process_holds(synth_root, mode
                                                              tmp_path / "w3"], lock_folder),
         tmp_path / "v.json": ("sspe.experiments.visibility", ["--results", results, "--out", tmp_path / "v.json"],
                               lock_output),
+        tmp_path / "f.json": ("sspe.experiments.field_stats", ["--model", model, "--data", synth_root, "--out",
+                                                               tmp_path / "f.json"], lock_output),
         tmp_path / "bd.json": ("sspe.bench data", ["--out", tmp_path / "bd.json"], lock_output),
         tmp_path / "bm.json": ("sspe.bench model", ["--quick", "--out", tmp_path / "bm.json"], lock_output),
         tmp_path / "bs.json": ("sspe.bench sampler", ["--quick", "--out", tmp_path / "bs.json"], lock_output),
@@ -314,6 +319,7 @@ def _readers(data, model, tmp_path) -> dict:
         "sspe.evaluate": _evaluate(model, data, tmp_path / "e.json"),
         "sspe.experiments": _study(data, tmp_path / "res", tmp_path / "work"),
         "sspe.experiments.e2e_limits": ["--model", model, "--data", data, "--out", tmp_path / "l.json"],
+        "sspe.experiments.field_stats": ["--model", model, "--data", data, "--out", tmp_path / "f.json"],
         "sspe.bench train": ["--data", data, "--quick", "--threads", "1", "--presets", "tiny"],
     }
 

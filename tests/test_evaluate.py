@@ -285,6 +285,35 @@ def test_e2e_limits_rows(synth_root, checkpoint, tmp_path):
         checkpoint, weights_only=True)["config"]["train"]["input_size"])
 
 
+def test_field_stats_command(synth_root, checkpoint, tmp_path, capsys):
+    """The network's field statistics beside the simulators' on the same masks; the fitted simulator
+    drawn from the per-image fits; the pvnet-like simulator's own fits read back its ranges."""
+    from sspe.experiments import field_stats
+    from sspe.simulate import SimulatorConfig
+
+    out = tmp_path / "fields.json"
+    assert field_stats.main(["--model", str(checkpoint), "--data", str(synth_root), "--splits", "test_lm,test_lmo",
+                             "--out", str(out), "--max-images", "3", "--threads", "1"]) == 0
+    payload = json.loads(out.read_text())
+    assert payload["kind"] == "field-stats" and payload["splits"] == ["test_lm", "test_lmo"]
+    assert payload["n_images"] == 5 and payload["n_measured"] == 5  # the tiny test_lm holds 2 instances
+    fitted = SimulatorConfig(**payload["fitted"])  # a valid simulator
+    assert payload["simulators"]["fitted"] == fitted.to_dict()
+    assert payload["simulators"]["pvnet-like"] == SimulatorConfig().to_dict()
+    for rec in payload["records"]:
+        net, sim = rec["network"], rec["pvnet-like"]
+        assert 0 <= net["mask_iou"] <= 1 and 0 <= net["false_positive"] <= 1 and "mask_iou" not in sim
+        assert len(net["correlation"]) == len(field_stats.LAGS)
+        lo, hi = SimulatorConfig().noise_deg
+        assert lo - 0.5 < sim["fit"]["noise_deg"] < hi + 0.5  # the simulator's fields fit to its own range
+    summary = payload["summary"]["all"]["all"]
+    assert summary["network"]["n"] == 5 and set(summary) == {"network", "pvnet-like", "fitted"}
+    assert payload["provenance"]["command"].startswith("python -m sspe.experiments.field_stats")
+    assert field_stats.main(["--model", str(checkpoint), "--data", str(synth_root), "--splits", "test_lm,test_lm",
+                             "--out", str(tmp_path / "x.json")]) == 2
+    assert "--splits" in capsys.readouterr().err
+
+
 def test_e2e_limits_test_time_settings(synth_root, checkpoint, tmp_path, capsys, monkeypatch):
     """--set changes the window size the second pass sees (recorded, and used by the prediction);
     a setting that would change training is refused with a one-line message."""

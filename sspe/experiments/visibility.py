@@ -34,7 +34,7 @@ from sspe.provenance import provenance
 from sspe.rundir import claim_output
 from sspe.results import SCHEMA, Table, as_results, load_results, write_results
 
-__all__ = ["EDGES", "COARSE_EDGES", "by_visibility", "payload", "table", "main"]
+__all__ = ["EDGES", "COARSE_EDGES", "visibility_bin", "by_visibility", "payload", "table", "main"]
 
 #: Bin edges of the visible fraction (the last bin includes 1.0).
 EDGES = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
@@ -43,7 +43,8 @@ COARSE_EDGES = (0.0, 0.5, 0.8, 1.0)
 _QUANTITIES = ("add_pct", "trans_pct", "rot_deg", "depth_pct", "lateral_pct")
 
 
-def _bin(visib: float, edges) -> int | None:
+def visibility_bin(visib: float, edges) -> int | None:
+    """The index of the bin of ``edges`` (left-closed, the last closed) that holds ``visib``; None outside or NaN."""
     if visib is None or not math.isfinite(visib):
         return None
     for b in range(len(edges) - 1):
@@ -88,7 +89,7 @@ def by_visibility(results, split: str, edges=EDGES) -> dict:
                                  "add_threshold, needed for errors in % of the diameter")
             threshold = share * d
             for rec in method.per_image:
-                b = _bin(rec.visib_fract, edges)
+                b = visibility_bin(rec.visib_fract, edges)
                 if b is None:
                     continue
                 cell = cells[name][b]
