@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SimulatorConfig", "ImageNoise", "draw_image_noise", "simulate_crop", "simulate_field",
+__all__ = ["SimulatorConfig", "SIMULATORS", "simulator_level", "ImageNoise", "draw_image_noise", "simulate_crop", "simulate_field",
            "simulate_at", "mask_box", "angular_errors_deg", "signed_angular_errors_deg", "offset_basis"]
 
 
@@ -107,6 +107,36 @@ class SimulatorConfig:
         """JSON-able dict (ranges as lists); ``SimulatorConfig(**d)`` rebuilds it."""
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
                 for f in dataclasses.fields(self)}
+
+
+#: Named simulators. ``clean``: the exact vectors. ``pvnet-like``: the default, calibrated to published
+#: PVNet accuracy (:class:`SimulatorConfig`). ``network``: fitted to the fields of the shipped end-to-end
+#: SSPE-ours network (cpu-e2e recipe, holepuncher) on both test splits by ``make results-fields``
+#: (:mod:`sspe.experiments.field_stats`; ``book/results/field_stats``, whose ``fitted`` entry a test
+#: holds these values to): much larger, smooth errors, as a network trained on 2 cores makes them.
+SIMULATORS: dict[str, SimulatorConfig] = {
+    "clean": SimulatorConfig(noise_deg=0.0, outlier_fraction=0.0, correlated_deg=0.0),
+    "pvnet-like": SimulatorConfig(),
+    "network": SimulatorConfig(noise_deg=(2.7, 4.3), outlier_fraction=(0.07, 0.17), correlated_deg=(5.5, 45.5)),
+}
+#: The path of :func:`simulator_level`: level 0, 1, 2.
+LEVELS = ("clean", "pvnet-like", "network")
+
+
+def simulator_level(level: float) -> SimulatorConfig:
+    """A simulator on the path clean (level 0) -> pvnet-like (1) -> network (2): each range end
+    interpolated linearly between the two named simulators the level lies between.
+
+    >>> simulator_level(1.5).noise_deg
+    (1.85, 3.65)
+    """
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 <= level <= len(LEVELS) - 1:
+        raise ValueError(f"expected a level in [0, {len(LEVELS) - 1}], got {level!r}")
+    i = min(int(level), len(LEVELS) - 2)
+    a, b, f = SIMULATORS[LEVELS[i]], SIMULATORS[LEVELS[i + 1]], float(level) - i
+    mix = {name: tuple(round((1 - f) * x + f * y, 6) for x, y in zip(getattr(a, name), getattr(b, name)))
+           for name in ("noise_deg", "outlier_fraction", "correlated_deg")}
+    return SimulatorConfig(**mix, correlated_cells=a.correlated_cells)
 
 
 @dataclass(frozen=True)

@@ -204,3 +204,29 @@ def test_bad_inputs(scene):
         simulate_at(mask, kpts, xs[:3] + 55, xs[:3] + 45, rng)
     with pytest.raises(ValueError, match="expected vectors"):
         angular_errors_deg(np.zeros((9, 2, 3, 3)), mask, kpts)
+
+
+def test_the_network_simulator_is_the_committed_fit():
+    """SIMULATORS['network'] holds the values make results-fields fitted (book/results/field_stats)."""
+    import json
+    from pathlib import Path
+
+    from sspe.simulate import SIMULATORS
+
+    path = Path(__file__).resolve().parents[1] / "book" / "results" / "field_stats" / "holepuncher_SSPE-ours.json"
+    fitted = json.loads(path.read_text())["fitted"]
+    assert SIMULATORS["network"].to_dict() == fitted
+    assert SIMULATORS["pvnet-like"] == SimulatorConfig()
+
+
+def test_simulator_levels_run_from_clean_through_pvnet_like_to_network():
+    from sspe.simulate import SIMULATORS, simulator_level
+
+    assert [simulator_level(x) for x in (0, 1, 2)] == [SIMULATORS[k] for k in ("clean", "pvnet-like", "network")]
+    half = simulator_level(0.5)
+    assert half.noise_deg == (0.5, 1.5) and half.outlier_fraction == (0.0, 0.15) and half.correlated_deg == (0.0, 2.5)
+    widths = [simulator_level(x).correlated_deg[1] for x in np.linspace(0, 2, 9)]
+    assert widths == sorted(widths)  # the errors grow along the path
+    for bad in (-0.1, 2.5, "1", True, float("nan")):
+        with pytest.raises(ValueError, match="level"):
+            simulator_level(bad)
