@@ -53,13 +53,15 @@ from sspe.provenance import atomic_write_json, provenance
 from sspe.rundir import claim_output
 from sspe.simulate import SimulatorConfig, mask_box, offset_basis, signed_angular_errors_deg, simulate_field
 
-__all__ = ["LAGS", "INLIER_DEG", "fit_image", "error_statistics", "mask_statistics", "fit_config", "measure",
-           "main"]
+__all__ = ["LAGS", "INLIER_DEG", "SOURCES", "fit_image", "error_statistics", "mask_statistics", "fit_config",
+           "measure", "summarise", "table", "main"]
 
 #: Pixel distances of the correlation, as fractions of the mask box's longer side.
 LAGS = (1 / 16, 1 / 8, 1 / 4, 1 / 2)
 #: Vectors within this error count as inliers in the correlation.
 INLIER_DEG = 45.0
+#: The fields a file compares: the network's and the two simulators' on the same masks.
+SOURCES = ("network", "pvnet-like", "fitted")
 _STATS = ("angle_median_deg", "angle_p90_deg", "over30", "over90")
 _FIT = ("noise_deg", "outlier_fraction", "correlated_deg")
 
@@ -232,7 +234,7 @@ def measure(model, cfg, ckpt: dict, root, splits, max_images: int | None = None,
             field = simulate_field(mask, kpts, np.random.default_rng([seed, j, k]), sim)
             records[index][name] = error_statistics(field, mask, kpts, cells)
     return {"records": records, "fitted": fitted.to_dict(), "simulators": {k: v.to_dict() for k, v in simulators.items()},
-            "summary": summarise(records, splits, ("network", *simulators)), "n_images": len(records),
+            "summary": summarise(records, splits, SOURCES), "n_images": len(records),
             "n_measured": len(views)}
 
 
@@ -263,6 +265,38 @@ def _medians(stats: list) -> dict:
                           for j in range(len(LAGS))]
     out["fit"] = {key: med([s["fit"][key] for s in stats]) for key in _FIT}
     return out
+
+
+def table(payload: dict, split: str = "all", visible: str = "all"):
+    """The file's side-by-side statistics of one split and visible-fraction bin, a row per source."""
+    from sspe.results import Table
+
+    try:
+        cells = payload["summary"][split][visible]
+    except KeyError:
+        raise ValueError(f"expected a field-stats file with split {split!r} and bin {visible!r}; it has "
+                         f"{ {k: list(v) for k, v in payload.get('summary', {}).items()} }") from None
+    lag = LAGS.index(1 / 8)
+    rows = []
+    for source in SOURCES:
+        m = cells[source]
+        if not m["n"]:
+            continue
+        pct = lambda key: None if m.get(key) is None else round(100 * m[key], 1)  # noqa: E731
+        rows.append([source, m["n"], round(m["angle_median_deg"], 1), round(m["angle_p90_deg"], 1), pct("over30"),
+                     pct("over90"), round(m["fit"]["noise_deg"], 1), round(100 * m["fit"]["outlier_fraction"], 1),
+                     round(m["fit"]["correlated_deg"], 1),
+                     None if m["correlation"][lag] is None else round(m["correlation"][lag], 2),
+                     None if "mask_iou" not in m else round(m["mask_iou"], 2), pct("false_positive")])
+    return Table(f"Direction-vector errors of {payload['variant']}'s network on {payload['object']} and of the "
+                 f"simulators ({split}, visible {visible})",
+                 ["field", "images", "median error (deg)", "p90 (deg)", "> 30 deg (%)", "> 90 deg (%)",
+                  "fit: noise (deg)", "fit: outliers (%)", "fit: correlated (deg)", "correlation at 1/8",
+                  "mask IoU", "false-positive pixels (%)"], rows,
+                 ["Medians over images. Network: its vectors on the true visible mask in the window cut around "
+                  "it; the simulators draw on the same masks and keypoints (their masks are exact). fit: the "
+                  "simulator's parameters that explain an image's errors (sspe.experiments.field_stats.fit_image); "
+                  "correlation at 1/8: of the errors of two inlier vectors an eighth of the object apart."])
 
 
 def build_parser() -> argparse.ArgumentParser:

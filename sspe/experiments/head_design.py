@@ -73,6 +73,12 @@ CHANGES = {
         "that R learns from its own error with the true t (beyond the paper)",
         {"model.translation": "keypoints", "model.keypoint_inputs": True, "loss.pose_split": True},
         ("SSPE-r", "SSPE-lc", "SSPE-ours")),
+    "translation=keypoints+keypoint_inputs+pose_split+vote_vectors=64": (
+        "t solved from keypoints voted from 64 vectors per keypoint (Phi_s still reads m), the voted keypoints as "
+        "Phi_g's inputs, and the split pose loss (beyond the paper)",
+        {"model.translation": "keypoints", "model.keypoint_inputs": True, "model.vote_vectors": 64,
+         "loss.pose_split": True},
+        ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "previous": ("every change undone: raw inputs, centre + log-depth, camera-frame quaternion, pose "
                  "loss in m (the head before them)", _PREVIOUS, ("SSPE-r", "SSPE-lc", "SSPE-ours")),
     "pose_unit=m": ("pose loss in m instead of mm (lambda_p L_p 1000x smaller against lambda_t L_t)",
