@@ -11,14 +11,14 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long results-visibility results-fields check-results bench model
+.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long results-visibility results-fields results-sweep check-results bench model
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
 	@echo "make book-student - the book without the exercises' solutions (for a course)"
 	@echo "make test   - run the tests"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
-	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long, -visibility, -fields: one study)"
+	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long, -visibility, -fields, -sweep: one study)"
 	@echo "make check-results - audit every result and model record, re-measure the shipped model, rerun one cell of each study"
 	@echo "make model  - retrain the small end-to-end model the chapters load (cpu-e2e recipe, about an hour)"
 
@@ -72,6 +72,12 @@ results-fields: $(STAMP)
 	$(MAKE) data SSPE_QUICK=0
 	$(PY) -m sspe.experiments.field_stats --model $(MODEL) --data $(SYNTH)/cpu --splits test_lm,test_lmo --threads 1 \
 		--out book/results/field_stats/holepuncher_SSPE-ours.json
+
+# The field-quality sweep: Study A on four objects x 3 seeds at each level of the fields other than
+# pvnet-like (Study A's own; sspe.scale.studies.SWEEP_LEVELS); hours per level, resumable cell by cell.
+SWEEP_SCALES := fields-0 fields-0.5 fields-1.5 fields-2
+results-sweep: $(STAMP) data
+	for s in $(SWEEP_SCALES); do $(PY) -m sspe.experiments a --scale $$s --data $(SYNTH_DIR) --out book/results --workers 2 || exit 1; done
 
 # Audit what every file under book/results and book/models records (commands, commits, flags; the
 # listed exceptions say why), measure the shipped models again on the benchmarks their records name,

@@ -23,7 +23,7 @@ from sspe.scale.table import lookup
 if TYPE_CHECKING:
     from sspe.simulate import SimulatorConfig
 
-__all__ = ["StudyScale", "SCALES", "study_scale", "ABLATION_VARIANTS", "OBJECTS"]
+__all__ = ["StudyScale", "SCALES", "SWEEP_LEVELS", "SWEEP_OBJECTS", "study_scale", "ABLATION_VARIANTS", "OBJECTS"]
 
 
 def _default_simulator() -> SimulatorConfig:
@@ -56,6 +56,8 @@ class StudyScale:
         references: also write Study A's reference rows (:mod:`sspe.experiments.references`).
         label: recorded as ``experiment.label`` in Study A's files when set, so that the tables keep
             results of this size apart from the default's (:func:`sspe.results.preset_label`).
+        field_level: when set, ``simulator`` is :func:`sspe.simulate.simulator_level` of it (0 clean,
+            1 pvnet-like, 2 fitted to a network's fields): the field-quality sweep's scales.
     """
 
     name: str
@@ -87,6 +89,13 @@ class StudyScale:
     b_windows: tuple = ("pred",)
     references: bool = True
     label: str | None = None
+    field_level: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.field_level is not None:
+            from sspe.simulate import simulator_level  # the model layer, as _default_simulator
+
+            object.__setattr__(self, "simulator", simulator_level(self.field_level))
 
     def config_overrides(self, seed: int) -> dict:
         """:func:`sspe.config.make_config` overrides that record this scale in each config."""
@@ -119,6 +128,18 @@ SCALES: dict[str, StudyScale] = {
     "gpu": StudyScale("gpu", "cpu-e2e", b_seeds=(0, 1), b_threads=4, b_windows=("pred", "gt"),
                       b_overrides={"train.num_workers": 4}),
 }
+
+#: The field-quality sweep (issue 32): Study A's heads and voting at the ``cpu`` budget on four objects
+#: (two of them symmetric) x 3 seeds, trained and tested on fields from the clean ones (level 0)
+#: through the pvnet-like simulator (level 1: Study A's own ``cpu`` files) to the one fitted to the
+#: shipped network's fields (level 2). {level: scale name}.
+SWEEP_OBJECTS = ("ape", "eggbox", "glue", "holepuncher")
+SWEEP_LEVELS = {0.0: "fields-0", 0.5: "fields-0.5", 1.0: "cpu", 1.5: "fields-1.5", 2.0: "fields-2"}
+for _level, _name in SWEEP_LEVELS.items():
+    if _name not in SCALES:
+        SCALES[_name] = StudyScale(_name, "cpu", objects=SWEEP_OBJECTS, field_level=_level,
+                                   label=f"fields at level {_level:g}")
+del _level, _name
 
 
 def study_scale(name: str | StudyScale) -> StudyScale:

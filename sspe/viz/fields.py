@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sspe.results import VOTING
+from sspe.viz.results import variant_recalls
 from sspe.viz.style import WIDTH_IN
 
-__all__ = ["plot_field_stats"]
+__all__ = ["plot_field_stats", "sweep_recalls", "plot_field_sweep"]
+
+#: The named ends of the field-quality path (sspe.simulate.simulator_level).
+_LEVEL_NAMES = {0.0: "clean", 1.0: "pvnet-like", 2.0: "network"}
 
 _STYLE = {"network": dict(color="C3", marker="o", ls="-"), "pvnet-like": dict(color="0.4", marker="s", ls="--"),
           "fitted": dict(color="C0", marker="^", ls=":")}
@@ -60,3 +65,43 @@ def plot_field_stats(payload: Mapping, split: str = "all"):
     fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     return fig
+
+
+def sweep_recalls(levels: Mapping[float, Sequence], split: str, variants: Sequence[str],
+                  objects: Sequence[str] | None = None) -> dict:
+    """{method: {level: {seed: object-averaged ADD(-S) recall}}} from Study A's files at each field level
+    (:data:`sspe.scale.studies.SWEEP_LEVELS`); voting on the first variant's fields. A level whose files
+    lack an object or a seed of another level keeps only its complete seeds (as :func:`variant_recalls`)."""
+    if not levels:
+        raise ValueError("expected the result files of at least one field level")
+    out: dict = {}
+    for level, results in sorted(levels.items()):
+        for name, seeds in variant_recalls(results, split, variants, objects).items():
+            if seeds:
+                out.setdefault(name, {})[float(level)] = seeds
+    return out
+
+
+def plot_field_sweep(recalls: Mapping[str, Mapping[float, Mapping[int, float]]], title: str | None = None, ax=None):
+    """Recall against field quality: a line per method through its mean over seeds at each level, the
+    seeds as dots; voting dashed grey; the named levels labelled (clean, pvnet-like, network)."""
+    if not recalls:
+        raise ValueError("expected recalls of at least one method")
+    ax = ax or plt.subplots(figsize=(WIDTH_IN, 3.8))[1]
+    for i, (name, levels) in enumerate(recalls.items()):
+        xs = sorted(levels)
+        means = [float(np.mean(list(levels[x].values()))) for x in xs]
+        kw = dict(color="0.3", ls="--") if name == VOTING else dict(color=f"C{i % 10}", ls="-")
+        ax.plot(xs, means, marker="o", label=name, **kw)
+        for x in xs:
+            ax.scatter([x] * len(levels[x]), list(levels[x].values()), s=10, color=kw["color"], alpha=0.5)
+    ticks = sorted({x for levels in recalls.values() for x in levels})
+    ax.set_xticks(ticks, [_LEVEL_NAMES.get(x, f"{x:g}") for x in ticks])
+    ax.set_xlabel("fields the heads and voting read (sspe.simulate.simulator_level)")
+    ax.set_ylabel("ADD(-S) recall (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=9, ncol=3)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return ax

@@ -209,3 +209,48 @@ def test_window_table_averages_seeds_per_window_like_a_loop(results):
     assert row[2:] == [len(mine), fmt(head), fmt(vote), fmt([h + 10 for h in head]), fmt([v + 10 for v in vote])]
     with pytest.raises(ValueError, match="split 'nope'"):
         V.window_table(files, "nope")
+
+
+def test_field_sweep_recalls_and_plot(results):
+    """The sweep: one variant_recalls per level, a line per method through the seed means."""
+    from sspe.viz.fields import plot_field_sweep, sweep_recalls
+
+    worse = [dict(r, methods={k: _method([None if e is None else 3 * e for e in
+                                          (x["add_error_mm"] for x in m["per_image"])], VISIB)
+                              for k, m in r["methods"].items()}) for r in results]
+    sweep = sweep_recalls({0.0: results, 2.0: worse}, "test_lmo", ["SSPE-r", "SSPE-ours"])
+    assert set(sweep) == {"SSPE-r", "SSPE-ours", "voting"}
+    for name in sweep:
+        assert sweep[name][0.0] == V.variant_recalls(results, "test_lmo", ["SSPE-r", "SSPE-ours"])[name]
+        assert sweep[name][2.0] == V.variant_recalls(worse, "test_lmo", ["SSPE-r", "SSPE-ours"])[name]
+    ax = plot_field_sweep(sweep, title="t")
+    lines = ax.get_lines()
+    np.testing.assert_allclose(lines[0].get_ydata(), [np.mean(list(sweep["SSPE-r"][x].values())) for x in (0.0, 2.0)])
+    assert lines[2].get_linestyle() == "--"  # voting
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["clean", "network"]
+    with pytest.raises(ValueError, match="at least one field level"):
+        sweep_recalls({}, "test_lmo", ["SSPE-r"])
+
+
+def test_the_sweep_scales_read_their_simulator_from_the_level():
+    import dataclasses
+
+    from sspe.scale.studies import SCALES, SWEEP_LEVELS, SWEEP_OBJECTS
+    from sspe.simulate import SIMULATORS, simulator_level
+
+    assert SCALES[SWEEP_LEVELS[2.0]].simulator == SIMULATORS["network"]
+    assert SCALES[SWEEP_LEVELS[0.0]].simulator == SIMULATORS["clean"] and SWEEP_LEVELS[1.0] == "cpu"
+    assert SCALES["fields-1.5"].objects == SWEEP_OBJECTS and SCALES["fields-1.5"].label == "fields at level 1.5"
+    assert dataclasses.replace(SCALES["tiny"], field_level=0.5).simulator == simulator_level(0.5)
+    with pytest.raises(ValueError, match="level"):
+        dataclasses.replace(SCALES["tiny"], field_level=3.0)
+
+
+def test_make_results_sweep_runs_every_level_but_study_as_own():
+    import re
+
+    from sspe.scale.studies import SWEEP_LEVELS
+
+    makefile = (Path(__file__).resolve().parents[2] / "Makefile").read_text()
+    scales = re.search(r"^SWEEP_SCALES := (.*)$", makefile, re.M).group(1).split()
+    assert scales == [name for level, name in SWEEP_LEVELS.items() if name != "cpu"]
