@@ -529,3 +529,24 @@ def test_e2e_features_clusters_given_end_to_end_models(quick, tmp_path, capsys):
     assert "holds a SSPE-ours model" in capsys.readouterr().err
     assert e2e_features.main([*base, "--model", "SSPE-r", "--model", "SSPE-ours=x"]) == 2
     assert "expected VARIANT=PATH" in capsys.readouterr().err
+
+
+def test_a_field_level_scale_trains_and_tests_on_its_simulator(synth_root, tmp_path):
+    """The sweep's scales: Study A's heads and voting read the level's simulator, which the files
+    record; clean fields give voting exact keypoints."""
+    import dataclasses
+
+    from sspe.experiments import study_a
+    from sspe.experiments.common import StudyContext
+    from sspe.results import VOTING, load_results
+    from sspe.scale.studies import study_scale
+    from sspe.simulate import SIMULATORS
+
+    scale = dataclasses.replace(study_scale("tiny"), name="tiny-clean", field_level=0.0, references=False)
+    ctx = StudyContext(data=synth_root, out=tmp_path / "out", work=tmp_path / "work", scale=scale, command="t")
+    files = study_a.run(ctx, objects=["holepuncher"], seeds=[0], variants=["SSPE-r"])
+    assert files and all("/study_a/tiny-clean/" in f for f in files)
+    for f in files:
+        r = load_results(f)
+        assert r.experiment["simulator"] == SIMULATORS["clean"].to_dict()
+        assert r.methods[VOTING].summary.add_recall == 100.0  # exact vectors: exact keypoints
