@@ -314,6 +314,24 @@ def test_field_stats_command(synth_root, checkpoint, tmp_path, capsys):
     assert "--splits" in capsys.readouterr().err
 
 
+def test_check_fields_reproduces_a_field_stats_file_and_catches_an_edited_number(synth_root, checkpoint, tmp_path):
+    from sspe.experiments import field_stats
+    from sspe.experiments.check import check_fields
+
+    repo = tmp_path / "repo"
+    out = repo / "book" / "results" / "field_stats" / "f.json"
+    out.parent.mkdir(parents=True)
+    assert field_stats.main(["--model", str(checkpoint), "--data", str(synth_root), "--splits", "test_lmo",
+                             "--out", str(out), "--max-images", "2", "--threads", "1"]) == 0
+    logs = []
+    assert check_fields(repo, logs.append) and logs == ["  f.json: identical"]
+    payload = json.loads(out.read_text())
+    payload["records"][0]["network"]["angle_median_deg"] += 0.1
+    out.write_text(json.dumps(payload))
+    logs.clear()
+    assert not check_fields(repo, logs.append) and logs == ["  f.json: DIFFERENT: records"]
+
+
 def test_e2e_limits_test_time_settings(synth_root, checkpoint, tmp_path, capsys, monkeypatch):
     """--set changes the window size the second pass sees (recorded, and used by the prediction);
     a setting that would change training is refused with a one-line message."""

@@ -6,7 +6,9 @@ First, the records: :func:`sspe.experiments.records.audit` reads what every file
 exported networks included) and fails on a problem that :data:`sspe.experiments.records.EXCEPTIONS`
 does not list with its reason. Then each shipped model under ``book/models`` is measured again from
 its file on the data its record names (``all_*`` and ``check_*`` metrics, where that data is present),
-with the thread count of its export, and compared exactly with its record.
+with the thread count of its export, and compared exactly with its record. The field statistics
+of the shipped models (``book/results/field_stats``) are measured again by the command each records
+and compared exactly.
 
 For each study folder under ``--results`` and each commit its files record, this picks one committed
 file of that commit (the first in sorted order), reruns its cell with the code checked out now - the command recorded in its provenance, restricted to that file's object, seed and
@@ -224,13 +226,45 @@ def check_models(repo: Path, log=print) -> bool:
     return ok
 
 
+def check_fields(repo: Path, log=print) -> bool:
+    """Rerun the command each field-statistics file under ``repo/book/results/field_stats`` records
+    (:mod:`sspe.experiments.field_stats`, its ``--out`` a temporary file) and compare everything but
+    the provenance exactly; True if all agree (a file whose data is absent is skipped, said)."""
+    import json
+    import os
+
+    ok = True
+    for path in sorted((repo / "book" / "results" / "field_stats").glob("*.json")):
+        committed = json.loads(path.read_text())
+        argv = shlex.split(committed["provenance"]["command"])
+        if not (repo / committed["data"] / ".complete").is_file():
+            log(f"  {path.name}: {committed['data']} is not here; not checked")
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            fresh = Path(tmp) / path.name
+            out = argv.index("--out") + 1
+            cmd = [sys.executable, *argv[1:out], str(fresh), *argv[out + 1:]]
+            env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repo.resolve()), os.environ.get("PYTHONPATH", "")])}
+            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=repo, env=env)
+            if proc.returncode != 0:
+                log(f"  {path.name}: the rerun failed: {proc.stderr[-2000:]}")
+                ok = False
+                continue
+            again = json.loads(fresh.read_text())
+        diffs = [k for k in sorted(set(committed) | set(again)) if k != "provenance" and committed.get(k) != again.get(k)]
+        ok &= not diffs
+        log(f"  {path.name}: " + ("identical" if not diffs else "DIFFERENT: " + ", ".join(diffs)))
+    return ok
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sspe.experiments.check", description=__doc__.splitlines()[0])
     parser.add_argument("--results", default="book/results", help="results root (default book/results)")
     parser.add_argument("--studies", default=",".join(STUDIES),
                         help=f"comma-separated, of {list(STUDIES)} ('' for none)")
     parser.add_argument("--repo", default=".", help="the repository root whose records are audited (default .)")
-    parser.add_argument("--no-models", action="store_true", help="do not measure the shipped models again")
+    parser.add_argument("--no-models", action="store_true",
+                        help="do not measure the shipped models again (their records and field statistics)")
     return cli.main(parser, _main, argv)
 
 
@@ -246,7 +280,7 @@ def _main(args, argv: list[str]) -> int:
     if not (repo / "book").is_dir():
         raise FileNotFoundError(f"--repo {repo}: no book/ folder (expected the repository root)")
     records = check_records(repo)
-    models = True if args.no_models else check_models(repo)
+    models = True if args.no_models else check_models(repo) & check_fields(repo)
     ok = [check_study(results, s) for s in studies]
     print(f"records {'consistent' if records else 'NOT consistent'}; shipped models "
           f"{'not measured' if args.no_models else 'reproduced' if models else 'NOT reproduced'}; "
