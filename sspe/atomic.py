@@ -29,7 +29,8 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
-__all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "staged_files", "temporary_beside"]
+__all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "staged_files", "temporary_beside",
+           "write_or_rescue"]
 
 _UMASK = os.umask(0o022)
 os.umask(_UMASK)
@@ -122,6 +123,26 @@ def staged_files(*paths: str | os.PathLike, durable: bool = True) -> Iterator[li
     if durable:
         for folder in {path.parent for path in targets}:
             _fsync_folder(folder)
+
+
+def write_or_rescue(paths, write, what: str = "the result") -> None:
+    """``write(staged)`` into :func:`staged_files` of ``paths``; when that fails with an ``OSError``
+    (a full disk, a folder made read-only meanwhile), the same ``write`` is tried once more into a new
+    folder of the system's temporary directory, so that work already done is not lost, and the error
+    is raised again naming the first target and where ``what`` was saved (or that it could not be).
+    """
+    targets = [Path(p) for p in paths]
+    try:
+        with staged_files(*targets) as staged:
+            write(staged)
+    except OSError as err:
+        try:
+            rescue = Path(tempfile.mkdtemp(prefix="sspe-rescue-"))
+            write([rescue / path.name for path in targets])
+            where = f"{what} was saved to {rescue}"
+        except OSError as again:
+            where = f"{what} could not be saved elsewhere either ({again.strerror or again})"
+        raise OSError(err.errno, f"{err.strerror or err}; {where}", str(targets[0])) from err
 
 
 def _put_in_place(tmp: Path, path: Path) -> None:

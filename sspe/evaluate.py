@@ -50,7 +50,8 @@ learned (another mesh, another scale) and the evaluation is refused, unless
 Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`; also
 an ``--out`` or ``--bop-csv`` that cannot be written, found before the evaluation, one that another
 process is writing, or one that is an input or lies in a training run or dataset folder:
-:func:`sspe.rundir.claim_output`). The two files go in place together (:func:`sspe.atomic.staged_files`).
+:func:`sspe.rundir.claim_output`). The two files go in place together; on a full disk the finished
+evaluation goes to a rescue folder that the error names (:func:`sspe.atomic.write_or_rescue`).
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ from sspe.data.windows import candidate_windows, letterbox, mask_window, object_
 from sspe.nn import build_model
 from sspe.provenance import provenance
 from sspe.results import SCHEMA, VOTING, Evaluation, from_json, write_bop_csv, write_results
-from sspe.atomic import staged_files
+from sspe.atomic import write_or_rescue
 from sspe.rundir import check_not_an_input, claim_output
 from sspe.distributed import resolve_device
 from sspe.voting import voting_pnp
@@ -423,10 +424,11 @@ def _main(args, argv: list[str]) -> int:
         result = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
                           allow_other_model=args.allow_other_model, window=args.window)
-        with staged_files(*outputs) as staged:  # the results file and its BOP file go in place together
+        def write(staged):  # the results file and its BOP file go in place together; a full disk keeps them
             write_results(staged[0], result)
             if args.bop_csv is not None:
                 write_bop_csv(staged[1], result, args.bop_method)
+        write_or_rescue(outputs, write, "the finished evaluation")
     ev = result.evaluation
     if not ev["model_check"]["matches"]:
         print("sspe.evaluate: note: evaluated with another object model than the checkpoint's "

@@ -106,3 +106,38 @@ def _umask():
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_write_or_rescue_saves_elsewhere_when_the_target_fails(tmp_path, monkeypatch):
+    import errno
+    import shutil
+    import tempfile
+
+    from sspe.atomic import write_or_rescue
+
+    target = tmp_path / "a.json"
+    calls = []
+
+    def write(paths):
+        calls.append(paths)
+        if paths[0].parent == tmp_path:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        paths[0].write_text("done")
+
+    with pytest.raises(OSError, match="the work was saved to") as info:
+        write_or_rescue([target], write, "the work")
+    assert info.value.filename == str(target) and info.value.errno == errno.ENOSPC
+    rescued = calls[1][0]
+    assert rescued.read_text() == "done" and not target.exists()
+    shutil.rmtree(rescued.parent)
+    rescue_dir = tmp_path / "rescue"
+    rescue_dir.mkdir()
+    monkeypatch.setattr(tempfile, "mkdtemp", lambda prefix: str(rescue_dir))
+
+    def always_full(paths):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(OSError, match="could not be saved elsewhere either"):
+        write_or_rescue([target], always_full)
+    write_or_rescue([target], lambda paths: paths[0].write_text("ok"))  # the normal path
+    assert target.read_text() == "ok"

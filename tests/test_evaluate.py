@@ -260,6 +260,39 @@ def test_the_oracle_window_is_cut_around_the_true_mask(synth_root, checkpoint, m
     assert load_results(out).evaluation["window"] == "gt"
 
 
+def test_a_full_disk_keeps_the_finished_evaluation(synth_root, checkpoint, tmp_path, capsys, monkeypatch):
+    """Issue 26 (a full disk lost the finished evaluation): the write fails naming --out, the
+    evaluation is saved to a rescue folder that the one-line error names, and --out is untouched."""
+    import errno
+    import re
+    import shutil
+
+    import sspe.evaluate as E
+    from sspe.results import load_results
+
+    out = tmp_path / "full" / "r.json"
+    out.parent.mkdir()
+    out.write_text("previous")
+    real = E.write_results
+
+    def full_disk(path, result):
+        if Path(path).parent == out.parent:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, result)
+
+    monkeypatch.setattr(E, "write_results", full_disk)
+    argv = ["--checkpoint", str(checkpoint), "--data", str(synth_root), "--split", SPLIT, "--out", str(out),
+            "--max-images", "2"]
+    assert E.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and "No space left on device" in err[0], err
+    rescue = Path(re.search(r"the finished evaluation was saved to (\S+)", err[0]).group(1))
+    saved = load_results(rescue / "r.json")
+    shutil.rmtree(rescue)
+    assert saved.split == SPLIT and len(next(iter(saved.methods.values())).per_image) == 2
+    assert out.read_text() == "previous" and not list(out.parent.glob("*.tmp"))  # no temporary left
+
+
 def test_e2e_limits_rows(synth_root, checkpoint, tmp_path):
     """The limits table: true vectors on the oracle window vote the keypoints exactly; the file has its rows."""
     from sspe.experiments import e2e_limits
