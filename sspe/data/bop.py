@@ -37,7 +37,7 @@ from typing import Any, Iterable, NamedTuple
 import numpy as np
 
 from sspe.data import linemod
-from sspe.data.bop_files import (camera_defects, check_finished, int_key, numbers_of, object_names, read_dict, read_image, read_json_file,
+from sspe.data.bop_files import (camera_defects, check_finished, check_image_size, int_key, numbers_of, object_names, read_dict, read_image, read_json_file,
                                 read_mask, read_model_mesh, resolve_object, rotation_defects, select_keypoints,
                                 visib_from_masks)
 from sspe.errors import UserError
@@ -295,11 +295,8 @@ class BopDataset:
         s = self.samples[index]
         scene_dir = self.split_dir / f"{s.scene_id:06d}"
         image = read_image(self.image_path(s.scene_id, s.im_id), "RGB").astype(np.uint8, copy=False)  # (H, W, 3)
-        mask = read_mask(scene_dir / "mask_visib" / f"{s.im_id:06d}_{s.gt_id:06d}.png")  # (H, W)
-        if mask.shape != image.shape[:2]:
-            raise UserError(f"{scene_dir / 'mask_visib' / f'{s.im_id:06d}_{s.gt_id:06d}.png'} (split {self.split!r}): "
-                            f"expected the size of its image, {image.shape[1]} x {image.shape[0]}, got "
-                            f"{mask.shape[1]} x {mask.shape[0]}")
+        mask_path = scene_dir / "mask_visib" / f"{s.im_id:06d}_{s.gt_id:06d}.png"
+        mask = check_image_size(mask_path, self.split, read_mask(mask_path), image)  # (H, W)
         visib = s.visib_fract
         if math.isnan(visib):  # no scene_gt_info.json: from the masks, NaN without mask/
             visib = visib_from_masks(scene_dir, s.im_id, s.gt_id)
@@ -314,7 +311,7 @@ class BopDataset:
             if depth_path is None:
                 raise FileNotFoundError(f"load_depth=True but no depth image {s.im_id:06d}.png "
                                         f"in {scene_dir / 'depth'}")
-            raw = read_image(depth_path).astype(np.float32)  # (H, W) depth units
+            raw = check_image_size(depth_path, self.split, read_image(depth_path), image).astype(np.float32)  # (H, W)
             sample["depth"] = raw * np.float32(self._depth_scale[index])  # (H, W) mm
         return sample
 

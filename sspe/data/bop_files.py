@@ -73,6 +73,15 @@ def read_image(path: str | os.PathLike, mode: str | None = None) -> np.ndarray:
                          f"{DAMAGED_HINT}") from None
 
 
+def check_image_size(path: str | os.PathLike, split: str, array: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """``array`` (a mask or a depth image read from ``path``) if it has ``image``'s height and width;
+    else a :class:`UserError` naming the file, the split and both sizes."""
+    if array.shape[:2] != image.shape[:2]:
+        raise UserError(f"{path} (split {split!r}): expected the size of its image, {image.shape[1]} x "
+                        f"{image.shape[0]}, got {array.shape[1]} x {array.shape[0]}")
+    return array
+
+
 def read_model_mesh(path: str | os.PathLike):
     """The ``trimesh.Trimesh`` of a model file (mm, vertices as stored, not processed).
 

@@ -511,3 +511,14 @@ def test_a_mask_of_the_wrong_size_names_the_file_and_split(tiny_bop_copy):
     with pytest.raises(UserError, match=f"^{mask} \\(split 'test'\\): expected the size of its image, "
                                         f"{TINY_W} x {TINY_H}, got 10 x 12$"):
         ds[index]
+
+
+def test_a_depth_image_of_the_wrong_size_names_the_file_and_split(tiny_bop_copy):
+    """Issue 26: a depth image was scaled whatever its size; now checked like the masks."""
+    depth = tiny_bop_copy / "test" / "000001" / "depth" / "000000.png"
+    Image.fromarray(np.zeros((12, 10), np.uint16)).save(depth)
+    ds = BopDataset(tiny_bop_copy, "test", scene_ids=[1], load_depth=True)
+    index = next(i for i, s in enumerate(ds.samples) if s.im_id == 0)
+    with pytest.raises(UserError, match=f"^{depth} \\(split 'test'\\): expected the size of its image, "
+                                        f"{TINY_W} x {TINY_H}, got 10 x 12$"):
+        ds[index]
