@@ -283,20 +283,20 @@ def table(payload: dict, split: str = "all", visible: str = "all"):
         if not m["n"]:
             continue
         pct = lambda key: None if m.get(key) is None else round(100 * m[key], 1)  # noqa: E731
-        rows.append([source, m["n"], round(m["angle_median_deg"], 1), round(m["angle_p90_deg"], 1), pct("over30"),
-                     pct("over90"), round(m["fit"]["noise_deg"], 1), round(100 * m["fit"]["outlier_fraction"], 1),
-                     round(m["fit"]["correlated_deg"], 1),
+        rows.append([source, round(m["angle_median_deg"], 1), pct("over30"), round(m["fit"]["noise_deg"], 1),
+                     round(100 * m["fit"]["outlier_fraction"], 1), round(m["fit"]["correlated_deg"], 1),
                      None if m["correlation"][lag] is None else round(m["correlation"][lag], 2),
                      None if "mask_iou" not in m else round(m["mask_iou"], 2), pct("false_positive")])
-    return Table(f"Direction-vector errors of {payload['variant']}'s network on {payload['object']} and of the "
-                 f"simulators ({split}, visible {visible})",
-                 ["field", "images", "median error (deg)", "p90 (deg)", "> 30 deg (%)", "> 90 deg (%)",
-                  "fit: noise (deg)", "fit: outliers (%)", "fit: correlated (deg)", "correlation at 1/8",
-                  "mask IoU", "false-positive pixels (%)"], rows,
+    images = cells["network"]["n"]
+    return Table(f"Direction-vector errors of the {payload['variant']} network on {payload['object']} and of "
+                 f"the simulators ({split}, visible {visible}, {images} images)",
+                 ["field", "median error (deg)", "> 30 deg (%)", "fit: noise (deg)", "fit: outliers (%)",
+                  "fit: correlated (deg)", "correlation at 1/8", "mask IoU", "false-positive pixels (%)"], rows,
                  ["Medians over images. Network: its vectors on the true visible mask in the window cut around "
                   "it; the simulators draw on the same masks and keypoints (their masks are exact). fit: the "
                   "simulator's parameters that explain an image's errors (sspe.experiments.field_stats.fit_image); "
-                  "correlation at 1/8: of the errors of two inlier vectors an eighth of the object apart."])
+                  "correlation at 1/8: of the errors of two inlier vectors an eighth of the object apart. The "
+                  "file also holds the 90th percentile and the share over 90 deg."])
 
 
 def build_parser() -> argparse.ArgumentParser:

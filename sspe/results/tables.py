@@ -116,9 +116,13 @@ class Table:
 
 
 def _breakable(text: str) -> str:
-    """``text`` escaped for HTML, with a line-break opportunity after each ``/`` and ``,`` (settings
-    such as ``synthetic-cpu-simulated/test_lmo/cpu`` have no space to wrap at)."""
-    return escape(text).replace("/", "/<wbr>").replace(",", ",<wbr>")
+    """``text`` escaped for HTML, with a line-break opportunity after each ``/``, ``,``, ``+`` and ``=``
+    (settings such as ``synthetic-cpu-simulated/test_lmo/cpu`` and option rows such as
+    ``SSPE-r/translation=keypoints+keypoint_inputs`` have no space to wrap at)."""
+    out = escape(text)
+    for mark in ("/", ",", "+", "="):
+        out = out.replace(mark, f"{mark}<wbr>")
+    return out
 
 
 def is_occluded(dataset: str, split: str) -> bool:

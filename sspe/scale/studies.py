@@ -111,7 +111,8 @@ class StudyScale:
 SCALES: dict[str, StudyScale] = {
     "tiny": StudyScale("tiny", "tiny", objects=("holepuncher",), seeds=(0,), steps=6, batch_size=4,
                         m_vectors=16, max_test_images=4, eval_batch=4, feature_images=2,
-                        feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,), design_seeds=(0,),
+                        feature_per_keypoint=8, knn_k=3, d_objects=("holepuncher",), d_seeds=(0,),
+                        design_objects=("holepuncher",), design_seeds=(0,),
                         b_objects=("holepuncher",), b_variants=("SSPE-r", "SSPE-ours"), b_max_test_images=2,
                         b_windows=("pred", "gt")),
     "cpu": StudyScale("cpu", "cpu"),
