@@ -457,7 +457,9 @@ def test_a_signal_ends_the_generator_and_its_workers_quietly(tmp_path, how):
     import time
 
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, str(REPO / "data_scripts" / "make_synthetic.py"), "--preset", "tiny",
+    # the cpu preset's thousands of images: the tiny one's few could all be written between the first
+    # image and the signal, and the run then ended with 0 before the signal came
+    proc = subprocess.Popen([sys.executable, str(REPO / "data_scripts" / "make_synthetic.py"), "--preset", "cpu",
                              "--out", str(out), "--workers", "2", "--no-progress"], cwd=REPO, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
