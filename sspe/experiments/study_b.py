@@ -45,6 +45,7 @@ from sspe.experiments.common import StudyContext, digest, result_is_valid
 from sspe.experiments.runner import run_jobs
 from sspe.experiments import study_c
 from sspe.results import SCHEMA, Provenance, write_results
+from sspe.provenance import sha256_file
 from sspe.runlog import LOG_FILE, read_log
 
 __all__ = ["STUDY", "run_dir", "training_data_digest", "result_path", "train_model", "run_model", "feature_source", "features",
@@ -70,13 +71,20 @@ def training_data_digest(root: str | os.PathLike, cfg, obj: str) -> str:
     """What a run's training data is made of: the annotation digest that ``sspe.train`` records
     (:meth:`BopDataset.annotation_digest` of its split: scene files and models) and, for a
     generated benchmark, the digest of the files its ``.complete`` lists (sizes and sha256 of every
-    image and mask; a real dataset's images and masks are not read for this)."""
+    image and mask); for any other dataset, the sha256 of the image and visible mask of every
+    training instance of the object (a real dataset has no such list: an edited image is a change
+    too)."""
     ds = BopDataset(root, cfg.train.split, obj_id=object_id(obj), min_visib_fract=cfg.train.min_visib_fract,
                     cache_keypoints=False)
     try:
         files = json.loads((Path(root) / ".complete").read_text(encoding="utf-8")).get("files")
     except (OSError, ValueError, AttributeError):
         files = None
+    if files is None:
+        paths = sorted({p for s in ds.samples for p in (
+            ds.image_path(s.scene_id, s.im_id),
+            ds.split_dir / f"{s.scene_id:06d}" / "mask_visib" / f"{s.im_id:06d}_{s.gt_id:06d}.png")})
+        files = {p.relative_to(Path(root)).as_posix(): sha256_file(p) if p.is_file() else None for p in paths}
     return digest(ds.annotation_digest(), files)
 
 

@@ -417,6 +417,36 @@ def test_study_b_trains_again_when_its_training_data_changed(synth_root, tmp_pat
     assert run_dir(ctx, "holepuncher", "SSPE-ours", 0) not in (first, edited)
 
 
+def test_study_b_on_a_dataset_without_a_file_list_keys_its_images_and_masks(synth_root, tmp_path):
+    """Issue 26: a real dataset has no .complete listing its files, and an edited training image
+    reused the network trained on the old one; now the instances' images and masks are hashed."""
+    import shutil
+
+    from PIL import Image
+
+    from sspe.experiments.common import StudyContext
+    from sspe.experiments.study_b import run_dir
+    from sspe.scale.studies import study_scale
+
+    data = Path(shutil.copytree(synth_root, tmp_path / "data", ignore=shutil.ignore_patterns(".lock")))
+    (data / ".complete").unlink()
+    (data / ".config.json").unlink(missing_ok=True)  # a BOP dataset as downloaded
+    ctx = StudyContext(data=data, out=tmp_path / "out", work=tmp_path / "work", scale=study_scale("tiny"), command="t")
+    first = run_dir(ctx, "holepuncher", "SSPE-ours", 0)
+    assert run_dir(ctx, "holepuncher", "SSPE-ours", 0) == first
+    image = sorted((data / "train" / "000012" / "rgb").glob("*"))[0]
+    pixels = np.array(Image.open(image))
+    pixels[0, 0] = 255 - pixels[0, 0]
+    Image.fromarray(pixels).save(image, quality=100)
+    after_image = run_dir(ctx, "holepuncher", "SSPE-ours", 0)
+    assert after_image != first
+    mask = sorted((data / "train" / "000012" / "mask_visib").glob("*.png"))[0]
+    m = np.array(Image.open(mask))
+    m[0, 0] = 255 - m[0, 0]
+    Image.fromarray(m).save(mask)
+    assert run_dir(ctx, "holepuncher", "SSPE-ours", 0) not in (first, after_image)
+
+
 def test_check_reproduces_a_committed_cell_and_catches_an_edited_number(quick, tmp_path):
     import shutil
 
