@@ -53,6 +53,7 @@ from sspe.data.targets import vector_field_targets
 from sspe.export import TEST_TIME_SETTINGS
 from sspe.geometry import PnPFailure, project_points, solve_pnp
 from sspe.learning_curve import mask_iou
+from sspe.atomic import write_or_rescue
 from sspe.provenance import atomic_write_json, provenance
 from sspe.rundir import claim_output
 from sspe.simulate import angular_errors_deg
@@ -231,7 +232,8 @@ def _limits_command(args, argv: list[str], settings: dict) -> int:
                "crop_margin": float(cfg.train.crop_margin),
                "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}, **result,
                "provenance": provenance(["python", "-m", "sspe.experiments.e2e_limits", *argv])}
-    atomic_write_json(args.out, payload, indent=1)
+    write_or_rescue([args.out], lambda staged: atomic_write_json(staged[0], payload, indent=1),
+                    "the finished measurement")  # a full disk keeps it
     print(f"{'row':20s} {'ADD %':>6s} {'rot deg':>8s} {'kpt px':>7s} {'kpt %':>6s} {'angle':>6s} {'IoU':>5s}")
     for name, r in result["rows"].items():
         fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731

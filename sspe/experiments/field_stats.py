@@ -49,6 +49,7 @@ from sspe import cli
 from sspe.data.bop import BopDataset
 from sspe.geometry import project_points
 from sspe.learning_curve import mask_iou
+from sspe.atomic import write_or_rescue
 from sspe.provenance import atomic_write_json, provenance
 from sspe.rundir import claim_output
 from sspe.simulate import SimulatorConfig, mask_box, offset_basis, signed_angular_errors_deg, simulate_field
@@ -332,7 +333,8 @@ def _main(args, argv: list[str]) -> int:
                    "data": str(args.data), "splits": splits, "lags": list(LAGS), "inlier_deg": INLIER_DEG,
                    **result,
                    "provenance": provenance(["python", "-m", "sspe.experiments.field_stats", *argv])}
-        atomic_write_json(args.out, payload, indent=1)
+        write_or_rescue([args.out], lambda staged: atomic_write_json(staged[0], payload, indent=1),
+                        "the finished measurement")  # a full disk keeps it
     print(f"{'split':9s} {'bin':8s} {'source':11s} {'n':>4s} {'median':>7s} {'>30':>5s} {'noise':>6s} {'out':>5s} "
           f"{'corr':>5s} {'IoU':>5s}")
     for split, bins in result["summary"].items():
