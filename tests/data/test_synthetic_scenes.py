@@ -457,10 +457,12 @@ def test_a_signal_ends_the_generator_and_its_workers_quietly(tmp_path, how):
     import time
 
     out = tmp_path / "out"
-    # the cpu preset's thousands of images: the tiny one's few could all be written between the first
-    # image and the signal, and the run then ended with 0 before the signal came
+    # SIGINT as a terminal leaves it: a test run started in the background of a shell inherits it
+    # ignored, and so would the generator (it then ran to the end and exited 0); the cpu preset's
+    # thousands of images, so that the signal always comes while images are being written
     proc = subprocess.Popen([sys.executable, str(REPO / "data_scripts" / "make_synthetic.py"), "--preset", "cpu",
                              "--out", str(out), "--workers", "2", "--no-progress"], cwd=REPO, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
