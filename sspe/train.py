@@ -62,11 +62,11 @@ from pathlib import Path
 import torch
 
 from sspe import cli, distributed
-from sspe.config import PRESETS, VARIANTS, Config, make_config, parse_overrides  # noqa: F401 (re-exported)
+from sspe.config import PRESETS, VARIANTS, Config, flat_config, make_config, parse_overrides  # noqa: F401 (re-exported)
 from sspe.data.bop_files import resolve_object
 from sspe.distributed import resolve_device
 from sspe.rundir import claim_folder
-from sspe.trainer import (UNTRACKED_SETTINGS, NonFiniteLoss, RunSummary, SignalStop, Trainer, flat_config,
+from sspe.trainer import (UNTRACKED_SETTINGS, NonFiniteLoss, RunSummary, SignalStop, Trainer,
                           setting_changes, size_prior)
 
 __all__ = ["train", "RunSummary", "NonFiniteLoss", "main", "build_parser", "parse_overrides", "equivalent_command",

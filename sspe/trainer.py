@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from sspe import checkpoint as ckpt_io
 from sspe import cli, distributed
-from sspe.config import Config
+from sspe.config import Config, flat_config
 from sspe.data.bop import BopDataset
 from sspe.data.pipeline import PoseDataset, add_targets, make_loader
 from sspe.learning_curve import CURVE_FILE, CurveProbe, append_point
@@ -38,7 +38,7 @@ from sspe.rundir import clean_temporaries
 from sspe.runlog import LOG_FILE, TERMS, LogWriter, truncate_log
 from sspe.schedule import lr_factor
 
-__all__ = ["Trainer", "RunSummary", "NonFiniteLoss", "SignalStop", "flat_config", "setting_changes", "size_prior",
+__all__ = ["Trainer", "RunSummary", "NonFiniteLoss", "SignalStop", "setting_changes", "size_prior",
            "UNTRACKED_SETTINGS"]
 
 #: Config fields that do not change what a run computes (progress display, loader processes, how
@@ -77,12 +77,6 @@ class RunSummary:
     @property
     def checkpoint(self) -> Path:
         return self.out / "last.pt"
-
-
-def flat_config(config: dict) -> dict:
-    """``{"train.lr": 0.001, ...}``: the fields of a :meth:`Config.to_dict`, keyed as ``--set`` names them."""
-    return {f"{section}.{key}": value for section, values in config.items() if isinstance(values, dict)
-            for key, value in values.items()}
 
 
 def setting_changes(saved: dict, current: dict) -> list[str]:

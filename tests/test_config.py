@@ -241,3 +241,19 @@ def test_config_dicts_are_checked_against_the_field_types():
         C.Config.from_dict({"loss": {"margin": float("inf")}})
     cfg = C.Config.from_dict({"train": {"lr": 1, "input_size": [64, 64]}})
     assert cfg.train.lr == 1.0 and type(cfg.train.lr) is float and cfg.train.input_size == (64, 64)
+
+
+# --------------------------------------------------------------------------- named heads (issue 32)
+def test_the_pixel_head_is_the_librarys_default_and_the_keypoint_head_its_winner():
+    default = C.preset("paper")
+    assert C.make_config("SSPE-ours", "paper", **C.flat_config(C.HEADS["pixels"])) == default
+    kp = C.make_config("SSPE-ours", "paper", **C.flat_config(C.HEADS["keypoints"]))
+    assert (kp.model.translation, kp.model.keypoint_inputs, kp.loss.pose_split) == ("keypoints", True, True)
+    assert kp.model.votes and not default.model.votes
+    # the same head from the command line's --set items
+    sets = C.parse_overrides(["model.translation=keypoints", "model.keypoint_inputs=true", "loss.pose_split=true"])
+    assert C.make_config("SSPE-ours", "paper", **sets) == kp
+
+
+def test_flat_config_keys_sections_as_set_names_them():
+    assert C.flat_config({"model": {"a": 1}, "loss": {"b": 2}, "variant": "x"}) == {"model.a": 1, "loss.b": 2}

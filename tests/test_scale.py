@@ -109,3 +109,21 @@ def test_the_scale_tables_share_one_lookup():
             assert get(name) is entry and get(entry) is entry
         with pytest.raises(ValueError, match=re.escape(f"unknown {what} 'nope'; expected one of {list(table)}")):
             get("nope")
+
+
+def test_study_scales_train_the_keypoint_head_with_its_vote_vectors():
+    from sspe.config import make_config
+    from sspe.scale.studies import SCALES, StudyScale
+
+    cpu = make_config("SSPE-r", preset="cpu", **SCALES["cpu"].config_overrides(0))
+    assert (cpu.model.translation, cpu.model.keypoint_inputs, cpu.loss.pose_split) == ("keypoints", True, True)
+    assert (cpu.model.m_vectors, cpu.model.sampled_vectors) == (16, 64)  # Phi_s reads 16, the vote 64
+    long = make_config("SSPE-m", preset="cpu", **SCALES["cpu-long"].config_overrides(1))
+    assert long.model.m_vectors == long.model.sampled_vectors == 64  # M is at least m
+    pixels = StudyScale("p", "cpu", head="pixels")  # a head without a voting layer reads m vectors
+    cfg = make_config("SSPE-r", preset="cpu", **pixels.config_overrides(0))
+    assert (cfg.model.translation, cfg.model.vote_vectors, cfg.loss.pose_split) == ("size", 0, False)
+    with pytest.raises(ValueError, match="unknown head 'voting' of study scale 'x'"):
+        StudyScale("x", "cpu", head="voting")
+    with pytest.raises(ValueError, match="vote_vectors an int >= 0"):
+        StudyScale("x", "cpu", vote_vectors=-1)

@@ -46,13 +46,13 @@ row, and nothing else in the library looks at a variant's name.
 True
 """
 
-from sspe.config.core import Config, apply_overrides, make_config, parse_override, parse_overrides, preset, variant
-from sspe.scale.training import PRESETS
+from sspe.config.core import Config, apply_overrides, flat_config, make_config, parse_override, parse_overrides, preset, variant
+from sspe.scale.training import HEADS, PRESETS
 from sspe.config.sections import AugmentConfig, LossConfig, ModelConfig, TrainConfig
 from sspe.config.variants import VARIANTS, Variant, apply_variant
 
 __all__ = [
     "ModelConfig", "LossConfig", "AugmentConfig", "TrainConfig", "Config", "Variant", "VARIANTS",
-    "PRESETS", "variant", "preset", "apply_variant", "apply_overrides", "make_config", "parse_override",
-    "parse_overrides",
+    "PRESETS", "HEADS", "variant", "preset", "apply_variant", "apply_overrides", "make_config", "parse_override",
+    "parse_overrides", "flat_config",
 ]

@@ -15,7 +15,7 @@ from sspe.scale.training import PRESETS
 from sspe.config.sections import AugmentConfig, LossConfig, ModelConfig, TrainConfig
 from sspe.config.variants import VARIANTS, apply_variant
 
-__all__ = ["Config", "parse_override", "apply_overrides", "make_config", "preset", "variant"]
+__all__ = ["Config", "flat_config", "parse_override", "apply_overrides", "make_config", "preset", "variant"]
 
 _SECTIONS = {"model": ModelConfig, "loss": LossConfig, "augment": AugmentConfig, "train": TrainConfig}
 
@@ -186,6 +186,13 @@ class Config:
             raise ValueError(f"unknown key(s) {unknown} in config dict; valid keys: {allowed}")
         sections = {name: _section_from_dict(sec, values.get(name, {}), name) for name, sec in _SECTIONS.items()}
         return cls(variant=values.get("variant", "SSPE-ours"), preset=values.get("preset", "paper"), **sections)
+
+
+def flat_config(config: dict) -> dict:
+    """``{"train.lr": 0.001, ...}``: the fields of a :meth:`Config.to_dict` (or of section overrides
+    such as those of :data:`sspe.config.HEADS`), keyed as ``--set`` names them."""
+    return {f"{section}.{key}": value for section, values in config.items() if isinstance(values, dict)
+            for key, value in values.items()}
 
 
 def variant(name: str) -> Config:

@@ -99,7 +99,7 @@ OPTIONS: dict[str, Option] = {
 
 HEAD_DESIGN = OptionStudy(STUDY, "Head design", OPTIONS, objects_field="design_objects",
                           seeds_field="design_seeds", what="one change of the pose head at a time",
-                          baseline_word="default", labels=("change better", "default better"))
+                          baseline_word="default", labels=("change better", "default better"), head="pixels")
 
 
 def run(ctx, workers: int = 1, *, objects=None, seeds=None, variants=None) -> list[str]:
@@ -138,7 +138,8 @@ TRIPLET_OPTIONS: dict[str, Option] = {
 #: pose loss (lambda_t, the pose loss's unit) and the mining, one change at a time.
 TRIPLET = OptionStudy(TRIPLET_STUDY, "Triplet term", TRIPLET_OPTIONS, objects_field="design_objects",
                       seeds_field="design_seeds", what="SSPE-ours with one change of the triplet term's balance",
-                      baseline_word="default", labels=("change better", "default better"), feature_split="test_lm")
+                      baseline_word="default", labels=("change better", "default better"), feature_split="test_lm",
+                      head="pixels")
 
 
 def run_triplet(ctx, workers: int = 1, *, objects=None, seeds=None, variants=None) -> list[str]:

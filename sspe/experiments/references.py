@@ -4,9 +4,9 @@
   one input per keypoint, [x_n, y_n, 0, 0] of the keypoint's true projection plus N(0, 1 px^2)
   noise, trained on the same pose stream as the variants (same instances, augmentation and
   schedule). It bounds what Phi_g can do once Phi_s and the pooling have located the keypoints.
-* ``"voting on the head's vectors"``: RANSAC voting + PnP on exactly the m vectors per keypoint a
-  head reads (:func:`sspe.experiments.evaluation.sampled_field`): the information the head sees,
-  used by a robust estimator.
+* ``"voting on the head's vectors"``: RANSAC voting + PnP on exactly the vectors per keypoint a
+  head reads (:func:`sspe.experiments.evaluation.sampled_field`; M = ``model.vote_vectors`` of a head
+  with a voting layer, else m): the information the head sees, used by a robust estimator.
 
 With the variants and dense voting (``"voting"``) they order the sources of error: locating
 keypoints from few noisy unit vectors (heads vs voting on their vectors), regressing a pose from
@@ -24,7 +24,7 @@ import time
 import numpy as np
 import torch
 
-from sspe.config import Config
+from sspe.config import HEADS, Config
 from sspe.nn.pose_head import PoseHead
 
 from sspe.experiments.evaluation import (evaluate_voting, image_record, instance_generator, method_result,
@@ -44,9 +44,12 @@ NOISE_PX = 1.0
 
 
 def keypoint_config(config: Config) -> Config:
-    """The keypoint head's config: ``config``'s head and training with one single input per keypoint."""
-    model = dataclasses.replace(config.model, m_vectors=1, pairwise=False, aggregator="max", pair_features=False)
-    loss = dataclasses.replace(config.loss, lambda_t=0.0)
+    """The keypoint head's config: ``config``'s head and training with one single input per keypoint,
+    and the ``"pixels"`` head of :data:`sspe.config.HEADS` (one input per keypoint leaves nothing to
+    vote from: the reference regresses t from the true keypoints' projections)."""
+    model = dataclasses.replace(config.model, m_vectors=1, pairwise=False, aggregator="max", pair_features=False,
+                                **HEADS["pixels"]["model"])
+    loss = dataclasses.replace(config.loss, lambda_t=0.0, **HEADS["pixels"]["loss"])
     return dataclasses.replace(config, variant=KEYPOINT_HEAD, model=model, loss=loss)
 
 
@@ -126,5 +129,5 @@ def reference_methods(ctx, config: Config, options: HeadOptions, data, split: st
     head, stats = keypoint_head(ctx, config, options, data, seed)
     methods = {KEYPOINT_HEAD: evaluate_keypoint_head(head, data.model, inst, seed, ctx.scale.simulator, indices),
                SPARSE_VOTING: evaluate_voting(data.model, inst, seed, ctx.scale.simulator, indices,
-                                              sampled_m=config.model.m_vectors)}
+                                              sampled_m=config.model.sampled_vectors)}
     return methods, stats

@@ -18,7 +18,9 @@ alone from the paper's choices (the library's defaults):
 
 Not exercised here: L1 vs smooth-L1 vector loss and sampling from the predicted mask (no
 correspondence network is trained), evaluation stopping after 1200 images (our test sets are
-smaller). The ``paper`` row is SSPE-ours of Study A (the head cache shares it).
+smaller). Every row keeps the pose head with which the study's files were written,
+the ``"pixels"`` head of :data:`sspe.config.HEADS` (the library's default; Study A's heads are the
+keypoint head since the head-design study); the ``paper`` row is SSPE-ours with that head.
 
 Output: evaluation files ``<out>/study_d/<scale>/<object>/<option>_<split>_seed<s>.json`` whose
 variant and method are ``"SSPE-ours [<option>]"`` (so that Table 2 never mistakes them for its
@@ -36,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sspe.config import HEADS, flat_config
 from sspe.results import Estimate, Table, as_results, seed_differences, write_results
 
 from sspe.experiments.common import StudyContext, result_is_valid
@@ -104,6 +107,9 @@ class OptionStudy:
         name: the results folder (``<out>/<name>/<scale>``) and ``experiment.study`` of its files.
         title: for the tables. options: the rows. objects_field, seeds_field: the
             :class:`~sspe.scale.studies.StudyScale` fields with its grid.
+        head: the pose head of every row (a key of :data:`sspe.config.HEADS`) beneath the row's own
+            overrides; None: the study scale's (:attr:`sspe.scale.StudyScale.head`). The option
+            studies were run before the heads studies took the keypoint head, and keep the pixel head.
         feature_split: where set, each file of this split also records, under
             ``experiment.feature_clustering``, how the head's local features cluster by keypoint on
             its test fields (:func:`sspe.experiments.study_c.clustering_metrics` of a balanced sample
@@ -120,9 +126,15 @@ class OptionStudy:
     baseline_word: str = "paper"
     labels: tuple = ("code better", "paper better")
     feature_split: str | None = None
+    head: str | None = None
+
+    def overrides(self, option: str) -> dict:
+        """The config overrides of row ``option`` (``--set`` keys): :attr:`head`'s, then the row's own."""
+        head = flat_config(HEADS[self.head]) if self.head is not None else {}
+        return {**head, **self.options[option].overrides}
 
 
-PAPER_VS_CODE = OptionStudy(STUDY, "Study D: paper vs authors' code", OPTIONS)
+PAPER_VS_CODE = OptionStudy(STUDY, "Study D: paper vs authors' code", OPTIONS, head="pixels")
 
 
 def result_path(ctx: StudyContext, option: str, obj: str, split: str, seed: int,
@@ -152,7 +164,7 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, options: tuple, posi
         return []
     data = ctx.object_data(obj)
     names = {o: method_name(o, table) for o in needed}
-    configs = {o: ctx.config(table[o].variant, seed, **table[o].overrides) for o in needed}
+    configs = {o: ctx.config(table[o].variant, seed, **study.overrides(o)) for o in needed}
     opts = {o: ctx.options(**table[o].head_options) for o in needed}
     trained = ctx.heads([(configs[o], opts[o]) for o in needed], data, seed, position)
     heads = {names[o]: h for o, (h, _, _) in zip(needed, trained)}

@@ -16,6 +16,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from sspe.config import HEADS, ModelConfig, flat_config
 from sspe.config.variants import ABLATION_VARIANTS
 from sspe.results.paper import OBJECTS_TABLE1 as OBJECTS
 from sspe.scale.table import lookup
@@ -43,6 +44,11 @@ class StudyScale:
         objects, seeds, variants: Study A's grid.
         steps, batch_size: head training.
         m_vectors: m, vectors sampled per keypoint (training and test).
+        head: the pose head of the studies' variants, a key of :data:`sspe.config.HEADS`
+            (``"keypoints"``: the head-design study's winner).
+        vote_vectors: M, vectors per keypoint the head's voting layer reads (``model.vote_vectors``,
+            at least m; ignored by a head without one): the head-design study's winner votes from 64
+            while Phi_s reads m = 16.
         max_test_images: evaluate at most this many instances per split (None: all).
         eval_batch: test instances per head forward.
         simulator: the correspondence simulator's parameters.
@@ -68,6 +74,8 @@ class StudyScale:
     steps: int = 2000
     batch_size: int = 32
     m_vectors: int = 16
+    head: str = "keypoints"
+    vote_vectors: int = 64
     max_test_images: int | None = None
     eval_batch: int = 32
     simulator: SimulatorConfig = field(default_factory=_default_simulator)
@@ -92,6 +100,10 @@ class StudyScale:
     field_level: float | None = None
 
     def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"unknown head {self.head!r} of study scale {self.name!r}; expected one of {list(HEADS)}")
+        if not (isinstance(self.vote_vectors, int) and self.vote_vectors >= 0):
+            raise ValueError(f"expected vote_vectors an int >= 0 in study scale {self.name!r}, got {self.vote_vectors!r}")
         if self.field_level is not None:
             from sspe.simulate import simulator_level  # the model layer, as _default_simulator
 
@@ -99,8 +111,11 @@ class StudyScale:
 
     def config_overrides(self, seed: int) -> dict:
         """:func:`sspe.config.make_config` overrides that record this scale in each config."""
-        return {"model.m_vectors": self.m_vectors, "train.batch_size": self.batch_size,
-                "train.max_steps": self.steps, "train.seed": int(seed)}
+        head = flat_config(HEADS[self.head])
+        votes = ModelConfig(**HEADS[self.head]["model"]).votes
+        return {**head, "model.m_vectors": self.m_vectors,
+                "model.vote_vectors": max(self.vote_vectors, self.m_vectors) if votes else 0,
+                "train.batch_size": self.batch_size, "train.max_steps": self.steps, "train.seed": int(seed)}
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)

@@ -8,7 +8,25 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PRESETS"]
+__all__ = ["PRESETS", "HEADS"]
+
+#: Named pose heads, as section overrides of a config: what the head-design study
+#: (:mod:`sspe.experiments.head_design`) compared, one name for each head a study runs with.
+#:
+#: * ``"pixels"``: the library's default head (:class:`sspe.config.ModelConfig`): Phi_g's translation
+#:   from the sampled pixels' centroid and RMS radius (``model.translation = "size"``), one pose loss.
+#: * ``"keypoints"`` (beyond the paper): the head-design study's winner on both test splits, the heads
+#:   studies' head (:class:`sspe.scale.StudyScale`): t solved from the head's rotation and the keypoints
+#:   that a differentiable voting layer finds from the vectors, the voted keypoints also as Phi_g's
+#:   inputs, and the pose loss split so that the rotation learns from its own error. The vectors the
+#:   voting layer reads (``model.vote_vectors``) are the study scale's. Not yet the end-to-end
+#:   trainer's default: the end-to-end studies measured the pixel head.
+HEADS: dict[str, dict[str, dict[str, Any]]] = {
+    "pixels": {"model": {"translation": "size", "anchor": "pixels", "keypoint_inputs": False, "vote_vectors": 0},
+               "loss": {"pose_split": False}},
+    "keypoints": {"model": {"translation": "keypoints", "keypoint_inputs": True},
+                  "loss": {"pose_split": True}},
+}
 
 #: Per-preset section overrides of the defaults (which are the paper's values).
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {

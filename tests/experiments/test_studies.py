@@ -116,11 +116,21 @@ def test_every_file_of_a_run_records_the_provenance_taken_at_its_start(quick, tm
     assert files and all(load_results(p).provenance.extra["marker"] == 7 for p in files)
 
 
-def test_study_d_paper_row_is_study_a_ours(quick):
+def test_study_d_paper_row_is_study_a_ours_with_the_pixel_head(quick):
+    from sspe.config import HEADS, flat_config, make_config
+    from sspe.scale.studies import SCALES
+
     _, out, _, _ = quick
     a = load_results(out / "study_a" / "tiny" / "holepuncher" / "SSPE-ours_test_lmo_seed0.json")
     d = load_results(out / "study_d" / "tiny" / "holepuncher" / "paper_test_lmo_seed0.json")
-    assert a.methods["SSPE-ours"].per_image == d.methods["SSPE-ours [paper]"].per_image
+    t = load_results(out / "triplet" / "tiny" / "holepuncher" / "SSPE-ours_default_test_lmo_seed0.json")
+    overrides = SCALES["tiny"].config_overrides(0)
+    assert a.config == make_config("SSPE-ours", "tiny", **overrides).to_dict()
+    assert a.config["model"]["translation"] == "keypoints"  # Study A: the keypoint head
+    pixel = make_config("SSPE-ours", "tiny", **{**overrides, **flat_config(HEADS["pixels"])}).to_dict()
+    assert {**d.config, "variant": pixel["variant"]} == pixel  # the option studies: the pixel head
+    # the option studies' SSPE-ours is one head: Study D's paper row and the triplet study's default
+    assert t.methods["SSPE-ours [default]"].per_image == d.methods["SSPE-ours [paper]"].per_image
 
 
 def test_rerun_resumes(quick):
@@ -180,12 +190,13 @@ def test_triplet_study_records_study_cs_clustering_of_its_heads(quick):
     for path in folder.glob("*.json"):
         r = load_results(path)
         assert ("feature_clustering" in r.experiment) == (r.split == "test_lm"), path.name
-    # the default row is Study C's SSPE-ours head on the same fields: the same metrics, computed apart
+    # Study C's sample of the same fields (its SSPE-ours is Study A's keypoint head, the triplet study's
+    # the pixel head, so only the sample is shared; tests/experiments/test_studies.py::
+    # test_feature_files_reproduce_the_metrics recomputes the metrics themselves)
     default = load_results(folder / "SSPE-ours_default_test_lm_seed0.json").experiment["feature_clustering"]
     (c,) = [r for r in load_results_dir(out / "study_c" / "tiny") if r.dataset.endswith("-simulated")]
-    for metric in ("silhouette", "knn_purity", "cosine_separation", "cosine_separation_per_image"):
-        assert default[metric] == pytest.approx(c.payload[metric]["SSPE-ours"], abs=1e-12), metric
     assert default["n_features"] == c.payload["n_features"]["SSPE-ours"]
+    assert -1 <= default["silhouette"] <= 1 and 0 <= default["knn_purity"] <= 1
     lam0 = load_results(folder / "SSPE-ours_lambda_t=0_test_lm_seed0.json")
     assert lam0.config["loss"]["lambda_t"] == 0.0 and lam0.variant == "SSPE-ours [lambda_t=0]"
     # the table recounts the files
