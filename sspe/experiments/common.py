@@ -75,8 +75,10 @@ def dataset_label(root: str | os.PathLike) -> str:
         return f"{root.name}-simulated"
 
 
-def result_is_valid(path: Path, expect: dict) -> bool:
-    """Whether ``path`` is a valid results file whose keys match ``expect`` (the resume check).
+def result_is_valid(path: Path, expect: dict, config: Config | None = None) -> bool:
+    """Whether ``path`` is a valid results file whose keys match ``expect`` (the resume check) and,
+    with ``config``, whose recorded config is that config (a file written before a default changed
+    is then measured again, not kept).
 
     Keys may be dotted to reach into the file's JSON: ``{"experiment.scale": "cpu"}``.
     """
@@ -84,6 +86,8 @@ def result_is_valid(path: Path, expect: dict) -> bool:
         return False
     try:
         payload = load_results(path).to_json()
+        if config is not None and Config.from_dict(payload.get("config")) != config:
+            return False
     except (ValueError, OSError):
         return False
     for key, want in expect.items():

@@ -68,11 +68,13 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, variants: tuple, pos
     Returns:
         The files written.
     """
+    configs = {v: ctx.config(v, seed) for v in variants}
     todo = {s: [v for v in variants if not result_is_valid(result_path(ctx, v, obj, s, seed),
-                                                           _expect(ctx, v, obj, s, seed, STUDY))]
+                                                           _expect(ctx, v, obj, s, seed, STUDY), configs[v])]
             for s in ctx.test_splits}
     refs = [s for s in ctx.test_splits if ctx.scale.references and not result_is_valid(
-        result_path(ctx, REFERENCE_VARIANT, obj, s, seed), _expect(ctx, REFERENCE_VARIANT, obj, s, seed, STUDY))]
+        result_path(ctx, REFERENCE_VARIANT, obj, s, seed), _expect(ctx, REFERENCE_VARIANT, obj, s, seed, STUDY),
+        keypoint_config(ctx.config("SSPE-r", seed)))]
     needed = [v for v in variants if any(v in vs for vs in todo.values())]
     if not needed and not refs:
         return []
@@ -81,7 +83,6 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, variants: tuple, pos
     written = _write_references(ctx, data, obj, seed, refs, options)
     if not needed:
         return written
-    configs = {v: ctx.config(v, seed) for v in needed}
     trained = ctx.heads([(configs[v], options) for v in needed], data, seed, position)
     heads = {v: h for v, (h, _, _) in zip(needed, trained)}
     stats = {v: st for v, (_, st, _) in zip(needed, trained)}

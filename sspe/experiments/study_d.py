@@ -156,15 +156,15 @@ def run_object_seed(ctx: StudyContext, obj: str, seed: int, options: tuple, posi
         The files written.
     """
     table = study.options
+    configs = {o: ctx.config(table[o].variant, seed, **study.overrides(o)) for o in options}
     todo = {s: [o for o in options if not result_is_valid(result_path(ctx, o, obj, s, seed, study),
-                                                          _expect(ctx, o, obj, s, seed, study))]
+                                                          _expect(ctx, o, obj, s, seed, study), configs[o])]
             for s in ctx.test_splits}
     needed = [o for o in options if any(o in os_ for os_ in todo.values())]
     if not needed:
         return []
     data = ctx.object_data(obj)
     names = {o: method_name(o, table) for o in needed}
-    configs = {o: ctx.config(table[o].variant, seed, **study.overrides(o)) for o in needed}
     opts = {o: ctx.options(**table[o].head_options) for o in needed}
     trained = ctx.heads([(configs[o], opts[o]) for o in needed], data, seed, position)
     heads = {names[o]: h for o, (h, _, _) in zip(needed, trained)}

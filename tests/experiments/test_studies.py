@@ -155,6 +155,33 @@ def test_rerun_resumes(quick):
     assert snapshot(work / "study_b") == trained  # re-evaluated, not retrained
 
 
+def test_a_file_written_with_another_config_is_measured_again(quick):
+    _, out, _, argv = quick
+    victim = out / "study_a" / "tiny" / "holepuncher" / "SSPE-r_test_lm_seed0.json"
+    other = out / "study_d" / "tiny" / "holepuncher" / "paper_test_lm_seed0.json"
+    def measured(path):  # the file but for when it was written and how long it took
+        d = {k: v for k, v in json.loads(path.read_text()).items() if k != "provenance"}
+        for m in d["methods"].values():
+            m["summary"].pop("time_per_image_s")
+        return d
+
+    originals = {p: measured(p) for p in (victim, other)}
+    for path, (section, key, value) in ((victim, ("model", "translation", "size")),
+                                        (other, ("loss", "mining", "hardest"))):
+        payload = json.loads(path.read_text())
+        payload["config"][section][key] = value  # as a file written before a default changed
+        path.write_text(json.dumps(payload))
+    before = snapshot(out)
+    assert main(argv) == 0
+    after = snapshot(out)
+    assert {p for p in after if after[p] != before.get(p)} == {victim, other}
+    for path, was in originals.items():  # measured again, as it was
+        now = measured(path)
+        assert sorted(now) == sorted(was)
+        for key in was:
+            assert now[key] == was[key], (path.name, key)
+
+
 def test_tables_and_claims_build_from_quick_results(quick):
     _, out, _, _ = quick
     (t2,) = table2(out / "study_a")
