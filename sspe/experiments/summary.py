@@ -16,6 +16,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from sspe.config import HEADS, flat_config
 from sspe.config.variants import ABLATION_VARIANTS
 from sspe.scale.studies import SCALES
 
@@ -23,7 +24,7 @@ from sspe.results import (CLAIMS, EVIDENCE, VOTING, Estimate, Evaluation, Method
                           is_occluded, preset_label, seed_differences, tally, verdict)
 
 __all__ = ["median_error_pct", "error_table", "error_claims", "GAP_ROWS", "gap_table", "object_average",
-           "claim_readings", "bottom_line", "E2E_VOTING_TARGET"]
+           "claim_readings", "bottom_line", "E2E_VOTING_TARGET", "head_of", "head_change_table"]
 
 
 def median_error_pct(method: Method) -> float:
@@ -224,6 +225,69 @@ def object_average(results, split: str, method_of) -> dict[str, float]:
             if m in r.methods:
                 per[m][r.object].append(r.methods[m].summary.add_recall)
     return {m: float(np.mean([np.mean(v) for v in objs.values()])) for m, objs in per.items()}
+
+
+def head_of(r: Evaluation) -> str:
+    """The name in :data:`sspe.config.HEADS` of the pose head that a result file's config records
+    (``"other"`` for a head that is neither: an option study's row)."""
+    flat = flat_config(r.config)
+    for name, head in HEADS.items():
+        if all(flat.get(k, v) == v for k, v in flat_config(head).items() if k != "model.vote_vectors"):
+            return name
+    return "other"
+
+
+def head_change_table(before, after, split: str) -> Table:
+    """What a change of the pose head does to Study A, cell by cell: for each variant, its
+    object-averaged ADD(-S) recall (%) with the head of ``before`` and with that of ``after`` on the
+    (object, seed) cells that both hold, their paired difference per seed (mean over those objects,
+    95 % t-interval over seeds, :func:`sspe.results.seed_differences`), and voting on the same cells.
+
+    Args:
+        before, after: Study A's evaluation files with one head each (e.g. the committed grid and
+            its regeneration after the heads' default changed).
+        split: the test split.
+
+    Raises:
+        ValueError: a side holds no file of ``split`` or several heads, or the two share no cell.
+    """
+    sides = []
+    for name, results in (("before", before), ("after", after)):
+        res = [r for r in as_results(results, "evaluation") if r.split == split and "option" not in r.experiment]
+        heads = {head_of(r) for r in res if r.variant in ABLATION_VARIANTS}
+        if len(heads) != 1:
+            raise ValueError(f"expected the {name} files to hold one pose head on {split}, got {sorted(heads) or 'none'}")
+        per = defaultdict(lambda: defaultdict(dict))  # method -> object -> seed -> recall
+        for r in res:
+            if r.variant in ABLATION_VARIANTS:
+                per[r.variant][r.object][r.seed] = r.methods[r.variant].summary.add_recall
+                if VOTING in r.methods:
+                    per[VOTING][r.object][r.seed] = r.methods[VOTING].summary.add_recall
+        sides.append((heads.pop(), per))
+    (head_a, a), (head_b, b) = sides
+    rows = []
+    for variant in [*ABLATION_VARIANTS, VOTING]:
+        if variant not in a or variant not in b:
+            continue
+        cells = {(o, s) for o in set(a[variant]) & set(b[variant]) for s in set(a[variant][o]) & set(b[variant][o])}
+        if not cells:
+            continue
+        objects, seeds = sorted({o for o, _ in cells}), sorted({s for _, s in cells})
+        pa = {o: {s: a[variant][o][s] for oo, s in cells if oo == o} for o in objects}
+        pb = {o: {s: b[variant][o][s] for oo, s in cells if oo == o} for o in objects}
+        mean_a = float(np.mean([np.mean(list(v.values())) for v in pa.values()]))
+        mean_b = float(np.mean([np.mean(list(v.values())) for v in pb.values()]))
+        diffs, _ = seed_differences(pb, pa)
+        rows.append([variant, len(cells), ", ".join(objects), round(mean_a, 1), round(mean_b, 1),
+                     Estimate.of(diffs) if diffs else None])
+    if not rows:
+        raise ValueError(f"expected the two sets of files to share an (object, seed) cell on {split}")
+    return Table(f"Study A, {head_a} head -> {head_b} head ({split})",
+                 ["variant", "cells", "objects", f"{head_a} head %", f"{head_b} head %", "difference"], rows,
+                 ["ADD(-S) recall, object-averaged over the (object, seed) cells both sets hold (mean over "
+                  "seeds per object); difference: after - before per seed (mean over objects), 95 % "
+                  "t-interval over seeds; voting is the same on both sides (the same simulated fields)."],
+                 show_ci=True)
 
 
 def _heads_row(label: str, results) -> list | None:

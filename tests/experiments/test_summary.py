@@ -23,13 +23,13 @@ def method(errors):
     return {"summary": summary, "per_image": records}
 
 
-def payload(variant, obj, seed, errors, voting=None, split="test_lmo"):
+def payload(variant, obj, seed, errors, voting=None, split="test_lmo", config=None):
     methods = {variant: method(errors)}
     if voting is not None:
         methods["voting"] = method(voting)
     return validate_results({
         "schema": SCHEMA, "kind": "evaluation", "variant": variant, "object": obj, "obj_id": 1,
-        "dataset": "synthetic-cpu-simulated", "split": split, "seed": seed, "config": {"preset": "cpu"},
+        "dataset": "synthetic-cpu-simulated", "split": split, "seed": seed, "config": config or {"preset": "cpu"},
         "methods": methods, "provenance": {"command": "c", "date": "d", "wall_time_s": 0.0}})
 
 
@@ -196,3 +196,34 @@ def test_one_reading_per_claim_from_the_two_verdicts():
     assert [r[:4] for r in t.rows] == [["a", "s1", "reproduced", "inconclusive"],
                                        ["b", "s1", "inconclusive", "reproduced"], ["c", "s2", "no data", "no data"]]
     assert t.rows[0][4].startswith("weakly reproduced") and t.rows[2][4] == "no data"
+
+
+def test_head_change_table_pairs_the_cells_both_heads_hold():
+    from sspe.config import HEADS
+    from sspe.experiments.summary import head_change_table, head_of
+    from sspe.results import as_results
+
+    before, after = [], []
+    for seed in range(3):
+        for k, obj in enumerate(("can", "glue", "ape")):
+            # recall = share of errors < 10: before 1/4 (25 %) everywhere, after 2/4 or 3/4 by seed
+            before.append(payload("SSPE-r", obj, seed, [1, 20, 30, 40], voting=[1, 1, 1, 40],
+                                  config=HEADS["pixels"]))
+            if obj != "ape":  # the regeneration has not reached ape yet
+                after.append(payload("SSPE-r", obj, seed, [1, 2, 3 if seed else 30, 40], voting=[1, 1, 1, 40],
+                                     config=HEADS["keypoints"]))
+    assert {head_of(r) for r in as_results(before)} == {"pixels"}
+    assert {head_of(r) for r in as_results(after)} == {"keypoints"}
+    table = head_change_table(before, after, "test_lmo")
+    row = table.row("SSPE-r")
+    assert row["cells"] == 6 and row["objects"] == "can, glue"  # ape has no pair
+    assert row["pixels head %"] == 25.0
+    want = np.mean([50.0, 75.0, 75.0])  # per object the mean over seeds, then over objects
+    assert row["keypoints head %"] == pytest.approx(round(want, 1))
+    diffs = [25.0, 50.0, 50.0]  # per seed: after - before
+    assert row["difference"].mean == pytest.approx(np.mean(diffs)) and row["difference"].n == 3
+    assert table.row("voting")["difference"].mean == 0.0
+    with pytest.raises(ValueError, match="one pose head"):
+        head_change_table(before + after, after, "test_lmo")
+    with pytest.raises(ValueError, match="one pose head on test_lm, got none"):
+        head_change_table(before, after, "test_lm")
