@@ -27,10 +27,10 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO, Iterator, NoReturn
 
 __all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "staged_files", "temporary_beside",
-           "write_or_rescue"]
+           "write_or_rescue", "rescue_and_raise"]
 
 _UMASK = os.umask(0o022)
 os.umask(_UMASK)
@@ -136,13 +136,22 @@ def write_or_rescue(paths, write, what: str = "the result") -> None:
         with staged_files(*targets) as staged:
             write(staged)
     except OSError as err:
-        try:
-            rescue = Path(tempfile.mkdtemp(prefix="sspe-rescue-"))
-            write([rescue / path.name for path in targets])
-            where = f"{what} was saved to {rescue}"
-        except OSError as again:
-            where = f"{what} could not be saved elsewhere either ({again.strerror or again})"
-        raise OSError(err.errno, f"{err.strerror or err}; {where}", str(targets[0])) from err
+        rescue_and_raise(err, targets, write, what)
+
+
+def rescue_and_raise(err: OSError, paths, write, what: str = "the result") -> NoReturn:
+    """After ``err`` stopped the writing of ``paths``: ``write`` the same files once more into a new
+    folder of the system's temporary directory (their names kept), and raise ``err`` again naming the
+    first target and where ``what`` was saved (or that it could not be). :func:`write_or_rescue`'s
+    second half, for a writer whose targets are staged by its caller (``sspe.export``'s pair)."""
+    targets = [Path(p) for p in paths]
+    try:
+        rescue = Path(tempfile.mkdtemp(prefix="sspe-rescue-"))
+        write([rescue / path.name for path in targets])
+        where = f"{what} was saved to {rescue}"
+    except OSError as again:
+        where = f"{what} could not be saved elsewhere either ({again.strerror or again})"
+    raise OSError(err.errno, f"{err.strerror or err}; {where}", str(targets[0])) from err
 
 
 def _put_in_place(tmp: Path, path: Path) -> None:

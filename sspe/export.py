@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -48,7 +49,7 @@ from pathlib import Path
 import torch
 
 from sspe import cli
-from sspe.atomic import staged_files
+from sspe.atomic import rescue_and_raise, staged_files
 from sspe.checkpoint import FORMAT, load_checkpoint, save_checkpoint
 from sspe.config import Config, apply_overrides, parse_overrides
 from sspe.learning_curve import CURVE_FILE, CurveProbe, read_curve
@@ -217,7 +218,12 @@ def export(checkpoint: str | Path, out: str | Path, data: str | Path, check_data
             "limits": {split: {"data": str(data), **_limits(model_tmp, data, split)} for split in CHECK_SPLITS},
             "provenance": {**prov, "wall_time_s": round(time.time() - start, 3)},
         }
-        atomic_write_json(record_tmp, record)
+        try:
+            atomic_write_json(record_tmp, record)
+        except OSError as err:  # a full disk after minutes of measuring: keep the measured pair elsewhere
+            rescue_and_raise(err, [out, record_path(out)],
+                             lambda paths: (shutil.copyfile(model_tmp, paths[0]), atomic_write_json(paths[1], record)),
+                             "the measured model and its record")
         _check_pair(model_tmp, record_tmp, out)
     return record
 

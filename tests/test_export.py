@@ -5,6 +5,8 @@ import json
 import subprocess
 import sys
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -235,3 +237,28 @@ def test_an_out_that_is_an_input_or_in_a_run_folder_is_refused(run, synth_root, 
         assert expected in err and err.count("\n") == 1, err
     assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
     assert not (run / "model.pt").exists() and not (synth_root / "m.pt").exists()
+
+
+def test_a_full_disk_after_the_measurements_keeps_them_elsewhere(run, synth_root, good_pair, tmp_path, monkeypatch):
+    """The record is written last, after minutes of measuring: a full disk there must not lose them,
+    nor touch the previous pair."""
+    import errno
+
+    out, before = _pair_at(good_pair, tmp_path)
+    real = export.atomic_write_json
+
+    def full_at_the_record(path, payload, *a, **k):
+        if Path(path).parent == out.parent:  # the staged record beside --out
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, payload, *a, **k)
+
+    monkeypatch.setattr(export, "atomic_write_json", full_at_the_record)
+    with pytest.raises(OSError, match="the measured model and its record was saved to") as info:
+        export.export(run / "last.pt", out, synth_root, synth_root)
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(out)
+    rescue = Path(info.value.strerror.split("saved to ")[1])
+    monkeypatch.undo()
+    _unchanged(out, before)
+    rescued = export.read_record(rescue / out.name)  # a complete pair: the record vouches for the model
+    good = json.loads(export.record_path(good_pair).read_text())
+    assert rescued["sha256"] == good["sha256"] and set(rescued["metrics"]) == set(good["metrics"])
