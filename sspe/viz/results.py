@@ -38,12 +38,27 @@ from sspe.viz.style import WIDTH_IN, panels
 __all__ = ["STUDY_COMMANDS", "load_study", "provenance_table", "variant_recalls", "plot_variant_recalls",
            "error_curves", "plot_error_cdf", "plot_visibility",
            "plot_training_curves", "end_to_end_table", "window_table", "variants_table",
-           "plot_variant_curves"]
+           "plot_variant_curves", "BOOK_SCALES", "study_dir"]
 
 #: The command that writes each study's files (from the repository root).
 STUDY_COMMANDS = {"study_a": "make results-a", "study_b": "make results-b", "study_c": "make results-c",
                   "study_d": "make results-d", "study_a/cpu-long": "make results-a-long",
                   "head_design": "make results-design"}
+
+
+#: The study scales whose folders the chapters read, in order of preference: the book's (``cpu``),
+#: then CI's (``tiny``). The other scales (``cpu-long``, the sweep's ``fields-*``, ...) are read by
+#: name where a chapter shows them.
+BOOK_SCALES = ("cpu", "tiny")
+
+
+def study_dir(root: str | os.PathLike, study: str) -> Path | None:
+    """``<root>/<study>/<scale>`` for the first of :data:`BOOK_SCALES` that exists, else None."""
+    for scale in BOOK_SCALES:
+        folder = Path(root) / study / scale
+        if folder.is_dir():
+            return folder
+    return None
 
 
 def load_study(root: str | os.PathLike, study: str, scale: str = "cpu") -> list[dict]:
