@@ -54,6 +54,7 @@ from sspe.checkpoint import FORMAT, load_checkpoint, save_checkpoint
 from sspe.config import Config, apply_overrides, parse_overrides
 from sspe.learning_curve import CURVE_FILE, CurveProbe, read_curve
 from sspe.errors import UserError
+from sspe.evaluate import load_model
 from sspe.provenance import atomic_write_json, provenance, read_json, sha256_file
 from sspe.rundir import check_not_an_input, lock_output
 
@@ -111,8 +112,6 @@ def measure(model_file: str | Path, root: str | Path, split: str, n_images: int 
         n_images: evenly spaced instances (default every instance).
         seed: of the per-image generators (default the model's ``train.seed``).
     """
-    from sspe.evaluate import load_model  # sspe.evaluate imports sspe.train, which imports learning_curve
-
     device = torch.device("cpu")
     model, cfg, ckpt = load_model(model_file, device)
     probe = CurveProbe(root, split, int(ckpt["obj_id"]), ckpt["kpts_3d"].double().numpy(), n_images=n_images,
@@ -124,8 +123,7 @@ def measure(model_file: str | Path, root: str | Path, split: str, n_images: int 
 
 def _limits(model_file: str | Path, root: str | Path, split: str) -> dict:
     """:func:`sspe.experiments.e2e_limits.limits` of a model file on every instance of a split, on CPU."""
-    from sspe.evaluate import load_model
-    from sspe.experiments.e2e_limits import limits
+    from sspe.experiments.e2e_limits import limits  # the studies sit above export: imported where used
 
     model, cfg, ckpt = load_model(model_file, torch.device("cpu"))
     return limits(model, cfg, ckpt, root, split)
@@ -157,8 +155,6 @@ def read_record(model_file: str | Path) -> dict:
 
 def load_shipped(model_file: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, object, dict, dict]:
     """A shipped model in eval mode (float32) with its config, checkpoint dict and checked record."""
-    from sspe.evaluate import load_model
-
     record = read_record(model_file)
     model, cfg, ckpt = load_model(model_file, torch.device(device))
     return model, cfg, ckpt, record

@@ -49,6 +49,7 @@ import torch
 from sspe import checkpoint as ckpt_io
 from sspe import metrics
 from sspe.data.bop import BopDataset
+from sspe.evaluate import image_indices, predict
 from sspe.geometry import project_points
 from sspe.simulate import angular_errors_deg
 
@@ -97,8 +98,6 @@ def predict_samples(model, cfg, samples, kpts_3d: np.ndarray, device: torch.devi
     Yields:
         ``predict(..., oracle_mask=sample["mask"], keep_field=True)``'s dict per sample.
     """
-    from sspe.evaluate import predict  # sspe.evaluate imports sspe.train, which imports this module
-
     head_gen, vote_gen = torch.Generator(device=device), torch.Generator()
     for count, s in enumerate(samples):
         head_gen.manual_seed(seed * 1_000_003 + count)
@@ -123,8 +122,6 @@ class CurveProbe:
     """
 
     def __init__(self, root, split: str, obj_id: int, kpts_3d: np.ndarray, n_images: int | None, seed: int) -> None:
-        from sspe.evaluate import image_indices  # sspe.evaluate imports sspe.train, which imports this module
-
         ds = BopDataset(root, split, obj_id=obj_id)
         if len(ds) == 0:
             raise ValueError(f"{Path(root) / split}: no instance of object {obj_id} to measure a learning curve on "

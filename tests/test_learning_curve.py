@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-import sspe.evaluate
+import sspe.learning_curve
 from sspe.geometry import project_points
 from sspe.learning_curve import ORACLE_KEYS, CurveProbe, mask_iou
 
@@ -65,7 +65,7 @@ def test_a_point_from_hand_made_predictions(tiny_bop_root, monkeypatch):
         t = s["t"] if i == 0 else s["t"] + np.array([0.2 * probe.diameter, 0, 0])  # 0.2 d off: wrong
         return {"methods": {"voting": (s["R"], t, True), "head": nan_pose}, "times": {}, "field": field}
 
-    monkeypatch.setattr(sspe.evaluate, "predict", fake_predict)
+    monkeypatch.setattr(sspe.learning_curve, "predict", fake_predict)
     model = torch.nn.Linear(1, 1).train()
     torch.manual_seed(5)
     before = torch.get_rng_state()

@@ -316,7 +316,7 @@ class TrainConfig:
             read, so that later epochs skip PNG decoding; batches are bit-identical to reading the
             files (about 1.2 MB per 640 x 480 instance, per loader process).
         eval_every: optimiser steps between learning-curve points (``curve.jsonl`` of the run
-            folder, :mod:`sspe.curve`: the network through the full test pipeline on
+            folder, :mod:`sspe.learning_curve`: the network through the full test pipeline on
             ``eval_images`` images of ``eval_split``), plus one at step 0 and one at the end; 0: none.
         eval_images: images of the learning-curve subset (evenly spaced instances of the object in
             ``eval_split``, as ``sspe.evaluate --max-images``).
