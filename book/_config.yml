@@ -35,6 +35,35 @@ sphinx:
       - sphinx-mathjax-offline
       # book/_ext/sspe_notebooks.py: each chapter as an .ipynb to download (local_extensions below).
       - sspe_notebooks
+      # The API reference (api.md): autodoc reads the docstrings, autosummary writes each module's
+      # table of names, napoleon reads their Google-style sections (Args:, Returns:, Raises:), and
+      # book/_ext/sspe_api.py drives them from each module's __all__. No intersphinx: nothing is fetched.
+      - sphinx.ext.autodoc
+      - sphinx.ext.autosummary
+      - sphinx.ext.napoleon
+      - sspe_api
+      # Citations: {cite}`key` roles and the {bibliography} of references.md, from references.bib;
+      # book/_ext/sspe_citations.py: "(Peng et al., 2019)" in round brackets.
+      - sphinxcontrib.bibtex
+      - sspe_citations
+    # Signatures show parameter names and defaults but no annotations: the docstrings say what each
+    # argument is (shapes, units), and annotations would name outside types (torch.Tensor,
+    # numpy.ndarray) that, without intersphinx, nitpicky mode (-n) cannot resolve.
+    autodoc_typehints: none
+    autodoc_member_order: bysource
+    # autosummary writes no stub pages into the source tree (the tables link to this page's entries).
+    autosummary_generate: false
+    # Napoleon renders types as text, not as cross-references (they name outside types too), and a
+    # class's "Attributes:" as fields, not as entries that would duplicate autodoc's.
+    napoleon_google_docstring: true
+    napoleon_numpy_docstring: false
+    napoleon_use_param: false
+    napoleon_use_rtype: false
+    napoleon_use_ivar: true
+    # References to outside libraries in docstrings (:class:`torch.Tensor`) stay unlinked.
+    nitpick_ignore_regex:
+      - ["py:.*", "(torch|numpy|np|scipy|PIL|cv2|trimesh|moderngl|pathlib|collections|typing)(\\..*)?"]
+    bibtex_reference_style: author_year_round
     # No require.js / widget manager from CDNs, even if an output carries widget state.
     nb_ipywidgets_js: {}
     # The traceback of a failing cell goes into the build log, not only into reports/*.err.log.
@@ -44,6 +73,12 @@ sphinx:
 
   local_extensions:
     sspe_notebooks: _ext
+    sspe_api: _ext
+    sspe_citations: _ext
+
+# The works the book cites ({cite} roles; the list in references.md).
+bibtex_bibfiles:
+  - references.bib
 
 html:
   use_repository_button: false

@@ -14,5 +14,6 @@ chapters:
   - file: 11_your_object
   - file: install
   - file: paper_vs_code
+  - file: api
   - file: notation
   - file: references

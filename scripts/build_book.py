@@ -309,6 +309,9 @@ def build_book(book: Path, output: Path, *, quick: bool = False, timeout: float 
     notebooks = [c.docname for c in chapters if c.is_notebook]
     env = dict(os.environ, PYTHONUNBUFFERED="1", NO_COLOR="1")
     env.pop("FORCE_COLOR", None)
+    # The chapters and the API reference (autodoc) import the sspe of this checkout, also where the
+    # environment's editable install points at another one (a second git worktree).
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH", "")])])
     if quick:
         env["SSPE_QUICK"] = "1"
     if env.get("SSPE_DATA", "").strip():

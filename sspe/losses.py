@@ -166,7 +166,7 @@ def pose_loss(
 
 
 def cosine_similarity(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Eq. (3), S(a, b) = a . b / (|a| |b|), over the last dimension (broadcast over the others)."""
+    """Eq. (3), ``S(a, b) = dot(a, b) / (|a| |b|)``, over the last dimension (broadcast over the others)."""
     return (_unit(a) * _unit(b)).sum(-1)
 
 

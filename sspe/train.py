@@ -1,4 +1,4 @@
-"""Training of one model for one object (paper Section 3.1): ``python -m sspe.train``.
+"""Training of one model for one object (paper Section 3.1): ``python -m sspe.train``::
 
     python -m sspe.train --preset {tiny,cpu,paper} --variant SSPE-ours --object holepuncher \\
         --data data/synth/cpu --out runs/cpu/SSPE-ours/holepuncher [--resume] [--seed S] \\
@@ -41,7 +41,7 @@ status 2, naming the first one's pid, and touches nothing, as does one whose ``O
 lies inside it or inside another run or dataset; the owner first removes the temporaries that a
 killed run left. ``--resume`` refuses settings that differ from the
 checkpoint's (every config field but ``train.log_every``, ``train.num_workers`` and
-``train.ckpt_every``, and the data: :meth:`BopDataset.annotation_digest`), listing them;
+``train.ckpt_every``, and the data: :meth:`sspe.data.bop.BopDataset.annotation_digest`), listing them;
 ``--new-settings`` continues with the new ones (the learning rate and schedule included) and
 records the differences in ``run.json`` (``resumed_with_changes``) and on stderr. A run that
 fails ends with ``run.json`` status ``"failed"`` and the error.

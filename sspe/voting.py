@@ -30,6 +30,11 @@ import torch
 
 from sspe.geometry import PnPFailure, solve_pnp
 
+__all__ = [
+    "PARALLEL_EPS", "ZERO_VECTOR_EPS", "line_intersections", "count_inliers", "least_squares_intersection",
+    "inlier_mask", "ransac_voting", "voting_pnp",
+]
+
 # Two unit vectors whose cross product is below this are treated as parallel (no hypothesis).
 PARALLEL_EPS = 1e-6
 # Vectors shorter than this carry no direction and are ignored.
@@ -54,7 +59,7 @@ def line_intersections(p1, d1, p2, d2):
 
     Returns:
         points: (..., 2) intersections in pixels; NaN where the lines are parallel.
-        ok: (...) bool, False where |cross(d1, d2)| / (|d1| |d2|) < PARALLEL_EPS.
+        ok: (...) bool, False where ``|cross(d1, d2)| / (|d1| |d2|) < PARALLEL_EPS``.
     """
     det = _cross(d1, d2)
     ok = det.abs() > PARALLEL_EPS * d1.norm(dim=-1) * d2.norm(dim=-1)

@@ -95,7 +95,7 @@ def _section_from_dict(cls: type, values: dict, where: str):
 
 def parse_overrides(items: list[str], allowed: tuple[str, ...] | None = None) -> dict:
     """``["train.lr=0.01", "train.input_size=[96, 96]"]`` -> ``{"train.lr": 0.01, "train.input_size":
-    (96, 96)}``, each value parsed against its field's type (:func:`parse_override`).
+    (96, 96)}``, each value parsed against its field's type (:func:`sspe.config.parse_override`).
 
     ``allowed``: the only keys that may be set (the test-time settings of an exported model, say);
     None allows every field.

@@ -54,7 +54,7 @@ class ModelConfig:
             (the paper's).
         rotation_frame: ``"allocentric"`` (relative to the viewing ray of the predicted translation,
             the default) or ``"camera"`` (the rotation itself).
-        pair_features: feed each pair's line intersection and |sin| of its angle to Phi_s (beyond
+        pair_features: feed each pair's line intersection and ``|sin|`` of its angle to Phi_s (beyond
             the paper; pairs only).
         anchor: the frame of the head's inputs and of its ``"size"`` translation: ``"pixels"`` (the
             sampled pixels' centroid and RMS radius, the default) or ``"keypoints"`` (those of the
@@ -146,7 +146,7 @@ class ModelConfig:
 
     @property
     def sampled_vectors(self) -> int:
-        """Vectors sampled per keypoint: M = vote_vectors when set, else m."""
+        """The number of vectors sampled per keypoint, M = vote_vectors when set, else m."""
         return self.vote_vectors or self.m_vectors
 
 
@@ -218,7 +218,10 @@ class AugmentConfig:
         rotate_deg: (min, max) in-plane rotation in degrees.
         blur_prob: probability of a Gaussian blur.
         blur_sigma: (min, max) blur sigma in pixels.
-        brightness, contrast, saturation, hue: colour-jitter strengths (torchvision's meaning).
+        brightness: colour-jitter strength of the brightness (torchvision's meaning).
+        contrast: the same for the contrast.
+        saturation: the same for the saturation.
+        hue: the same for the hue.
         pose_update: how the pose target follows the geometric warp (``sspe.data.augment``):
             ``"exact"`` (camera-rotation homography, the default) or ``"pnp"`` (a 2D similarity
             warp, then the pose re-derived by PnP under the fixed K, as the authors' code does).
@@ -316,7 +319,7 @@ class TrainConfig:
             read, so that later epochs skip PNG decoding; batches are bit-identical to reading the
             files (about 1.2 MB per 640 x 480 instance, per loader process).
         eval_every: optimiser steps between learning-curve points (``curve.jsonl`` of the run
-            folder, :mod:`sspe.curve`: the network through the full test pipeline on
+            folder, :mod:`sspe.learning_curve`: the network through the full test pipeline on
             ``eval_images`` images of ``eval_split``), plus one at step 0 and one at the end; 0: none.
         eval_images: images of the learning-curve subset (evenly spaced instances of the object in
             ``eval_split``, as ``sspe.evaluate --max-images``).

@@ -57,6 +57,11 @@ import numpy as np
 from sspe.config import AugmentConfig
 from sspe.geometry import project_points, solve_pnp
 
+__all__ = [
+    "POSE_UPDATES", "SCALE_MODES", "ERASE_FILLS", "check_sample", "warp_sample", "random_erase", "gaussian_blur",
+    "color_jitter", "augment",
+]
+
 POSE_UPDATES = ("exact", "pnp")
 SCALE_MODES = ("depth", "intrinsics")
 ERASE_FILLS = ("random", "noise", "colour")

@@ -43,6 +43,8 @@ from sspe.data.bop_files import (camera_defects, check_finished, check_image_siz
 from sspe.errors import UserError
 from sspe.provenance import atomic_write_json, sha256_file
 
+__all__ = ["BopDataset", "BopSample", "GET_DATA_HINT", "IMAGE_SUFFIXES"]
+
 #: How to obtain a dataset; appended to the error raised for a missing root.
 GET_DATA_HINT = (
     "get the real data with `python data_scripts/download_bop.py lm --out data/` (or `lmo`), or "

@@ -20,7 +20,7 @@ One model is trained per object (as PVNet, SSPE and the paper): :class:`PoseData
    here), with K adjusted exactly (``K' = A K``, R and t unchanged), so 3D pose targets stay in the
    camera frame of the original image.
 
-2. **Keypoints**: ``kpts_3d`` from :meth:`BopDataset.keypoints` (bbox centre + farthest points).
+2. **Keypoints**: ``kpts_3d`` from :meth:`sspe.data.bop.BopDataset.keypoints` (bbox centre + farthest points).
 3. **Augmentation** (training only): :func:`sspe.data.augment.augment` with the
    variant's ``config.augment`` (random-erasing fraction of Table 2), applied to the small input
    (cheaper than on the full image; its shift and zoom also jitter the object window, as the

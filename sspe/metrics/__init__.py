@@ -249,8 +249,8 @@ def translation_error(t_est: Any, t_gt: Any) -> float:
 
 def translation_error_parts(t_est: Any, t_gt: Any) -> tuple[float, float]:
     """The translation error split along the true viewing ray (depth) and across it (lateral, the
-    image-plane part), in the translations' units: (|e . r|, |e - (e . r) r|), e = t_est - t_gt,
-    r = t_gt / |t_gt|. ``(inf, inf)`` for a non-finite estimate.
+    image-plane part), in the translations' units: ``(|dot(e, r)|, |e - dot(e, r) r|)``,
+    ``e = t_est - t_gt``, ``r = t_gt / |t_gt|``. ``(inf, inf)`` for a non-finite estimate.
 
     Args:
         t_est: (3,) or (3, 1) estimated translation. t_gt: (3,) or (3, 1) ground-truth translation
@@ -323,12 +323,14 @@ def recall_summary(
     """Summarise per-image errors into per-object and mean recall percentages (the paper's tables).
 
     Each record is one evaluated object instance, a mapping with:
-        ``obj_id``: int object id.
-        ``diameter``: object diameter, units of the errors (mm), > 0.
-        ``add``: ADD error, needed for asymmetric objects; ``add_s``: ADD-S error, needed for
-            symmetric ones (a record may carry both; only the one the object's metric uses is read).
-        ``proj2d_error`` (optional): 2D projection error in pixels. If one record of an object has it,
-            all that object's records must.
+
+    * ``obj_id``: int object id.
+    * ``diameter``: object diameter, units of the errors (mm), > 0.
+    * ``add``: ADD error, needed for asymmetric objects; ``add_s``: ADD-S error, needed for
+      symmetric ones (a record may carry both; only the one the object's metric uses is read).
+    * ``proj2d_error`` (optional): 2D projection error in pixels. If one record of an object has it,
+      all that object's records must.
+
     An invalid prediction (empty mask, failed PnP, ...) stays in the list with its errors set to
     ``inf``: it counts as a failure and as ``n_invalid``. NaN errors are rejected.
 

@@ -16,7 +16,7 @@ an option:
    - pairs (SSPE-lc, -ours), Eq. (1): f_ih = Phi_s([u_ik, u_il]), k = 2h - 1, l = 2h, i.e.
      consecutive disjoint pairs of the random sample: n x m/2 features of dimension D.
      ``pair_features`` (beyond the paper, which lets Phi_s learn it) also feeds the intersection
-     point X of the pair's two lines and |sin| of the angle between them (11 inputs).
+     point X of the pair's two lines and ``|sin|`` of the angle between them (11 inputs).
 2. Aggregation, Eq. (4): g_i = Lambda({f_i1, ..., f_ih}) with Lambda = max (SSPE) or mean (ours),
    per keypoint, so the result does not depend on the order of the sampled vectors (or pairs).
 3. Pose, Eq. (5): [r, p] = Phi_g([g_1, ..., g_n] (, c, log s)), an MLP with a rotation output r and
@@ -140,7 +140,7 @@ def anchor_frame(u_n: torch.Tensor, c: torch.Tensor, s: torch.Tensor):
 
 
 def pair_intersections(pairs: torch.Tensor, limit: float = 4.0) -> torch.Tensor:
-    """The intersection point of each pair's two lines and |sin| of their angle (``pair_features``).
+    """The intersection point of each pair's two lines and ``|sin|`` of their angle (``pair_features``).
 
     Line k passes through p_k with direction d_k. Solving p_k + a d_k = p_l + b d_l gives
     a = cross(p_l - p_k, d_l) / cross(d_k, d_l). Near-parallel pairs put X far away; each coordinate
@@ -151,7 +151,7 @@ def pair_intersections(pairs: torch.Tensor, limit: float = 4.0) -> torch.Tensor:
         pairs: (..., 8) [x_k, y_k, dx_k, dy_k, x_l, y_l, dx_l, dy_l].
 
     Returns:
-        (..., 3): X_x, X_y and |sin| = |cross(d_k, d_l)| / (|d_k| |d_l|) (0 for a zero vector).
+        (..., 3): X_x, X_y and ``|sin| = |cross(d_k, d_l)| / (|d_k| |d_l|)`` (0 for a zero vector).
     """
     p_k, d_k, p_l, d_l = pairs[..., 0:2], pairs[..., 2:4], pairs[..., 4:6], pairs[..., 6:8]
 
@@ -181,7 +181,7 @@ class PoseHead(nn.Module):
         depth_ref_mm: z_ref of ``"centre_logdepth"`` and ``"direct"``, mm.
         input_norm: one of :data:`INPUT_NORMS`.
         rotation: one of :data:`ROTATIONS`. rotation_frame: one of :data:`ROTATION_FRAMES`.
-        pair_features: feed the pair's line intersection and |sin| to Phi_s (pairs only).
+        pair_features: feed the pair's line intersection and ``|sin|`` to Phi_s (pairs only).
         size_prior_mm: initial k of ``"size"`` (mm); :func:`estimate_size_prior` gives an object's.
         anchor: one of :data:`ANCHORS` (see the module docstring; ``"keypoints"`` needs
             ``input_norm="centroid"``). keypoint_inputs: the voted keypoints as Phi_g inputs.

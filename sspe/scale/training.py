@@ -16,7 +16,7 @@ __all__ = ["PRESETS", "HEADS"]
 #: * ``"pixels"``: the library's default head (:class:`sspe.config.ModelConfig`): Phi_g's translation
 #:   from the sampled pixels' centroid and RMS radius (``model.translation = "size"``), one pose loss.
 #: * ``"keypoints"`` (beyond the paper): the head-design study's winner on both test splits, the heads
-#:   studies' head (:class:`sspe.scale.StudyScale`): t solved from the head's rotation and the keypoints
+#:   studies' head (:class:`sspe.scale.studies.StudyScale`): t solved from the head's rotation and the keypoints
 #:   that a differentiable voting layer finds from the vectors, the voted keypoints also as Phi_g's
 #:   inputs, and the pose loss split so that the rotation learns from its own error. The vectors the
 #:   voting layer reads (``model.vote_vectors``) are the study scale's. Not yet the end-to-end
