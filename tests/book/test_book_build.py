@@ -31,9 +31,11 @@ def page(title: str, code: str, front_matter: bool = True) -> str:
 
 
 def small_book(root, chapters: dict[str, str]) -> None:
-    """The real ``_config.yml`` with a one-cell root page and ``chapters`` (docname -> page text)."""
+    """The real ``_config.yml`` (and the bibliography it names) with a one-cell root page and
+    ``chapters`` (docname -> page text)."""
     root.mkdir(parents=True, exist_ok=True)
     (root / "_config.yml").write_text((BOOK / "_config.yml").read_text())
+    (root / "references.bib").write_text((BOOK / "references.bib").read_text())  # bibtex_bibfiles of the config
     shutil.copytree(BOOK / "_ext", root / "_ext", ignore=shutil.ignore_patterns("__pycache__"))
     toc = "format: jb-book\nroot: index\n"
     if chapters:
