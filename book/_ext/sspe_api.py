@@ -101,7 +101,8 @@ def module_rst(module_name: str) -> list[str]:
     for name in names:
         obj = getattr(module, name)
         directive = _directive_of(obj)
-        lines.append(f".. {directive}:: {module_name}.{name}")
+        # py:data takes its module from currentmodule; the auto* directives get the full name
+        lines.append(f".. {directive}:: {name if directive == 'py:data' else f'{module_name}.{name}'}")
         if directive in ("autoclass", "autoexception"):
             lines.append("   :members:")
         elif directive == "py:data":

@@ -147,7 +147,8 @@ def test_module_rst_documents_each_public_name(monkeypatch):
     assert rst.startswith(".. automodule:: sspe.config\n")
     assert ".. autofunction:: sspe.config.make_config" in rst
     assert ".. autoclass:: sspe.config.Config\n   :members:" in rst
-    assert ".. py:data:: sspe.config.PRESETS" in rst and ":value:" not in rst.split("sspe.config.PRESETS")[1][:40]
+    assert ".. py:data:: PRESETS\n" in rst and ":value:" not in rst.split(".. py:data:: PRESETS")[1][:40]
+    assert ".. py:data:: ADD_THRESHOLD\n   :value: 0.1\n" in "\n".join(api.module_rst("sspe.metrics"))
     import sspe.config
     for name in sspe.config.__all__:
         assert re.search(rf"^   {name}$", rst, re.M), f"{name} missing from the summary table"
