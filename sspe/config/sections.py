@@ -54,7 +54,7 @@ class ModelConfig:
             (the paper's).
         rotation_frame: ``"allocentric"`` (relative to the viewing ray of the predicted translation,
             the default) or ``"camera"`` (the rotation itself).
-        pair_features: feed each pair's line intersection and |sin| of its angle to Phi_s (beyond
+        pair_features: feed each pair's line intersection and ``|sin|`` of its angle to Phi_s (beyond
             the paper; pairs only).
         anchor: the frame of the head's inputs and of its ``"size"`` translation: ``"pixels"`` (the
             sampled pixels' centroid and RMS radius, the default) or ``"keypoints"`` (those of the
@@ -146,7 +146,7 @@ class ModelConfig:
 
     @property
     def sampled_vectors(self) -> int:
-        """Vectors sampled per keypoint: M = vote_vectors when set, else m."""
+        """The number of vectors sampled per keypoint, M = vote_vectors when set, else m."""
         return self.vote_vectors or self.m_vectors
 
 
@@ -218,7 +218,10 @@ class AugmentConfig:
         rotate_deg: (min, max) in-plane rotation in degrees.
         blur_prob: probability of a Gaussian blur.
         blur_sigma: (min, max) blur sigma in pixels.
-        brightness, contrast, saturation, hue: colour-jitter strengths (torchvision's meaning).
+        brightness: colour-jitter strength of the brightness (torchvision's meaning).
+        contrast: the same for the contrast.
+        saturation: the same for the saturation.
+        hue: the same for the hue.
         pose_update: how the pose target follows the geometric warp (``sspe.data.augment``):
             ``"exact"`` (camera-rotation homography, the default) or ``"pnp"`` (a 2D similarity
             warp, then the pose re-derived by PnP under the fixed K, as the authors' code does).
