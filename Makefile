@@ -11,12 +11,13 @@ SYNTH  ?= data/synth
 PRESET := $(if $(filter 1,$(SSPE_QUICK)),tiny,cpu)
 SYNTH_DIR := $(SYNTH)/$(PRESET)
 
-.PHONY: all test book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long results-visibility results-fields results-sweep check-results bench model
+.PHONY: all test test-fast book book-student data system clean-book help results results-a results-b results-c results-d results-design results-triplet results-a-long results-visibility results-fields results-sweep check-results bench model
 
 help:
 	@echo "make book   - build the book (executes every chapter; SSPE_QUICK=1 for the tiny scale)"
 	@echo "make book-student - the book without the exercises' solutions (for a course)"
 	@echo "make test   - run the tests"
+	@echo "make test-fast - the tests without the slow ones (a book build, trainings, studies)"
 	@echo "make data   - generate the synthetic benchmark ($(SYNTH_DIR))"
 	@echo "make results - regenerate book/results/ (make results-a, -b, -c, -d, -design, -triplet, -a-long, -visibility, -fields, -sweep: one study)"
 	@echo "make check-results - audit every result and model record, re-measure the shipped model, rerun one cell of each study"
@@ -36,6 +37,11 @@ system:
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
+
+# The unit tests without the slow ones (tests/conftest.py: SLOW_MODULES, SLOW_TESTS): a quick check
+# while editing. CI runs make test.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" tests
 
 data: $(STAMP)
 	@if [ -f $(SYNTH_DIR)/.complete ]; then echo "synthetic benchmark present: $(SYNTH_DIR)"; \

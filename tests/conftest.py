@@ -36,6 +36,30 @@ from PIL import Image
 
 from sspe.data.synthetic import generate
 
+#: The tests that take more than a few seconds each on 2 cores (a book build, a training run, a
+#: study's grid, a subprocess per case), by module and by test: ``make test-fast`` (``pytest -m "not
+#: slow"``) leaves them out; ``make test``, which CI runs, runs every test. ``--durations=40`` on a
+#: full run shows what belongs here.
+SLOW_MODULES = ("tests/book/", "tests/test_scripts.py", "tests/test_export.py", "tests/test_train.py",
+                "tests/test_evaluate.py", "tests/test_commands.py", "tests/experiments/test_studies.py",
+                "tests/experiments/test_field_stats.py", "tests/data/test_synthetic_scenes.py",
+                "tests/data/test_custom.py", "tests/data/test_synthetic_camera.py")
+SLOW_TESTS = ("tests/experiments/test_head_training.py::test_learning_curve_and_gradient_probes",
+              "tests/nn/test_model.py::test_few_steps_reduce_total_loss",
+              "tests/data/test_pipeline.py::test_loader_is_deterministic_with_workers",
+              "tests/test_bench_model.py::test_quick_run_writes_complete_json",
+              "tests/experiments/test_batch_sampler.py::test_statistics_match_the_numpy_sampler",
+              "tests/experiments/test_head_training.py::test_shared_batches_equal_separate_training")
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark :data:`SLOW_MODULES` and :data:`SLOW_TESTS` ``slow``."""
+    for item in items:
+        node = item.nodeid.split("[")[0]
+        if node.startswith(SLOW_MODULES) or node in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)
+
 TINY_W, TINY_H = 80, 60
 TINY_K = np.array([[100.0, 0.0, 40.0], [0.0, 100.0, 30.0], [0.0, 0.0, 1.0]])
 TINY_DEPTH_SCALE = 0.1

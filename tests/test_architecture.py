@@ -158,3 +158,15 @@ def test_every_command_line_reports_errors_through_cli():
                 if not calls & {"cli.main", "cli.run"}:
                     plain.append(module)
     assert not plain, f"command lines outside sspe.cli's error path: {plain}"
+
+
+def test_the_slow_lists_name_tests_that_exist():
+    """tests/conftest.py's SLOW_MODULES and SLOW_TESTS must not go stale: each names a test file
+    (or folder) and, for a test, a function of that file."""
+    from tests.conftest import SLOW_MODULES, SLOW_TESTS
+
+    for name in SLOW_MODULES:
+        assert (ROOT / name).exists(), name
+    for node in SLOW_TESTS:
+        path, _, func = node.partition("::")
+        assert f"def {func}(" in (ROOT / path).read_text(), node
