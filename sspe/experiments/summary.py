@@ -290,6 +290,26 @@ def head_change_table(before, after, split: str) -> Table:
                  show_ci=True)
 
 
+def _heads_of(results) -> str:
+    """The heads (:func:`head_of`) of the pose-head variants' files, joined: e.g. ``"pixels"``."""
+    return " + ".join(sorted({head_of(r) for r in as_results(results, "evaluation")
+                              if r.variant in ABLATION_VARIANTS})) or "no"
+
+
+def _regenerated_row(study_a, regenerated) -> list:
+    res = as_results(regenerated, "evaluation")
+    cells = sorted({(r.object, r.seed) for r in res if r.variant in ABLATION_VARIANTS})
+    grid = len(SCALES["cpu"].objects) * len(SCALES["cpu"].seeds)
+    label = f"With the {_heads_of(res)} head? (Study A regenerated so far: {len(cells)} of {grid} cells)"
+    same = [r for r in as_results(study_a, "evaluation") if (r.object, r.seed) in set(cells)]
+    row, before = _heads_row(label, res), _heads_row("", same)
+    if row is None:
+        return [label, "not measured", "open"]
+    if before is not None:
+        row[1] += f" (the {_heads_of(same)} head on the same cells: {before[1]})"
+    return row
+
+
 def _heads_row(label: str, results) -> list | None:
     if not results:
         return None
@@ -330,7 +350,7 @@ def _variants_row(records) -> list:
 
 
 def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, model_metrics: dict | None = None,
-                variant_records=None) -> Table:
+                variant_records=None, regenerated=None) -> Table:
     """What the result files say about the paper's method in this setting: five rows, one more with
     ``variant_records``, and one more counting the claims' verdicts per kind of evidence
     (:func:`sspe.results.tally`) when ``claims_table`` is a :func:`sspe.results.claims` table.
@@ -342,12 +362,18 @@ def bottom_line(study_a, study_a_long=(), claims_table: Table | None = None, mod
         model_metrics: the shipped end-to-end model's ``all_test_lm`` metrics (its record).
         variant_records: export records (:mod:`sspe.export`) of end-to-end networks of several variants
             trained with one recipe, e.g. the shipped model's and ``book/results/end_to_end/`` (None: no row).
+        regenerated: Study A's files with another head than ``study_a``'s, on the cells computed so far
+            (a regeneration after the heads' default changed): a row for them, beside ``study_a`` on the
+            same cells (None: no row).
     """
     rows = []
-    for label, res in (("Do the pose heads learn? (Study A, cpu: simulated fields)", study_a),
+    for label, res in ((f"Do the pose heads learn? (Study A, cpu, {_heads_of(study_a)} head: simulated fields)",
+                        study_a),
                        (f"With a longer budget? (Study A's long subset: {SCALES['cpu-long'].label})", study_a_long)):
         row = _heads_row(label, res)
         rows.append(row or [label, "not measured", "open"])
+    if regenerated is not None:
+        rows.append(_regenerated_row(study_a, regenerated))
     verdicts, labelled = {}, {}
     if claims_table is not None:
         said = claims_table.columns.index("verdict")

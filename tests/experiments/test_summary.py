@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sspe.experiments.summary import error_claims, error_table, median_error_pct
-from sspe.results import SCHEMA, Method, validate_results
+from sspe.results import SCHEMA, Method, as_results, validate_results
 
 DIAMETER = 100.0
 
@@ -127,9 +127,9 @@ def test_option_rows_name_their_own_effect_where_the_study_labels_do_not_fit():
     assert study_d._effect(Estimate.of([1.0]), True, row.labels) == "–"
 
 
-def _evaluation(variant, obj, seed, split, recalls):
+def _evaluation(variant, obj, seed, split, recalls, config=None):
     """An evaluation payload whose methods have these ADD(-S) recalls (%)."""
-    r = payload(variant, obj, seed, [1.0], voting=[1.0], split=split)
+    r = payload(variant, obj, seed, [1.0], voting=[1.0], split=split, config=config)
     for name, recall in recalls.items():
         r["methods"][name]["summary"]["add_recall"] = recall
     return r
@@ -172,6 +172,19 @@ def test_bottom_line_rows_from_the_files():
     assert bottom_line(files, [], claims, metrics, records[:1]).rows[5][1:] == ["one variant trained", "open"]
     records[0].update(step=12000, training={"total_steps": 16000})  # a run stopped before its end says so
     assert bottom_line(files, [], claims, metrics, records).rows[5][1].endswith("(SSPE-r at step 12000 of 16000)")
+    # a regeneration with another head: its row, and the first head on the same cells beside it
+    from sspe.config import HEADS
+
+    assert heads[0] == "Do the pose heads learn? (Study A, cpu, pixels head: simulated fields)"
+    new = [_evaluation(r.variant, r.object, r.seed, r.split,
+                       {m: v.summary.add_recall + 10.0 for m, v in r.methods.items()}, config=HEADS["keypoints"])
+           for r in as_results(files) if r.object == "can"]
+    seven = bottom_line(files, [], claims, metrics, records, regenerated=new)
+    assert seven.rows[:2] == t.rows[:2] and seven.rows[3:] == bottom_line(files, [], claims, metrics, records).rows[2:]
+    label, said, _ = seven.rows[2]
+    assert label == "With the keypoints head? (Study A regenerated so far: 2 of 24 cells)"
+    assert said.startswith("test_lm: best head SSPE-ours 75.5 %, voting 100.0 %")
+    assert "(the pixels head on the same cells: test_lm: best head SSPE-ours 65.5 %, voting 90.0 %" in said
 
 
 def test_one_reading_per_claim_from_the_two_verdicts():
