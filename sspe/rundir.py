@@ -38,7 +38,7 @@ from pathlib import Path
 
 from sspe.errors import UserError
 
-__all__ = ["LOCK_NAME", "TEMPORARY", "OWNED_MARKERS", "FolderBusy", "RunLock", "lock_folder", "lock_output",
+__all__ = ["LOCK_NAME", "TEMPORARY", "OWNED_MARKERS", "FolderBusy", "RunLock", "lock_folder", "lock_output", "is_lock",
            "lock_holder", "clean_temporaries", "check_output_file", "check_not_an_input", "claim_output", "claim_folder"]
 
 LOCK_NAME = ".lock"
@@ -206,6 +206,13 @@ def check_not_an_input(out: str | os.PathLike, inputs: Mapping[str, str | os.Pat
                 raise UserError(f"{option} {out} lies inside {folder}, {what} (it holds {marker}); writing "
                                 "there could replace its files: choose an output outside it")
     return out
+
+
+def is_lock(path: str | os.PathLike) -> bool:
+    """Whether ``path`` names a lock file of this module (a folder's :data:`LOCK_NAME`, an output
+    file's ``.NAME.lock``): left in place after its run, like the lock files of most tools."""
+    name = Path(path).name
+    return name == LOCK_NAME or (name.startswith(".") and name.endswith(".lock"))
 
 
 def lock_output(path: str | os.PathLike, *companions: str | os.PathLike) -> RunLock:

@@ -116,3 +116,13 @@ def test_an_output_that_is_an_input_or_in_anothers_folder_is_refused(tmp_path):
         rundir.check_not_an_input(data / "r.json", {})
     assert rundir.check_not_an_input(tmp_path / "results" / "r.json", {**inputs, "--other": None}) == \
         tmp_path / "results" / "r.json"
+
+
+def test_is_lock_names_the_lock_files_of_folders_and_outputs(tmp_path):
+    from sspe.rundir import is_lock, lock_output
+
+    with lock_output(tmp_path / "r.json"):
+        pass
+    (lock,) = [p for p in tmp_path.iterdir()]
+    assert is_lock(lock) and is_lock(tmp_path / ".lock")
+    assert not is_lock(tmp_path / "r.json") and not is_lock(tmp_path / "x.lock") and not is_lock(tmp_path / ".r.json.1.tmp")

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sspe.provenance import sha256_file
+from sspe.rundir import is_lock
 
 __all__ = ["BYPASS_FLAGS", "EXCEPTIONS", "Command", "Record", "read_records", "problems", "unrecorded", "audit"]
 
@@ -263,7 +264,8 @@ def unrecorded(repo: Path) -> list[str]:
         if r.kind == "training run":
             named |= {p.resolve() for p in r.path.parent.iterdir()}
     files = (p for folder in ("book/results", "book/models") for p in (repo / folder).rglob("*") if p.is_file())
-    return sorted(p.relative_to(repo).as_posix() for p in files if p.suffix != ".json" and p.resolve() not in named)
+    return sorted(p.relative_to(repo).as_posix() for p in files
+                  if p.suffix != ".json" and not is_lock(p) and p.resolve() not in named)
 
 
 def audit(repo: Path) -> dict[str, list[str]]:
