@@ -45,8 +45,19 @@ from sspe.results import Evaluation, Result, load_results
 __all__ = ["STUDIES", "pick_cell", "rerun_command", "compare", "check_study", "check_records", "check_models",
            "main"]
 
-#: study folder -> the experiments CLI's study name.
-STUDIES = {"study_a": "a", "study_c": "c", "study_d": "d", "head_design": "design", "triplet": "triplet"}
+#: study folder -> the experiments CLI's study name. ``next/<study>`` holds a study's files being
+#: regenerated cell by cell after a default changed, until they replace ``<study>``'s
+#: (the chapters read both); its cells are checked as the study's.
+STUDIES = {"study_a": "a", "study_c": "c", "study_d": "d", "head_design": "design", "triplet": "triplet",
+           "next/study_a": "a"}
+#: Scale folders whose files today's command no longer writes, with the reason: their cells are not
+#: rerun (they would differ by design) and each says what replaces them.
+STALE = {
+    "study_a/cpu": "the pixel head; Study A's command trains the keypoint head since the head-design study, and "
+                   "next/study_a/cpu, checked below, holds the cells regenerated so far",
+    "study_a/cpu-long": "the pixel head (SSPE-m at m = 64, 8000 steps); to be regenerated with the keypoint head",
+    "study_c/cpu": "features of Study A's pixel heads; Study C reads Study A's heads, regenerated with them",
+}
 _DROP = {"--out", "--work", "--objects", "--seeds", "--variants", "--workers"}
 
 
@@ -133,6 +144,13 @@ def check_study(results: Path, study: str, log=print) -> bool:
     files = sorted((results / study).rglob("*.json"))
     if not files:
         raise ValueError(f"no result files under {results / study}")
+    for folder, reason in STALE.items():
+        stale = [p for p in files if (results / folder) in p.parents]
+        if stale:
+            log(f"{folder}: {len(stale)} files not rerun: {reason}")
+            files = [p for p in files if p not in stale]
+    if not files:
+        return True
     states, commit_of = Counter(), {}
     for p in files:
         git = load_results(p).provenance.git or {}
@@ -158,7 +176,7 @@ def _check_cell(results: Path, study: str, cell: Path, log) -> bool:
         if proc.returncode != 0:
             log(proc.stderr[-2000:])
             return False
-        fresh = out / cell.relative_to(results)
+        fresh = out / cell.relative_to(results / study.rpartition("/")[0] if "/" in study else results)
         if not fresh.is_file():
             log(f"  the rerun did not write {fresh.relative_to(out)}")
             return False

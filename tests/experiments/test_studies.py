@@ -519,6 +519,31 @@ def test_check_reproduces_a_committed_cell_and_catches_an_edited_number(quick, t
     assert check_main(["--results", str(copy), "--studies", "nope"]) == 2
 
 
+def test_check_leaves_stale_folders_aside_and_checks_a_regeneration_in_next(quick, tmp_path, monkeypatch):
+    import shutil
+
+    from sspe.experiments import check
+
+    _, out, _, _ = quick
+    copy = tmp_path / "results"
+    shutil.copytree(out / "study_a", copy / "next" / "study_a")  # a regeneration, cell by cell
+    shutil.copytree(out / "study_a", copy / "study_a")
+    cell = sorted((copy / "study_a" / "tiny").rglob("*.json"))[0]
+    payload = json.loads(cell.read_text())
+    payload["config"]["model"]["translation"] = "size"  # as written before the default changed
+    next(iter(payload["methods"].values()))["per_image"][0]["add_error_mm"] = 1e9
+    cell.write_text(json.dumps(payload))
+    lines = []
+    assert not check.check_study(copy, "study_a", log=lines.append)  # not listed: it fails
+    monkeypatch.setitem(check.STALE, "study_a/tiny", "the old head; regenerated in next/study_a/tiny")
+    lines = []
+    assert check.check_study(copy, "study_a", log=lines.append), lines
+    assert any("files not rerun: the old head" in line for line in lines) and not any("rerun " in l for l in lines)
+    lines = []
+    assert check.check_study(copy, "next/study_a", log=lines.append), lines
+    assert any("identical" in line for line in lines)
+
+
 def test_gap_table_recounts_the_files(quick):
     from sspe.experiments.summary import GAP_ROWS, gap_table, median_error_pct
 
