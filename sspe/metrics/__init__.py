@@ -10,8 +10,8 @@ distance below 5 px) and rotation / translation errors are reported as diagnosti
 All functions work in numpy float64 and in the units of their inputs (mm for BOP data, pixels for
 projections). Poses map model to camera coordinates, ``X_c = R X_m + t``.
 
-The BOP challenge's measures (MSSD, MSPD with the symmetries of ``models_info.json``, and their
-average recalls) are in :mod:`sspe.metrics.bop`, importable from here.
+The BOP challenge's measures (MSSD, MSPD with the symmetries of ``models_info.json``, VSD on depth
+maps, and their average recalls) are in :mod:`sspe.metrics.bop`, importable from here.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from sspe.data.linemod import SYMMETRIC_OBJECT_IDS
-from sspe.metrics.bop import (MSPD_THRESHOLDS_PX, MSSD_THRESHOLDS, average_recall, bop_errors, bop_summary, mspd, mssd,
-                              symmetry_transformations)
+from sspe.metrics.bop import (MSPD_THRESHOLDS_PX, MSSD_THRESHOLDS, VSD_DELTA, VSD_TAUS, VSD_THRESHOLDS, average_recall,
+                              bop_errors, bop_summary, mspd, mssd, symmetry_transformations, vsd, vsd_average_recall)
 
 __all__ = [
     "add",
@@ -48,7 +48,7 @@ __all__ = [
     "bop_errors",
     "bop_summary",
     "MSSD_THRESHOLDS",
-    "MSPD_THRESHOLDS_PX",
+    "MSPD_THRESHOLDS_PX", "vsd", "vsd_average_recall", "VSD_TAUS", "VSD_THRESHOLDS", "VSD_DELTA",
 ]
 
 

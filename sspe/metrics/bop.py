@@ -19,9 +19,21 @@ can be compared with the BOP leaderboard:
 * AR: the recall at each threshold, averaged over the thresholds: MSSD below 0.05, 0.10, ..., 0.50
   of the diameter (:data:`MSSD_THRESHOLDS`), MSPD below 5r, 10r, ..., 50r px with r = image width
   / 640 (:data:`MSPD_THRESHOLDS_PX`); an estimate is correct when its error is below the threshold
-  (strictly); a missing estimate is a failure at every threshold. The challenge's AR also averages
-  AR_VSD, which needs depth rendering and is not computed here (the evaluation reports AR_MSSD,
-  AR_MSPD and their mean, named as such).
+  (strictly); a missing estimate is a failure at every threshold.
+* VSD (Visible Surface Discrepancy, :func:`vsd`; ``bop_toolkit_lib.pose_error.vsd`` with
+  ``visibility.py``'s ``bop19`` mode and the step cost) compares depth maps only; rendering them is
+  the caller's (:func:`sspe.data.depth.render_depth`). With K the depth maps are first turned into
+  distance images (distance to the camera centre, ``misc.depth_im_to_dist_im_fast``), as the
+  toolkit does; without K they are compared as depth (the 2016 paper). Visibility, with tolerance
+  delta (:data:`VSD_DELTA`, 15 mm): ``V_gt = D_gt > 0 and (D_gt - D_I <= delta or D_I == 0)``;
+  ``V_est`` likewise from D_est, plus the pixels of ``V_gt`` where ``D_est > 0`` (an estimate behind
+  the visible ground truth is compared there, not dropped). For each misalignment tolerance tau,
+  ``e = 1 - #{p in V_gt & V_est : |D_est(p) - D_gt(p)| < tau} / #(V_gt | V_est)``, and 1 when the
+  union is empty. VSD needs no symmetry set: it only sees the visible surface. AR_VSD
+  (:func:`vsd_average_recall`) is the recall at each (tau, theta) averaged over
+  tau in :data:`VSD_TAUS` x diameter and theta in :data:`VSD_THRESHOLDS` (BOP 2019-2020,
+  ``vsd_normalized_by_diameter``). The challenge's AR is the mean of AR_VSD, AR_MSSD and AR_MSPD
+  (``ar_bop``); without depth images only AR_MSSD, AR_MSPD and their mean are reported.
 """
 
 from __future__ import annotations
@@ -34,8 +46,9 @@ import numpy as np
 
 from sspe.geometry import project_points
 
-__all__ = ["MAX_SYM_DISC_STEP", "MSSD_THRESHOLDS", "MSPD_THRESHOLDS_PX", "symmetry_transformations", "mssd", "mspd",
-           "average_recall", "bop_errors", "bop_summary"]
+__all__ = ["MAX_SYM_DISC_STEP", "MSSD_THRESHOLDS", "MSPD_THRESHOLDS_PX", "VSD_TAUS", "VSD_THRESHOLDS", "VSD_DELTA",
+           "symmetry_transformations", "mssd", "mspd", "vsd", "average_recall", "vsd_average_recall", "bop_errors",
+           "bop_summary"]
 
 #: The toolkit's default: a vertex travels at most this fraction of the diameter between two
 #: discretised steps of a continuous symmetry.
@@ -44,6 +57,12 @@ MAX_SYM_DISC_STEP = 0.01
 MSSD_THRESHOLDS = tuple(round(0.05 * k, 2) for k in range(1, 11))
 #: MSPD thresholds in pixels at an image width of 640 (the challenge's 5:5:50).
 MSPD_THRESHOLDS_PX = tuple(float(5 * k) for k in range(1, 11))
+#: VSD's misalignment tolerances tau as fractions of the diameter (the challenge's 0.05:0.05:0.5).
+VSD_TAUS = MSSD_THRESHOLDS
+#: VSD's thresholds theta on the error itself (the challenge's 0.05:0.05:0.5).
+VSD_THRESHOLDS = MSSD_THRESHOLDS
+#: VSD's visibility tolerance delta in mm (the challenge's value for LINEMOD and Occlusion LINEMOD).
+VSD_DELTA = 15.0
 _CHUNK = 64  # symmetries per vectorised block (bounds the (S, N, 3) arrays)
 
 
@@ -146,6 +165,64 @@ def mspd(points: Any, K: Any, R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, syms
     return best
 
 
+def _depth_map(name: str, value: Any, shape: tuple | None = None) -> np.ndarray:
+    d = np.asarray(value, dtype=np.float64)
+    if d.ndim != 2 or d.size == 0:
+        raise ValueError(f"expected {name} a 2-D (H, W) depth map, got shape {d.shape}")
+    if shape is not None and d.shape != shape:
+        raise ValueError(f"expected {name} of the shape of depth_test {shape}, got {d.shape}")
+    if not (np.isfinite(d).all() and (d >= 0).all()):
+        raise ValueError(f"expected {name} finite and >= 0 (0: no depth), got values in [{d.min()}, {d.max()}]")
+    return d
+
+
+def _distance_scale(K: Any, shape: tuple) -> np.ndarray:
+    """(H, W) distance / depth of each pixel centre's ray, ``sqrt(x'^2 + y'^2 + 1)``."""
+    K = np.asarray(K, np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"expected K a (3, 3) camera matrix with positive focal lengths, got {K.tolist()}")
+    x = (np.arange(shape[1]) - K[0, 2]) / K[0, 0]
+    y = (np.arange(shape[0]) - K[1, 2]) / K[1, 1]
+    return np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1.0)
+
+
+def vsd(depth_test: Any, depth_est: Any, depth_gt: Any, taus: Iterable[float], delta: float = VSD_DELTA,
+        K: Any = None) -> np.ndarray:
+    """The VSD error at each misalignment tolerance (module docstring), a (len(taus),) float64 array in [0, 1].
+
+    Args:
+        depth_test: (H, W) the test image's depth D_I (mm; 0 where missing).
+        depth_est, depth_gt: (H, W) the model's rendered depth at the estimated and the
+            ground-truth pose (mm; 0 off the object).
+        taus: misalignment tolerances, positive, in the depth's units (mm: for the challenge's
+            diameter-normalised tau, pass ``f * diameter``).
+        delta: the visibility tolerance (mm, >= 0).
+        K: (3, 3) camera matrix: compare distances to the camera centre, as the BOP toolkit does;
+            None compares depth (Hodan et al. 2016).
+    """
+    d_i = _depth_map("depth_test", depth_test)
+    d_e = _depth_map("depth_est", depth_est, d_i.shape)
+    d_g = _depth_map("depth_gt", depth_gt, d_i.shape)
+    tau = np.asarray(list(taus) if not isinstance(taus, np.ndarray) else taus, np.float64).reshape(-1)
+    if not len(tau) or not (np.isfinite(tau).all() and (tau > 0).all()):
+        raise ValueError(f"expected taus positive finite numbers, got {tau.tolist()}")
+    if not (math.isfinite(delta) and delta >= 0):
+        raise ValueError(f"expected delta a finite number >= 0, got {delta}")
+    if K is not None:
+        scale = _distance_scale(K, d_i.shape)
+        d_i, d_e, d_g = d_i * scale, d_e * scale, d_g * scale
+    seen = d_i == 0  # missing test depth: visible
+    visib_gt = (d_g > 0) & ((d_g - d_i <= delta) | seen)
+    visib_est = ((d_e > 0) & ((d_e - d_i <= delta) | seen)) | (visib_gt & (d_e > 0))
+    union = int(np.count_nonzero(visib_gt | visib_est))
+    if union == 0:
+        return np.ones(len(tau))
+    inter = visib_gt & visib_est
+    dist = np.abs(d_e[inter] - d_g[inter])  # (n,)
+    matched = (dist[None, :] < tau[:, None]).sum(axis=1)  # (T,)
+    return 1.0 - matched / union
+
+
 def average_recall(errors: Iterable[float | None], thresholds: Iterable[float]) -> float | None:
     """Percent: the fraction of ``errors`` strictly below each threshold, averaged over the
     thresholds; None (a missing estimate) and inf count as failures. None without errors."""
@@ -160,6 +237,29 @@ def average_recall(errors: Iterable[float | None], thresholds: Iterable[float]) 
     return 100.0 * float(np.mean(e[None, :] < th[:, None]))
 
 
+def vsd_average_recall(errors: Iterable[Any], thresholds: Iterable[float] = VSD_THRESHOLDS) -> float | None:
+    """AR_VSD in percent: :func:`average_recall` of each tau's errors, averaged over the taus.
+
+    Args:
+        errors: per instance, its VSD errors (one per tau, the same taus for all), or None (a
+            missing estimate: a failure at every tau and threshold).
+        thresholds: the thresholds theta on the error (:data:`VSD_THRESHOLDS`).
+
+    Returns:
+        None without instances.
+    """
+    rows = [None if e is None else np.asarray(e, np.float64).reshape(-1) for e in errors]
+    sizes = {len(r) for r in rows if r is not None}
+    if len(sizes) > 1 or 0 in sizes:
+        raise ValueError(f"expected errors with one value per tau, the same number for every instance, got {sorted(sizes)}")
+    if not rows:
+        return None
+    n_tau = sizes.pop() if sizes else 1
+    table = np.array([np.full(n_tau, math.inf) if r is None else r for r in rows])  # (N, T)
+    thresholds = list(thresholds)
+    return float(np.mean([average_recall(table[:, k], thresholds) for k in range(n_tau)]))
+
+
 def bop_errors(points: Any, K: Any, R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, syms) -> dict[str, float | None]:
     """``{"mssd_mm", "mspd_px"}`` of one estimate (None where not finite), the per-image fields of
     :mod:`sspe.results`."""
@@ -168,9 +268,13 @@ def bop_errors(points: Any, K: Any, R_est: Any, t_est: Any, R_gt: Any, t_gt: Any
     return {k: v if math.isfinite(v) else None for k, v in values.items()}
 
 
-def bop_summary(records: Iterable[Mapping[str, Any]], diameter: float, image_width: int) -> dict[str, float | None]:
+def bop_summary(records: Iterable[Mapping[str, Any]], diameter: float, image_width: int,
+                with_vsd: bool = False) -> dict[str, float | None]:
     """``ar_mssd``, ``ar_mspd`` (percent) and their mean ``ar_mssd_mspd`` over per-image records
-    with ``mssd_mm``, ``mspd_px`` (None or a missing key, e.g. an invalid estimate: a failure).
+    with ``mssd_mm``, ``mspd_px`` (None or a missing key, e.g. an invalid estimate: a failure);
+    with ``with_vsd`` also ``ar_vsd`` from the records' ``vsd`` (one error per tau of
+    :data:`VSD_TAUS`; None or missing: a failure) and the challenge's AR ``ar_bop``, the mean of the
+    three (both None without ``with_vsd``: the dataset has no depth images).
 
     Args:
         diameter: the object's diameter (mm), the scale of :data:`MSSD_THRESHOLDS`.
@@ -183,4 +287,6 @@ def bop_summary(records: Iterable[Mapping[str, Any]], diameter: float, image_wid
     ar_mssd = average_recall([x.get("mssd_mm") for x in records], [f * diameter for f in MSSD_THRESHOLDS])
     ar_mspd = average_recall([x.get("mspd_px") for x in records], [th * r for th in MSPD_THRESHOLDS_PX])
     mean = None if ar_mssd is None else (ar_mssd + ar_mspd) / 2.0
-    return {"ar_mssd": ar_mssd, "ar_mspd": ar_mspd, "ar_mssd_mspd": mean}
+    ar_vsd = vsd_average_recall([x.get("vsd") for x in records]) if with_vsd else None
+    ar_bop = None if ar_vsd is None else (ar_vsd + ar_mssd + ar_mspd) / 3.0
+    return {"ar_mssd": ar_mssd, "ar_mspd": ar_mspd, "ar_mssd_mspd": mean, "ar_vsd": ar_vsd, "ar_bop": ar_bop}
