@@ -136,3 +136,61 @@ def test_bad_inputs_name_the_argument():
         M.vsd(d, d, d, [1.0], delta=-1.0)
     with pytest.raises(ValueError, match="K"):
         M.vsd(d, d, d, [1.0], K=np.eye(2))
+
+
+# --------------------------------------------------------------------------- the depth renderer
+
+
+def _box(side=40.0):
+    import trimesh
+
+    mesh = trimesh.creation.box(extents=(side, side, side))
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+
+
+def test_render_depth_of_a_box_facing_the_camera():
+    from sspe.data.depth import render_depth
+
+    v, f = _box()
+    Kc = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    d = render_depth(v, f, Kc, np.eye(3), [0.0, 0.0, 500.0], (48, 64))
+    # the face at z = 480 spans |x| <= 20 mm: |u - cx| <= 100 * 20 / 480 = 4.17 px
+    assert d[23, 31] == pytest.approx(480.0) and d[23, 28] == pytest.approx(480.0) and d[23, 27] == 0
+    assert np.count_nonzero(d) == 8 * 8 and np.allclose(d[d > 0], 480.0)
+    # a pose with the box across the camera plane draws what lies in front, without raising
+    part = render_depth(v, f, Kc, np.eye(3), [0.0, 0.0, 10.0], (48, 64))
+    assert part.shape == (48, 64) and (part >= 0).all()
+    assert not render_depth(v, f, Kc, np.eye(3), [0.0, 0.0, -100.0], (48, 64)).any()
+
+
+def test_render_depth_rejects_bad_input():
+    from sspe.data.depth import render_depth
+
+    v, f = _box()
+    args = dict(K=K, R=np.eye(3), t=[0, 0, 500.0], size=(24, 32))
+    with pytest.raises(ValueError, match="vertices"):
+        render_depth(v[:, :2], f, **args)
+    with pytest.raises(ValueError, match="faces"):
+        render_depth(v, f + 100, **args)
+    with pytest.raises(ValueError, match="R"):
+        render_depth(v, f, **{**args, "R": np.full((3, 3), np.nan)})
+    with pytest.raises(ValueError, match="size"):
+        render_depth(v, f, **{**args, "size": (0, 32)})
+
+
+def test_rendered_ground_truth_matches_the_benchmark_depth(synth_root):
+    """The synthetic benchmark's depth images agree with the object rendered at its ground truth
+    where it is visible, so VSD of the ground truth is 0 on every instance with a visible pixel."""
+    from sspe.data.bop import BopDataset
+    from sspe.data.depth import render_depth, split_has_depth
+
+    assert split_has_depth(synth_root, "test_lmo") and not split_has_depth(synth_root, "no_such_split")
+    ds = BopDataset(synth_root, "test_lmo", obj_id=1, load_depth=True)
+    mesh = ds.model_mesh(1)
+    for i in range(min(3, len(ds))):
+        s = ds[i]
+        d_gt = render_depth(mesh.vertices, mesh.faces, s["K"], s["R"], s["t"], s["depth"].shape)
+        seen = s["mask"] & (d_gt > 0)
+        assert np.abs(d_gt[seen] - s["depth"][seen]).max() <= 1.0  # uint16 mm, and rasterisation ties
+        e = M.vsd(s["depth"], d_gt, d_gt, [0.05 * ds.diameter(1)], K=s["K"])
+        assert e[0] == (0.0 if seen.any() else 1.0)
