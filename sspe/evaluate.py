@@ -2,56 +2,54 @@
 
     python -m sspe.evaluate --checkpoint runs/.../last.pt --data data/synth/cpu --split test_lmo \\
         --out results/cpu/SSPE-ours_holepuncher_test_lmo.json [--diameter-source models_info|bop|pvnet] \\
-        [--max-images N] [--device auto|cpu|cuda] [--bop-csv OUT.csv [--bop-method NAME]]
+        [--max-images N] [--device auto|cpu|cuda] [--bop-csv OUT.csv [--bop-method NAME]] [--no-vsd]
 
-Every instance of the checkpoint's object in ``SPLIT`` is scored twice on identical
-correspondences: by the learned pose head (the variant's own method, keyed by its name) and by the
-two-stage PVNet baseline, RANSAC voting + PnP (:func:`sspe.voting.voting_pnp`) on the same
-network's vectors and predicted mask (key ``"voting"``, :data:`sspe.results.VOTING`; the only
-method of a PVNet checkpoint).
+Every instance of the checkpoint's object in ``SPLIT`` is scored twice on identical correspondences: by
+the learned pose head (the variant's own method, keyed by its name) and by the two-stage PVNet baseline,
+RANSAC voting + PnP (:func:`sspe.voting.voting_pnp`) on the same network's vectors and predicted mask
+(key ``"voting"``, :data:`sspe.results.VOTING`; the only method of a PVNet checkpoint).
 
 Input at test time (the training policy of :mod:`sspe.data.pipeline`, from test-time information
 only; the ground-truth mask and pose never enter a prediction):
 
 * ``train.crop = "full"``: one pass on the letterboxed whole image (the image itself at 480 x 640).
 * ``train.crop = "object"``: a first pass on the whole image, letterboxed to ``train.first_pass_size``
-  (default ``train.input_size``), gives a predicted mask; its
-  window (:func:`sspe.data.windows.mask_window`, stray specks and, with ``train.first_pass_near``,
-  components away from the largest dropped) is mapped back to the
-  original image, cut out and resized, and a second pass of the same network gives the mask and
-  vectors used by both methods. With ``train.first_pass_candidates`` k > 1, up to k windows (one per
-  large component, :func:`sspe.data.windows.candidate_windows`) each get a second pass and the one
-  whose predicted mask is the most confident (mean foreground probability) is kept. Its cost is in
-  the network time.
+  (default ``train.input_size``), gives a predicted mask; its window (:func:`sspe.data.windows.mask_window`,
+  stray specks and, with ``train.first_pass_near``, components away from the largest dropped) is mapped
+  back to the original image, cut out and resized, and a second pass of the same network gives the mask
+  and vectors used by both methods. With ``train.first_pass_candidates`` k > 1, up to k windows (one per
+  large component, :func:`sspe.data.windows.candidate_windows`) each get a second pass and the one whose
+  predicted mask is the most confident (mean foreground probability) is kept. Its cost is in the network time.
 
-The pose head samples its pixels from the predicted mask (``model.sample_test = "pred"``; ``"gt"``
-is an oracle setting and recorded as such). An image whose predicted mask is empty (in either
-pass) is a counted failure of every method: ``valid`` False, errors infinite (None in the file).
+The pose head samples its pixels from the predicted mask (``model.sample_test = "pred"``; ``"gt"`` is an
+oracle setting and recorded as such). An image whose predicted mask is empty (in either pass) is a counted
+failure of every method: ``valid`` False, errors infinite (None in the file).
 
-Metrics (:mod:`sspe.metrics`): ADD at 0.1 d for asymmetric objects, ADD-S for symmetric ones (as
-the dataset's ``is_symmetric`` says), the diameter from ``--diameter-source`` (``pvnet``: the
-paper's protocol on real data; ``models_info``, the default: the dataset's own, right for the
-synthetic benchmark), the 2D projection error at 5 px, rotation (deg) and translation (mm) errors,
-and per-image times of the network (all passes), the head and voting + PnP; and the BOP challenge's
-MSSD and MSPD with the symmetries of ``models_info.json`` and their average recalls AR_MSSD, AR_MSPD
-(:mod:`sspe.metrics.bop`; AR_VSD, which needs depth rendering, is not computed). Each record keeps
-the estimate (``R_est`` row-major, ``t_est_mm``) and its ``score``; ``--bop-csv`` writes one
-method's estimates (``--bop-method``, default the variant's own) as the BOP challenge's results
-file (:mod:`sspe.results.bop`). Images are taken in
-dataset order; ``--max-images N`` keeps N evenly spaced ones. The file follows
+Metrics (:mod:`sspe.metrics`): ADD at 0.1 d for asymmetric objects, ADD-S for symmetric ones (as the
+dataset's ``is_symmetric`` says), the diameter from ``--diameter-source`` (``pvnet``: the paper's protocol
+on real data; ``models_info``, the default: the dataset's own, right for the synthetic benchmark), the 2D
+projection error at 5 px, rotation (deg) and translation (mm) errors, per-image times of the network (all
+passes), the head and voting + PnP; and the BOP challenge's MSSD and MSPD (the symmetries of
+``models_info.json``), VSD (``vsd``, an error per tau of ``VSD_TAUS`` x diameter; the model's depth at
+both poses by :func:`sspe.data.depth.render_depth`, 10-30 ms each at 640 x 480, against the depth images;
+none without them or with ``--no-vsd``: ``evaluation.vsd``), their average recalls AR_MSSD, AR_MSPD,
+AR_VSD and ``ar_bop``, the mean of the three (:mod:`sspe.metrics.bop`). Each record keeps the estimate
+(``R_est`` row-major, ``t_est_mm``) and its ``score``; ``--bop-csv`` writes one method's estimates
+(``--bop-method``, default the variant's own) as the BOP challenge's results file (:mod:`sspe.results.bop`).
+Images are taken in dataset order; ``--max-images N`` keeps N evenly spaced ones. The file follows
 :mod:`sspe.results`' schema.
 
-The checkpoint must fit the dataset: its keypoints (``kpts_3d``) must be the dataset's keypoints
-of the object (within :data:`KEYPOINT_TOLERANCE_MM`) and, where the checkpoint records it, the
-model file's sha256 the dataset's; otherwise the object of the dataset is not the one the network
-learned (another mesh, another scale) and the evaluation is refused, unless
-``--allow-other-model`` (recorded in the file: ``evaluation.model_check``).
+The checkpoint must fit the dataset: its keypoints (``kpts_3d``) must be the dataset's keypoints of the
+object (within :data:`KEYPOINT_TOLERANCE_MM`) and, where the checkpoint records it, the model file's sha256
+the dataset's; otherwise the object of the dataset is not the one the network learned (another mesh,
+another scale) and the evaluation is refused, unless ``--allow-other-model`` (recorded in the file:
+``evaluation.model_check``).
 
-Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`; also
-an ``--out`` or ``--bop-csv`` that cannot be written, found before the evaluation, one that another
-process is writing, or one that is an input or lies in a training run or dataset folder:
-:func:`sspe.rundir.claim_output`). The two files go in place together; on a full disk the finished
-evaluation goes to a rescue folder that the error names (:func:`sspe.atomic.write_or_rescue`).
+Exit codes: 0 written, 2 bad input (one line naming the file or argument, :mod:`sspe.cli`; also an ``--out``
+or ``--bop-csv`` that cannot be written, found before the evaluation, one that another process is writing,
+or one that is an input or lies in a training run or dataset folder: :func:`sspe.rundir.claim_output`).
+The two files go in place together; on a full disk the finished evaluation goes to a rescue folder that
+the error names (:func:`sspe.atomic.write_or_rescue`).
 """
 
 from __future__ import annotations
@@ -73,6 +71,7 @@ from sspe.checkpoint import load_checkpoint
 from sspe.config import Config
 from sspe.data import linemod
 from sspe.data.bop import BopDataset
+from sspe.data.depth import render_depth, split_has_depth
 from sspe.data.windows import candidate_windows, letterbox, mask_window, object_window
 from sspe.nn import build_model
 from sspe.provenance import provenance
@@ -111,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "as an oracle diagnostic, from the ground-truth mask (gt)")
     p.add_argument("--bop-csv", default=None, help="also write the BOP challenge's results file (CSV) of one method")
     p.add_argument("--bop-method", default=None, help="the method of --bop-csv (default: the variant's own)")
+    p.add_argument("--no-vsd", action="store_true", help="skip VSD (no depth rendering; AR_VSD not reported)")
     p.add_argument("--allow-other-model", action="store_true",
                    help="evaluate although the dataset's object model differs from the checkpoint's (recorded)")
     return p
@@ -132,8 +132,8 @@ def model_check(ckpt: dict, ds: BopDataset, obj_id: int, allow: bool = False) ->
     """Compare the checkpoint's keypoints and model hash with the dataset's object.
 
     Returns:
-        ``{"keypoints_max_diff_mm": float, "model_sha256_matches": bool or None (not recorded in
-        the checkpoint), "matches": bool, "allowed": allow}``.
+        ``{"keypoints_max_diff_mm": float, "model_sha256_matches": bool or None (not in the checkpoint),
+        "matches": bool, "allowed": allow}``.
 
     Raises:
         ValueError: they differ and not ``allow``; the message names both and the difference.
@@ -212,24 +212,23 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         kpts_3d: (n, 3) mm, the keypoints the network was trained on (for PnP).
         oracle_mask: (H, W) bool ground-truth mask, used only with ``model.sample_test = "gt"`` and
             ``window="gt"`` (otherwise only carried into ``field["mask_gt"]``).
-        window: with ``train.crop = "object"``, where the second pass's window comes from:
-            ``"pred"`` (the pipeline: the first pass's predicted mask) or ``"gt"`` (an oracle
-            diagnostic: :func:`~sspe.data.windows.mask_window` of ``oracle_mask``, which it then
-            requires; no first pass is run).
-        keep_field: also return ``field``: the network's input view and output, ``image`` (h, w, 3)
-            uint8, ``K`` (3, 3) of the view, ``mask_pred`` (h, w) bool, ``vectors`` (n, 2, h, w)
-            float32 and ``mask_gt`` (h, w) bool (``oracle_mask`` in the view; all False without it);
-            with a non-empty predicted mask also ``kpts_2d_voted`` (n, 2) float64, the keypoints
-            RANSAC voting found in the view's pixels (NaN where none was voted).
+        window: with ``train.crop = "object"``, where the second pass's window comes from: ``"pred"``
+            (the pipeline: the first pass's predicted mask) or ``"gt"`` (an oracle diagnostic:
+            :func:`~sspe.data.windows.mask_window` of ``oracle_mask``, which it then requires; no first pass is run).
+        keep_field: also return ``field``: the network's input view and output, ``image`` (h, w, 3) uint8,
+            ``K`` (3, 3) of the view, ``mask_pred`` (h, w) bool, ``vectors`` (n, 2, h, w) float32 and
+            ``mask_gt`` (h, w) bool (``oracle_mask`` in the view; all False without it); with a non-empty
+            predicted mask also ``kpts_2d_voted`` (n, 2) float64, the keypoints RANSAC voting found in the
+            view's pixels (NaN where none was voted).
 
     Returns:
-        dict with ``methods``: ``{"head": (R, t, valid), "voting": (R, t, valid)}`` (``head`` only
-        with a pose head; R (3, 3), t (3,) mm float64 in the original camera frame, NaN when not
-        valid) and ``times``: seconds of ``prep``, ``network``, ``head``, ``voting``; ``score``: the
-        mean foreground probability of the kept pass's predicted mask (0 when it is empty; the
-        confidence of every method's estimate, as the BOP results file records it); with a pose
-        head and a non-empty mask also ``features``, the head's (n, h, D) local features (float32
-        numpy) of this prediction (Figure 2 of the paper; :mod:`sspe.experiments.study_b`).
+        dict with ``methods``: ``{"head": (R, t, valid), "voting": (R, t, valid)}`` (``head`` only with a
+        pose head; R (3, 3), t (3,) mm float64 in the original camera frame, NaN when not valid) and
+        ``times``: seconds of ``prep``, ``network``, ``head``, ``voting``; ``score``: the mean foreground
+        probability of the kept pass's predicted mask (0 when it is empty; the confidence of every method's
+        estimate, as the BOP results file records it); with a pose head and a non-empty mask also
+        ``features``, the head's (n, h, D) local features (float32 numpy) of this prediction (Figure 2 of
+        the paper; :mod:`sspe.experiments.study_b`).
     """
     if window not in WINDOWS:
         raise ValueError(f"expected window one of {WINDOWS}, got {window!r}")
@@ -311,11 +310,7 @@ def predict(model, cfg: Config, image: np.ndarray, K: np.ndarray, kpts_3d: np.nd
         field["kpts_2d_voted"] = voted[0]  # (n, 2) view pixels
     times["voting"] = time.perf_counter() - tic
     result = {"methods": methods, "times": times, "score": _confidence(out["seg"]) if score is None else score}
-    if model.head is not None:
-        result["features"] = features
-    if keep_field:
-        result["field"] = field
-    return result
+    return result | ({"features": features} if model.head is not None else {}) | ({"field": field} if keep_field else {})
 
 
 def _finite(x: float) -> float | None:
@@ -323,11 +318,11 @@ def _finite(x: float) -> float | None:
 
 
 def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool, source: str, time_key: str,
-             width: int) -> dict:
+             width: int, with_vsd: bool = False) -> dict:
     """:func:`sspe.metrics.method_summary`, the BOP average recalls and the mean time per image and its parts."""
     parts = ("time_prep_s", "time_network_s", time_key)
     return {**metrics.method_summary(records, obj_id, diameter, symmetric, source),
-            **metrics.bop_summary(records, diameter, width),
+            **{k: v for k, v in metrics.bop_summary(records, diameter, width, with_vsd).items() if v is not None},
             "time_per_image_s": float(np.mean([sum(r[p] for p in parts) for r in records])) if records else None,
             "time_breakdown_s": {p[5:-2]: float(np.mean([r[p] for r in records])) if records else None for p in parts}}
 
@@ -335,14 +330,12 @@ def _summary(records: list[dict], obj_id: int, diameter: float, symmetric: bool,
 def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_source: str = "models_info",
              max_images: int | None = None, device: str = "auto", dataset_name: str | None = None,
              seed: int | None = None, command: list[str] | None = None, progress: bool = False,
-             position: int = 0, allow_other_model: bool = False, window: str = "pred") -> Evaluation:
-    """Evaluate a checkpoint on a split; returns the typed result (:class:`sspe.results.Evaluation`;
-    its file layout is in the module docstring).
-
-    ``progress`` shows a tqdm bar over the images (on terminal line ``position``);
-    ``allow_other_model`` evaluates although :func:`model_check` finds another object model;
-    ``window="gt"`` cuts the second pass's window around the ground-truth mask (an oracle
-    diagnostic of the first pass, recorded in ``evaluation.window``)."""
+             position: int = 0, allow_other_model: bool = False, window: str = "pred", vsd: bool = True) -> Evaluation:
+    """Evaluate a checkpoint on a split; returns the typed result (:class:`sspe.results.Evaluation`; its
+    file layout is in the module docstring). ``progress`` shows a tqdm bar over the images (on terminal
+    line ``position``); ``allow_other_model`` evaluates although :func:`model_check` finds another object
+    model; ``window="gt"`` cuts the second pass's window around the ground-truth mask (an oracle diagnostic
+    of the first pass, recorded in ``evaluation.window``); ``vsd=False`` skips VSD and its rendering."""
     if window not in WINDOWS:
         raise ValueError(f"expected --window one of {WINDOWS}, got {window!r}")
     start = time.time()
@@ -350,11 +343,13 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
     model, cfg, ckpt = load_model(checkpoint, dev)
     obj_id = int(ckpt["obj_id"])
     image_indices(1, max_images)  # checks it before reading the data
-    ds = BopDataset(data, split, obj_id=obj_id)
+    with_vsd = bool(vsd) and split_has_depth(data, split)  # VSD needs the test images' depth
+    ds = BopDataset(data, split, obj_id=obj_id, load_depth=with_vsd)
     checked = model_check(ckpt, ds, obj_id, allow_other_model)
     kpts_3d = ckpt["kpts_3d"].double().numpy()  # (n, 3) mm, what the network learned to point at
-    points = ds.model_points(obj_id)  # (N, 3) mm
+    points, mesh = ds.model_points(obj_id), (ds.model_mesh(obj_id).vertices, ds.model_mesh(obj_id).faces)  # mm
     symmetric, diameter = ds.is_symmetric(obj_id), ds.diameter(obj_id, source=diameter_source)
+    taus = [f * diameter for f in metrics.VSD_TAUS]  # mm, VSD's misalignment tolerances
     syms = metrics.symmetry_transformations(ds.models_info(obj_id))  # (S, 3, 3), (S, 3): BOP's symmetry set
     width = 640
     seed = int(cfg.train.seed if seed is None else seed)
@@ -371,10 +366,14 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         oracle = s["mask"] if model.config.sample_test == "gt" or window == "gt" else None
         pred = predict(model, cfg, s["image"], s["K"], kpts_3d, dev, head_gen, vote_gen, oracle, window=window)
         width = s["image"].shape[1]
+        d_gt = render_depth(*mesh, s["K"], s["R"], s["t"], s["image"].shape[:2]) if with_vsd else None  # mm
         for key, (R, t, valid) in pred["methods"].items():
             record = metrics.pose_record(points, s["K"], R, t, s["R"], s["t"], symmetric, valid=bool(valid))
             if record["valid"]:
                 bop = metrics.bop_errors(points, s["K"], R, t, s["R"], s["t"], syms)  # None (not finite): left out
+                if with_vsd:  # (T,) errors at the taus
+                    depth_est = render_depth(*mesh, s["K"], R, t, s["image"].shape[:2])
+                    bop["vsd"] = metrics.vsd(s["depth"], depth_est, d_gt, taus, K=s["K"]).tolist()
                 record.update({k: v for k, v in bop.items() if v is not None},
                               R_est=np.asarray(R).reshape(9).tolist(), t_est_mm=np.asarray(t).reshape(3).tolist())
             records[key].append({
@@ -385,10 +384,9 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
             })
     methods = {}
     for key, recs in records.items():
-        summary = _summary(recs, obj_id, diameter, symmetric, diameter_source, f"time_{key}_s", width)
+        summary = _summary(recs, obj_id, diameter, symmetric, diameter_source, f"time_{key}_s", width, with_vsd)
         methods[names[key]] = {"summary": summary, "per_image": recs}
-    prov = provenance(command)
-    prov["wall_time_s"] = round(time.time() - start, 3)
+    prov = {**provenance(command), "wall_time_s": round(time.time() - start, 3)}
     return from_json({
         "schema": SCHEMA, "kind": "evaluation", "variant": cfg.variant, "object": str(ckpt["object"]),
         "obj_id": obj_id, "dataset": dataset_of(Path(data), dataset_name), "split": split, "seed": cfg.train.seed,
@@ -396,7 +394,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, split: str, diameter_sour
         "evaluation": {"checkpoint": str(checkpoint), "step": int(ckpt["step"]), "finished": bool(ckpt.get("finished")),
                        "input_policy": cfg.train.crop, "input_size": list(cfg.train.input_size),
                        "sample_test": model.config.sample_test, "window": window,
-                       "symmetric": symmetric, "device": str(dev),
+                       "symmetric": symmetric, "device": str(dev), "vsd": with_vsd,
                        "max_images": max_images, "n_instances_in_split": len(ds), "seed": seed,
                        "model_check": checked},
     }, f"evaluation of {checkpoint}")
@@ -423,7 +421,7 @@ def _main(args, argv: list[str]) -> int:
             owned.enter_context(claim_output(path, inputs, option))
         result = evaluate(args.checkpoint, args.data, args.split, args.diameter_source, args.max_images,
                           args.device, args.dataset_name, args.seed, ["python", "-m", "sspe.evaluate", *argv],
-                          allow_other_model=args.allow_other_model, window=args.window)
+                          allow_other_model=args.allow_other_model, window=args.window, vsd=not args.no_vsd)
         def write(staged):  # the results file and its BOP file go in place together; a full disk keeps them
             write_results(staged[0], result)
             if args.bop_csv is not None:
@@ -439,7 +437,7 @@ def _main(args, argv: list[str]) -> int:
         s = method.summary
         proj = "-" if s.proj2d_recall is None else f"{s.proj2d_recall:.1f}"
         ar = "  ".join(f"{k} {'-' if v is None else f'{v:.1f}'} %" for k, v in
-                       (("AR_MSSD", s.ar_mssd), ("AR_MSPD", s.ar_mspd)))
+                       (("AR_MSSD", s.ar_mssd), ("AR_MSPD", s.ar_mspd), ("AR_VSD", s.ar_vsd)))
         print(f"{result.object} {result.split} {name:10s} {s.metric}@0.1d {s.add_recall:5.1f} %  "
               f"2D@5px {proj} %  {ar}  invalid {s.n_invalid}/{s.n_images}  {1e3 * s.time_per_image_s:.1f} ms/image")
     print(f"wrote {args.out}" + (f" and {args.bop_csv}" if args.bop_csv is not None else ""))

@@ -522,9 +522,10 @@ def test_the_schema_is_read_from_the_dataclasses():
         "mean_rot_err_deg": opt, "mean_trans_err_mm": opt, "time_per_image_s": opt}
     assert _spec(res.Summary, True) == {"diameter_mm": num, "diameter_source": "str", "add_threshold": num,
                                         "proj2d_threshold_px": num, "ar_mssd": num, "ar_mspd": num,
-                                        "ar_mssd_mspd": num}
+                                        "ar_mssd_mspd": num, "ar_vsd": num, "ar_bop": num}
     assert _spec(res.ImageRecord, True) == {"depth_err_mm": num, "lateral_err_mm": num, "mssd_mm": num,
-                                            "mspd_px": num, "R_est": "list", "t_est_mm": "list", "score": num}
+                                            "mspd_px": num, "R_est": "list", "t_est_mm": "list", "score": num,
+                                            "vsd": "list"}
     assert _spec(res.ImageRecord, False) == {
         "scene_id": "int", "im_id": "int", "gt_id": "int", "visib_fract": opt, "add_error_mm": opt,
         "proj2d_px": opt, "rot_err_deg": opt, "trans_err_mm": opt, "valid": "bool"}

@@ -101,3 +101,65 @@ def test_a_misspelt_method_fails_before_the_evaluation(synth_root, tmp_path, cap
     assert "--bop-method 'PVNet'" in err and not (tmp_path / "r.json").exists()
     argv[argv.index("--bop-csv") + 1] = str(tmp_path / "no" / "b.csv")
     assert E.main(argv[:-2]) == 2 and "--bop-csv" in capsys.readouterr().err
+
+
+def test_the_recorded_vsd_and_ar_vsd_by_hand(evaluated, synth_root):
+    """Each valid record's VSD errors are those of the model rendered at its estimate and at the
+    ground truth against the test depth; AR_VSD is the recall over taus and thresholds, in [0, 100]."""
+    from sspe.data.depth import render_depth
+    from sspe.metrics import VSD_TAUS, VSD_THRESHOLDS, vsd
+
+    result, _ = evaluated["SSPE-ours"]
+    assert result.evaluation["vsd"] is True
+    ds = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID, load_depth=True)
+    mesh, d = ds.model_mesh(OBJ_ID), ds.diameter(OBJ_ID)
+    truth = {(ds[i]["scene_id"], ds[i]["im_id"]): ds[i] for i in range(len(ds))}
+    taus = [f * d for f in VSD_TAUS]
+    for method in result.methods.values():
+        checked = 0
+        for r in method.per_image:
+            if not r.valid:
+                assert r.vsd is None
+                continue
+            if checked < 2:  # two renders each: keep it short
+                s = truth[(r.scene_id, r.im_id)]
+                R, t = np.reshape(r.R_est, (3, 3)), np.asarray(r.t_est_mm)
+                d_est = render_depth(mesh.vertices, mesh.faces, s["K"], R, t, s["depth"].shape)
+                d_gt = render_depth(mesh.vertices, mesh.faces, s["K"], s["R"], s["t"], s["depth"].shape)
+                assert r.vsd == pytest.approx(vsd(s["depth"], d_est, d_gt, taus, K=s["K"]).tolist())
+                checked += 1
+            assert len(r.vsd) == 10 and all(0.0 <= e <= 1.0 for e in r.vsd)
+        n = method.summary.n_images
+        hits = sum(r.vsd is not None and e < th for r in method.per_image for e in r.vsd or [] for th in VSD_THRESHOLDS)
+        assert method.summary.ar_vsd == pytest.approx(100 * hits / (n * 10 * 10))
+        assert 0.0 <= method.summary.ar_vsd <= 100.0
+        s = method.summary
+        assert s.ar_bop == pytest.approx((s.ar_vsd + s.ar_mssd + s.ar_mspd) / 3)
+
+
+def test_ground_truth_poses_have_ar_vsd_100(synth_root):
+    """The summary of records whose VSD comes from the ground-truth pose: every instance with a
+    visible pixel has VSD 0 at every tau, so AR_VSD is 100 %."""
+    from sspe.data.depth import render_depth
+    from sspe.metrics import VSD_TAUS, bop_summary, vsd
+
+    ds = BopDataset(synth_root, SPLIT, obj_id=OBJ_ID, load_depth=True, min_visib_fract=0.1)
+    mesh, d = ds.model_mesh(OBJ_ID), ds.diameter(OBJ_ID)
+    records = []
+    for i in range(min(4, len(ds))):
+        s = ds[i]
+        d_gt = render_depth(mesh.vertices, mesh.faces, s["K"], s["R"], s["t"], s["depth"].shape)
+        records.append({"mssd_mm": 0.0, "mspd_px": 0.0,
+                        "vsd": vsd(s["depth"], d_gt, d_gt, [f * d for f in VSD_TAUS], K=s["K"]).tolist()})
+    assert records
+    summary = bop_summary(records, d, ds[0]["image"].shape[1], with_vsd=True)
+    assert summary["ar_vsd"] == 100.0 and summary["ar_bop"] == 100.0
+
+
+def test_no_vsd_and_a_split_without_depth_report_no_ar_vsd(synth_root, tmp_path):
+    plain = E.evaluate(MODEL, synth_root, SPLIT, max_images=2, device="cpu", allow_other_model=True, vsd=False)
+    assert plain.evaluation["vsd"] is False
+    for method in plain.methods.values():
+        assert method.summary.ar_vsd is None and method.summary.ar_bop is None
+        assert method.summary.ar_mssd is not None and all(r.vsd is None for r in method.per_image)
+    assert not E.split_has_depth(tmp_path, SPLIT)

@@ -19,14 +19,16 @@ study), validated by :func:`validate_results` on write and on load:
     ``mean_rot_err_deg``, ``mean_trans_err_mm`` (over valid images, or None), ``time_per_image_s``
     (or None); optional ``diameter_mm``, ``diameter_source``, ``add_threshold``,
     ``proj2d_threshold_px``, and the BOP challenge's average recalls ``ar_mssd``, ``ar_mspd`` and
-    their mean ``ar_mssd_mspd`` (%, :mod:`sspe.metrics.bop`). Recalls count invalid images as failures.
+    their mean ``ar_mssd_mspd`` (%, :mod:`sspe.metrics.bop`); where the split has depth images also
+    ``ar_vsd`` and ``ar_bop`` (the mean of the three). Recalls count invalid images as failures.
   - ``per_image``: one record per test instance: ``scene_id``, ``im_id``, ``gt_id`` (int),
     ``visib_fract``, ``add_error_mm`` (the ADD or ADD-S error used), ``proj2d_px``, ``rot_err_deg``,
     ``trans_err_mm`` (numbers, None where invalid: JSON has no inf or NaN) and ``valid`` (bool);
     optional ``depth_err_mm`` and ``lateral_err_mm``, the translation error along and across the
     true viewing ray (valid records of files written since they were recorded); optional
     ``mssd_mm``, ``mspd_px`` (BOP's errors), ``R_est`` (9 numbers, row-major), ``t_est_mm`` (3
-    numbers) and ``score`` (the estimate, as the BOP results file writes it: :mod:`sspe.results.bop`).
+    numbers) and ``score`` (the estimate, as the BOP results file writes it: :mod:`sspe.results.bop`);
+    optional ``vsd`` (BOP's VSD errors, one per tau of :data:`sspe.metrics.bop.VSD_TAUS`).
     ``len(per_image) == n_images`` and ``n_invalid`` counts the records with ``valid`` false.
 
 * study files: ``study`` (str) and ``payload`` (dict); ``variant``, ``object``, ``obj_id``,

@@ -214,6 +214,8 @@ class Summary(_Record):
     ar_mssd: float | None = None
     ar_mspd: float | None = None
     ar_mssd_mspd: float | None = None
+    ar_vsd: float | None = None
+    ar_bop: float | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -224,7 +226,8 @@ class ImageRecord(_Record):
     ray (mm; files written before they were recorded have neither); None where the pose is not valid.
     Files written since the BOP measures were added also hold ``mssd_mm``, ``mspd_px``
     (:mod:`sspe.metrics.bop`), the estimate ``R_est`` (9 numbers, row-major) and ``t_est_mm`` (3),
-    and ``score`` (the estimate's confidence); older files have none of them."""
+    and ``score`` (the estimate's confidence); older files have none of them. ``vsd`` (one VSD error
+    per tau of ``VSD_TAUS``) where the split has depth images and VSD was computed."""
 
     scene_id: int
     im_id: int
@@ -242,6 +245,7 @@ class ImageRecord(_Record):
     R_est: list | None = None
     t_est_mm: list | None = None
     score: float | None = None
+    vsd: list | None = None
     extra: dict = field(default_factory=dict)
 
 
