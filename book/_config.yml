@@ -69,6 +69,9 @@ sphinx:
     # The traceback of a failing cell goes into the build log, not only into reports/*.err.log.
     nb_execution_show_tb: true
     html_show_copyright: false
+    # No Python module index page (py-modindex.html, from the API page's autodoc): its collapse
+    # icons have no alt text, and the API page lists the modules itself.
+    html_domain_indices: false
     suppress_warnings: ["mystnb.unknown_mime_type"]
 
   local_extensions:
