@@ -176,7 +176,7 @@ def _check_cell(results: Path, study: str, cell: Path, log) -> bool:
         if proc.returncode != 0:
             log(proc.stderr[-2000:])
             return False
-        fresh = out / cell.relative_to(results / study.rpartition("/")[0] if "/" in study else results)
+        fresh = out / cell.relative_to(results / study.rpartition("/")[0])  # next/study_a: under next/
         if not fresh.is_file():
             log(f"  the rerun did not write {fresh.relative_to(out)}")
             return False

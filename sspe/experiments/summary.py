@@ -272,9 +272,9 @@ def head_change_table(before, after, split: str) -> Table:
         cells = {(o, s) for o in set(a[variant]) & set(b[variant]) for s in set(a[variant][o]) & set(b[variant][o])}
         if not cells:
             continue
-        objects, seeds = sorted({o for o, _ in cells}), sorted({s for _, s in cells})
-        pa = {o: {s: a[variant][o][s] for oo, s in cells if oo == o} for o in objects}
-        pb = {o: {s: b[variant][o][s] for oo, s in cells if oo == o} for o in objects}
+        objects = sorted({o for o, _ in cells})
+        pa, pb = ({o: {s: side[variant][o][s] for s in side[variant][o] if (o, s) in cells} for o in objects}
+                  for side in (a, b))
         mean_a = float(np.mean([np.mean(list(v.values())) for v in pa.values()]))
         mean_b = float(np.mean([np.mean(list(v.values())) for v in pb.values()]))
         diffs, _ = seed_differences(pb, pa)
