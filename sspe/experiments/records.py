@@ -47,9 +47,6 @@ EXCEPTIONS = {
     "book/results/bench/chapters_default.json":
         "a full book build into /tmp (--output, --record-times) copied in; `python scripts/build_book.py "
         "--record-times book/results/bench/chapters_default.json` rewrites it (hours at the cpu scale)",
-    "book/results/bench/chapters_quick.json":
-        "a quick book build into /tmp copied in; `python scripts/build_book.py --quick --record-times "
-        "book/results/bench/chapters_quick.json` rewrites it",
     "book/results/end_to_end/holepuncher_SSPE-r_seed0.json":
         "the SSPE-r network of the cpu-e2e recipe: exported with --allow-unfinished from a checkpoint that is "
         "not in the repository, its training resumed with 2 threads after a first session with 1, and its "
